@@ -1,0 +1,246 @@
+"""Typed, documented dataclass configurations with strict loading and named presets.
+
+Every configurable object in dlp3d is a ``@dataclass`` whose fields carry their documentation in
+``field(metadata={"doc": ...})`` (or a trailing comment mirrored in the class docstring). Configs are loaded
+with :func:`from_dict`, which rejects unknown keys and ill-typed values *naming the field*, so a typo in a
+JSON/YAML file or on the command line never silently does nothing.
+
+    >>> from dataclasses import dataclass
+    >>> @dataclass
+    ... class Opt(Config):
+    ...     lr: float = doc(8e-5, "Adam learning rate")
+    >>> from_dict(Opt, {"lr": "fast"})
+    Traceback (most recent call last):
+    ...
+    dlp3d.core.config.ConfigError: Opt.lr: expected float, got str ('fast')
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import types
+import typing
+from dataclasses import MISSING, dataclass, field, fields, is_dataclass
+from typing import Any, TypeVar, get_args, get_origin, get_type_hints
+
+T = TypeVar("T")
+
+__all__ = [
+    "Config",
+    "ConfigError",
+    "doc",
+    "from_dict",
+    "to_dict",
+    "config_hash",
+    "apply_overrides",
+    "describe",
+]
+
+
+class ConfigError(ValueError):
+    """A configuration value is unknown, missing or of the wrong type. The message names the field."""
+
+
+def doc(default: Any, text: str, *, factory: bool = False) -> Any:
+    """A dataclass field with a default and its documentation.
+
+    ``factory=True`` treats ``default`` as a zero-argument callable (for lists/dicts/nested configs).
+    """
+    if factory:
+        return field(default_factory=default, metadata={"doc": text})
+    return field(default=default, metadata={"doc": text})
+
+
+@dataclass
+class Config:
+    """Base class: adds ``to_dict``/``from_dict``/``hash`` helpers to dataclass configs."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return to_dict(self)
+
+    @classmethod
+    def from_dict(cls: type[T], data: dict[str, Any]) -> T:
+        return from_dict(cls, data)
+
+    def hash(self, n: int = 12) -> str:
+        return config_hash(self, n)
+
+    def replace(self: T, **changes: Any) -> T:
+        return from_dict(type(self), {**to_dict(self), **changes})
+
+
+def to_dict(cfg: Any) -> Any:
+    """Recursively converts a dataclass config into JSON-serialisable builtins."""
+    if is_dataclass(cfg) and not isinstance(cfg, type):
+        return {f.name: to_dict(getattr(cfg, f.name)) for f in fields(cfg)}
+    if isinstance(cfg, (list, tuple)):
+        return [to_dict(v) for v in cfg]
+    if isinstance(cfg, dict):
+        return {str(k): to_dict(v) for k, v in cfg.items()}
+    return cfg
+
+
+def config_hash(cfg: Any, n: int = 12) -> str:
+    """Stable short hash of a config's canonical JSON (sorted keys)."""
+    blob = json.dumps(to_dict(cfg), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:n]
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+
+
+def _coerce(value: Any, tp: Any, where: str) -> Any:
+    origin = get_origin(tp)
+    args = get_args(tp)
+    if tp is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _coerce(value, a, where)
+            except ConfigError as e:  # try the next member of the union
+                errors.append(str(e))
+        raise ConfigError(f"{where}: expected {_type_name(tp)}, got {type(value).__name__} ({value!r})")
+    if origin is typing.Literal:
+        if value not in args:
+            raise ConfigError(f"{where}: expected one of {list(args)}, got {value!r}")
+        return value
+    if origin in (list, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {type(value).__name__} ({value!r})")
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            if len(args) != len(value):
+                raise ConfigError(f"{where}: expected {len(args)} items, got {len(value)}")
+            return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(args, value)))
+        inner = args[0] if args else Any
+        out = [_coerce(v, inner, f"{where}[{i}]") for i, v in enumerate(value)]
+        return tuple(out) if origin is tuple else out
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a mapping, got {type(value).__name__}")
+        kt, vt = args if args else (Any, Any)
+        return {_coerce(k, kt, where): _coerce(v, vt, f"{where}.{k}") for k, v in value.items()}
+    if isinstance(tp, type) and is_dataclass(tp):
+        if isinstance(value, tp):
+            return value
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a mapping for {tp.__name__}, got {type(value).__name__}")
+        return _from_dict(tp, value, where)
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0", "yes", "no"):
+            return value.lower() in ("true", "1", "yes")
+        raise ConfigError(f"{where}: expected bool, got {type(value).__name__} ({value!r})")
+    if tp is int:
+        if isinstance(value, bool):
+            raise ConfigError(f"{where}: expected int, got bool ({value!r})")
+        if isinstance(value, int):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        if isinstance(value, str):
+            try:
+                return int(value)
+            except ValueError:
+                pass
+        raise ConfigError(f"{where}: expected int, got {type(value).__name__} ({value!r})")
+    if tp is float:
+        if isinstance(value, bool):
+            raise ConfigError(f"{where}: expected float, got bool ({value!r})")
+        if isinstance(value, (int, float)):
+            return float(value)
+        if isinstance(value, str):
+            try:
+                return float(value)
+            except ValueError:
+                pass
+        raise ConfigError(f"{where}: expected float, got {type(value).__name__} ({value!r})")
+    if tp is str:
+        if isinstance(value, str):
+            return value
+        raise ConfigError(f"{where}: expected str, got {type(value).__name__} ({value!r})")
+    if isinstance(tp, type):
+        if isinstance(value, tp):
+            return value
+        raise ConfigError(f"{where}: expected {tp.__name__}, got {type(value).__name__} ({value!r})")
+    return value
+
+
+def _from_dict(cls: type[T], data: dict[str, Any], where: str) -> T:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
+    hints = get_type_hints(cls)
+    known = {f.name: f for f in fields(cls) if f.init}
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise ConfigError(
+            f"{where}: unknown field(s) {unknown}; valid fields are {sorted(known)}"
+        )
+    kwargs = {}
+    for name, f in known.items():
+        if name in data:
+            kwargs[name] = _coerce(data[name], hints[name], f"{where}.{name}")
+        elif f.default is MISSING and f.default_factory is MISSING:
+            raise ConfigError(f"{where}.{name}: required field is missing")
+    obj = cls(**kwargs)
+    validate = getattr(obj, "validate", None)
+    if callable(validate):
+        validate()
+    return obj
+
+
+def from_dict(cls: type[T], data: dict[str, Any]) -> T:
+    """Builds ``cls`` from a mapping, strictly: unknown keys and wrong types raise :class:`ConfigError`.
+
+    If the config defines ``validate(self)``, it is called after construction (raise ConfigError there).
+    """
+    return _from_dict(cls, data, cls.__name__)
+
+
+def apply_overrides(cfg: T, overrides: list[str]) -> T:
+    """Applies ``key.sub=value`` strings (values parsed as JSON when possible) and re-validates."""
+    data = to_dict(cfg)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r}: expected key=value")
+        key, raw = item.split("=", 1)
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        node = data
+        parts = key.split(".")
+        for p in parts[:-1]:
+            if not isinstance(node, dict) or p not in node:
+                raise ConfigError(f"override {key!r}: no field {p!r} in {type(cfg).__name__}")
+            node = node[p]
+        if not isinstance(node, dict) or parts[-1] not in node:
+            raise ConfigError(f"override {key!r}: unknown field {parts[-1]!r}")
+        node[parts[-1]] = value
+    return from_dict(type(cfg), data)
+
+
+def describe(cls: type, indent: str = "") -> str:
+    """Human-readable listing of a config's fields, defaults and docs (used by ``--help``)."""
+    lines = []
+    hints = get_type_hints(cls)
+    for f in fields(cls):
+        default = f.default if f.default is not MISSING else (
+            f.default_factory() if f.default_factory is not MISSING else "<required>"
+        )
+        tp = hints.get(f.name)
+        if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+            lines.append(f"{indent}{f.name}: {tp.__name__}  {f.metadata.get('doc', '')}")
+            lines.append(describe(tp, indent + "  "))
+        else:
+            lines.append(f"{indent}{f.name} = {default!r}  ({_type_name(tp)}) {f.metadata.get('doc', '')}")
+    return "\n".join(lines)

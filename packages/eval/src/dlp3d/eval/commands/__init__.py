@@ -1,0 +1,1 @@
+"""Subcommands of dlp3d-eval (one module each)."""

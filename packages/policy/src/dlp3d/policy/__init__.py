@@ -1,0 +1,1 @@
+"""dlp3d.policy"""

@@ -1,0 +1,106 @@
+"""Which metrics a reconstruction is scored with, by dataset kind, and one call that computes them all.
+
+| dataset kind | metrics (per sample) |
+|---|---|
+| RGB voxels (``x [B, 3, D, H, W]``) | ``masked_psnr``, ``iou``, ``fg_ari`` (if the model has entity masks) |
+| occupancy voxels (``x [B, 1, D, H, W]``) | ``iou``, ``fg_ari`` |
+| RGB-D (``x [B, 4, H, W]``, multi-view ``[B, V, 4, H, W]``) | ``psnr``, ``ssim``, ``lpips`` (on RGB),
+  ``psnr_depth`` (normalised depth channel), ``depth_rmse_m``, ``depth_mae_m``, ``fg_ari`` |
+
+Multi-view samples are scored per view and averaged over views.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .ari import foreground_ari
+from .image import depth_error, psnr, ssim
+from .perceptual import lpips
+from .voxel import iou, masked_psnr, predicted_occupancy
+
+__all__ = ["compute_metrics", "metric_names", "HIGHER_IS_BETTER"]
+
+HIGHER_IS_BETTER = {
+    "masked_psnr": True,
+    "iou": True,
+    "psnr": True,
+    "ssim": True,
+    "lpips": False,
+    "psnr_depth": True,
+    "depth_rmse_m": False,
+    "depth_mae_m": False,
+    "fg_ari": True,
+}
+
+
+def metric_names(kind: str, channels: int) -> list[str]:
+    """The metrics reported for a dataset of this kind (``fg_ari`` only when the model has entity masks)."""
+    if kind == "voxels":
+        return ["masked_psnr", "iou", "fg_ari"] if channels == 3 else ["iou", "fg_ari"]
+    if kind == "rgbd":
+        return ["psnr", "ssim", "lpips", "psnr_depth", "depth_rmse_m", "depth_mae_m", "fg_ari"]
+    raise ValueError(f"unknown dataset kind {kind!r} (expected 'voxels' or 'rgbd')")
+
+
+def _ari(out, labels: torch.Tensor) -> torch.Tensor | None:
+    em = getattr(out, "entity_masks", None)
+    if em is None or labels is None:
+        return None
+    if labels.shape[1:] != em.shape[2:]:
+        return None  # masks at another resolution than the labels: not scored
+    return foreground_ari(em.float(), labels, getattr(out, "bg_mask", None))
+
+
+@torch.no_grad()
+def compute_metrics(batch: dict, out, kind: str) -> dict[str, torch.Tensor]:
+    """Per-sample metrics ``{name: [B] float64, CPU}`` of a collated ``batch`` and its reconstruction ``out``.
+
+    ``kind`` is the dataset kind (``"voxels"`` or ``"rgbd"``). For RGB-voxel models the predicted occupancy is
+    ``out.occupancy`` (a probability, thresholded at 0.5) when the output carries one, else ``‖RGB‖₂ > 0.1``.
+    """
+    x = batch["x"]
+    rec = out.recon.to(x.device).float()
+    if rec.shape != x.shape:
+        raise ValueError(f"reconstruction shape {tuple(rec.shape)} differs from the input x {tuple(x.shape)}")
+    res: dict[str, torch.Tensor] = {}
+    if kind == "voxels":
+        occ = batch["occ"].to(x.device)
+        if x.shape[1] == 3:
+            res["masked_psnr"] = masked_psnr(rec.clamp(0, 1), x, occ)
+        occ_prob = getattr(out, "occupancy", None)
+        res["iou"] = iou(
+            predicted_occupancy(rec, occ_prob.to(x.device) if occ_prob is not None else None), occ
+        )
+        a = _ari(out, batch.get("labels"))
+        if a is not None:
+            res["fg_ari"] = a
+    elif kind == "rgbd":
+        multi = x.ndim == 5
+        B = x.shape[0]
+
+        def flat(t):
+            return t.flatten(0, 1) if multi else t
+
+        xi, ri = flat(x), flat(rec)
+        rgb_p, rgb_t = ri[:, :3].clamp(0, 1), xi[:, :3]
+        res["psnr"] = psnr(rgb_p, rgb_t)
+        res["ssim"] = ssim(rgb_p, rgb_t)
+        res["lpips"] = lpips(rgb_p, rgb_t)
+        res["psnr_depth"] = psnr(ri[:, 3:4].clamp(0, 1), xi[:, 3:4])
+        near = torch.as_tensor(batch["near"], dtype=torch.float64, device=x.device).reshape(-1)
+        far = torch.as_tensor(batch["far"], dtype=torch.float64, device=x.device).reshape(-1)
+        if multi:
+            V = x.shape[1]
+            near = near.repeat_interleave(V) if near.numel() == B else near
+            far = far.repeat_interleave(V) if far.numel() == B else far
+        pred_m = near.view(-1, 1, 1, 1) + ri[:, 3:4].double().clamp(0, 1) * (far - near).view(-1, 1, 1, 1)
+        res.update(depth_error(pred_m, flat(batch["depth"]).double(), flat(batch["valid"]).bool()))
+        if multi:
+            res = {k: v.view(B, -1).nanmean(1) for k, v in res.items()}
+        a = _ari(out, batch.get("labels"))
+        if a is not None:
+            res["fg_ari"] = a
+    else:
+        raise ValueError(f"unknown dataset kind {kind!r} (expected 'voxels' or 'rgbd')")
+    return {k: v.detach().double().cpu() for k, v in res.items()}

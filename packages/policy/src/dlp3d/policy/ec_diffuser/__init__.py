@@ -1,0 +1,37 @@
+"""EC-Diffuser on particle tokens (LeRobot-style: configuration + modeling), with proprio and language tokens.
+
+from dlp3d.policy.ec_diffuser import ECDiffuserConfig, ECDiffuserPolicy, get_policy_preset
+"""
+
+from .configuration_ec_diffuser import (
+    PRESETS,
+    TASK_HORIZONS,
+    ECDiffuserConfig,
+    PolicyTrainConfig,
+    get_policy_preset,
+    horizon_for_task,
+)
+from .modeling_ec_diffuser import ECDiffuserPolicy, PINTDenoiser, Plan, cosine_beta_schedule
+from .normalization import TokenNormalizer
+from .training import PolicyTrainResult, load_policy, read_meta, save_policy, train_policy
+from .windows import WindowSampler
+
+__all__ = [
+    "PRESETS",
+    "TASK_HORIZONS",
+    "ECDiffuserConfig",
+    "PolicyTrainConfig",
+    "get_policy_preset",
+    "horizon_for_task",
+    "ECDiffuserPolicy",
+    "PINTDenoiser",
+    "Plan",
+    "cosine_beta_schedule",
+    "TokenNormalizer",
+    "PolicyTrainResult",
+    "load_policy",
+    "read_meta",
+    "save_policy",
+    "train_policy",
+    "WindowSampler",
+]

@@ -1,0 +1,165 @@
+"""Configuration of the entity-centric diffusion policy (EC-Diffuser with proprio and language tokens).
+
+Names used throughout the policy code:
+
+- ``H`` planning horizon (slots of the denoised window), ``exe`` executed steps per plan (receding horizon);
+- ``M`` particles per frame, ``F`` particle-token width (12 for 3D-DLP voxel tokens:
+  ``[z_p (3), z_s (3), depth (1, unused for voxels), z_t (1), z_f (4)]``);
+- ``A`` action width (7 for MimicGen OSC deltas), ``P`` proprio width (10: eef position, 6-D rotation,
+  gripper opening), ``G`` background-latent width (``z_bg``; 0 = no background token);
+- ``L`` language tokens (0 when the policy is not language conditioned).
+
+Presets: ``smoke`` (seconds, tests), ``cpu`` (the policy part of one task x one method in about 20 min on
+2 CPU cores), ``paper`` (the paper's Table "Hyperparameters for training EC-Diffuser on 3D-DLP-VC").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from dlp3d.core.config import Config, ConfigError, doc
+
+__all__ = [
+    "ECDiffuserConfig",
+    "PolicyTrainConfig",
+    "TASK_HORIZONS",
+    "horizon_for_task",
+    "get_policy_preset",
+    "PRESETS",
+]
+
+# (planning horizon H, executed steps exe) per MimicGen task, from the authors' per-task configs.
+TASK_HORIZONS: dict[str, tuple[int, int]] = {
+    "stack": (16, 8),
+    "coffee": (16, 8),
+    "hammer_cleanup": (16, 8),
+    "mug_cleanup": (16, 8),
+    "pick_place": (16, 8),
+    "three_piece_assembly": (16, 8),
+    "nut_assembly": (24, 6),
+    "square": (24, 6),
+    "stack_three": (24, 6),
+    "threading": (24, 6),
+    "coffee_preparation": (32, 8),
+    "kitchen": (32, 8),
+}
+
+
+def horizon_for_task(task: str) -> tuple[int, int]:
+    """``(H, exe)`` for a MimicGen task; the paper's main configuration 16/8 for any other task (RLBench)."""
+    return TASK_HORIZONS.get(task, (16, 8))
+
+
+@dataclass
+class ECDiffuserConfig(Config):
+    """The denoiser (PINT: permutation-invariant transformer) and the diffusion process.
+
+    Token widths (``particle_dim``, ``action_dim``, ``proprio_dim``, ``bg_dim``, ``language_dim``) are set
+    from the token dataset (``cfg.replace(...)``); stored in the config so a checkpoint rebuilds itself.
+    """
+
+    particle_dim: int = doc(12, "F: width of one particle token (12 for 3D-DLP voxel tokens)")
+    action_dim: int = doc(7, "A: action width (7 = MimicGen OSC delta [dx, dy, dz, drot(3), gripper])")
+    proprio_dim: int = doc(
+        10, "P: proprio width (eef position 3, 6-D rotation 6, gripper opening 1); 0 = none"
+    )
+    bg_dim: int = doc(0, "G: background-latent (z_bg) width; 0 = no background token")
+    language_dim: int = doc(
+        0, "width of the frozen text encoder's token states; 0 = not language conditioned"
+    )
+    max_language_tokens: int = doc(32, "language tokens are truncated/padded to this many (CLIP: 32)")
+    horizon: int = doc(16, "H: planning horizon (denoised window length, slot 0 = current observation)")
+    n_exe_steps: int = doc(8, "exe: actions executed from each plan before replanning")
+    hidden_dim: int = doc(256, "transformer width")
+    n_layers: int = doc(6, "AdaLN-Zero transformer blocks")
+    n_heads: int = doc(8, "attention heads")
+    mlp_ratio: float = doc(4.0, "MLP hidden width / transformer width inside each block")
+    dropout: float = doc(0.0, "dropout in attention and MLP")
+    diffusion_steps: int = doc(5, "T: DDPM steps (cosine schedule, x0 prediction, full ancestral sampling)")
+    action_weight: float = doc(50.0, "L1 weight of the action dimensions (all slots); every other entry 1")
+
+    def validate(self) -> None:
+        for name in (
+            "particle_dim",
+            "action_dim",
+            "horizon",
+            "n_exe_steps",
+            "hidden_dim",
+            "n_layers",
+            "n_heads",
+            "diffusion_steps",
+            "max_language_tokens",
+        ):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"ECDiffuserConfig.{name}: must be positive, got {getattr(self, name)}")
+        for name in ("proprio_dim", "bg_dim", "language_dim"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"ECDiffuserConfig.{name}: must be >= 0, got {getattr(self, name)}")
+        if self.n_exe_steps > self.horizon:
+            raise ConfigError(
+                f"ECDiffuserConfig.n_exe_steps: {self.n_exe_steps} exceeds the horizon {self.horizon}"
+            )
+        if self.hidden_dim % self.n_heads:
+            raise ConfigError(
+                f"ECDiffuserConfig.hidden_dim: {self.hidden_dim} is not divisible by n_heads={self.n_heads}"
+            )
+
+
+@dataclass
+class PolicyTrainConfig(Config):
+    """Optimisation of the policy (the denoiser; the representation is frozen)."""
+
+    batch_size: int = doc(512, "windows per step (the paper's table: 512; the authors' code: 16)")
+    lr: float = doc(1e-4, "Adam learning rate (the paper's table: 1e-4; the authors' code: 8e-5)")
+    weight_decay: float = doc(0.0, "Adam(W) weight decay")
+    steps: int = doc(200_000, "optimisation steps")
+    ema_decay: float = doc(0.995, "EMA decay of the denoiser weights used for planning")
+    ema_start: int = doc(
+        1000, "steps before the EMA starts tracking (copied from the live weights until then)"
+    )
+    grad_clip: float = doc(1.0, "gradient-norm clip; 0 disables")
+    log_every: int = doc(100, "steps between progress-bar loss updates / loss-history entries")
+    ckpt_every: int = doc(5000, "steps between checkpoints (atomic; resume continues from the last)")
+    bf16: bool = doc(False, "bf16 autocast for the denoiser forward (CPU AMX / CUDA)")
+    num_workers: int = doc(0, "DataLoader workers")
+    seed: int = doc(0, "training seed (data order, noise, init)")
+
+    def validate(self) -> None:
+        for name in ("batch_size", "steps", "log_every", "ckpt_every"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"PolicyTrainConfig.{name}: must be positive, got {getattr(self, name)}")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ConfigError(f"PolicyTrainConfig.ema_decay: must be in [0, 1), got {self.ema_decay}")
+
+
+PRESETS = ("smoke", "cpu", "paper")
+
+
+def get_policy_preset(preset: str, task: str = "stack") -> tuple[ECDiffuserConfig, PolicyTrainConfig]:
+    """Model + training config of a named preset for one task (horizon/exe from :data:`TASK_HORIZONS`).
+
+    - ``smoke``: 2 tiny layers, a few dozen steps: seconds, for tests and CI.
+    - ``cpu``: 4 layers of width 128, batch 32, 6k steps: about 20 min on 2 CPU cores for one task.
+    - ``paper``: 6 layers / 8 heads / width 256, batch 512, lr 1e-4, T = 5, EMA 0.995.
+    """
+    h, exe = horizon_for_task(task)
+    if preset == "smoke":
+        return (
+            ECDiffuserConfig(
+                horizon=min(h, 8), n_exe_steps=min(exe, 4), hidden_dim=32, n_layers=2, n_heads=2
+            ),
+            PolicyTrainConfig(batch_size=8, lr=1e-3, steps=30, ema_start=10, log_every=5, ckpt_every=15),
+        )
+    if preset == "cpu":
+        return (
+            ECDiffuserConfig(horizon=h, n_exe_steps=exe, hidden_dim=128, n_layers=4, n_heads=4),
+            PolicyTrainConfig(
+                batch_size=32, lr=3e-4, steps=6000, ema_start=500, log_every=50, ckpt_every=1000
+            ),
+        )
+    if preset == "paper":
+        return (
+            ECDiffuserConfig(horizon=h, n_exe_steps=exe),
+            PolicyTrainConfig(),
+        )
+    raise ConfigError(f"unknown policy preset {preset!r}; choose one of {list(PRESETS)}")

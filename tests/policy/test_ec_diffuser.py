@@ -20,8 +20,17 @@ from dlp3d.policy.ec_diffuser import (
 
 
 def _cfg(**kw):
-    base = dict(particle_dim=12, action_dim=7, proprio_dim=10, bg_dim=2, horizon=6, n_exe_steps=3,
-                hidden_dim=32, n_layers=2, n_heads=4)
+    base = dict(
+        particle_dim=12,
+        action_dim=7,
+        proprio_dim=10,
+        bg_dim=2,
+        horizon=6,
+        n_exe_steps=3,
+        hidden_dim=32,
+        n_layers=2,
+        n_heads=4,
+    )
     base.update(kw)
     return ECDiffuserConfig(**base)
 
@@ -48,9 +57,10 @@ def test_cosine_schedule_values():
     assert b.shape == (5,) and torch.all(b > 0) and torch.all(b <= 0.999)
     ac = torch.cumprod(1 - b, 0)
     s = 0.008
-    want = torch.cos(torch.tensor((1 / 5 + s) / (1 + s) * torch.pi / 2, dtype=torch.float64)) ** 2 / torch.cos(
-        torch.tensor(s / (1 + s) * torch.pi / 2, dtype=torch.float64)
-    ) ** 2
+    want = (
+        torch.cos(torch.tensor((1 / 5 + s) / (1 + s) * torch.pi / 2, dtype=torch.float64)) ** 2
+        / torch.cos(torch.tensor(s / (1 + s) * torch.pi / 2, dtype=torch.float64)) ** 2
+    )
     assert torch.allclose(ac[0], want)
     assert ac[-1] < 1e-3  # the last step is (almost) pure noise
 
@@ -100,8 +110,10 @@ def test_language_padding_does_not_change_outputs():
 
 def _fitted_policy(cfg, m=5):
     pol = ECDiffuserPolicy(cfg)
-    eps = [{k: v[0] for k, v in _window(b=1, h=20, m=m, g=torch.Generator().manual_seed(i)).items()}
-           for i in range(3)]
+    eps = [
+        {k: v[0] for k, v in _window(b=1, h=20, m=m, g=torch.Generator().manual_seed(i)).items()}
+        for i in range(3)
+    ]
     pol.normalizer.fit(eps)
     _randomise(pol.denoiser)
     pol.update_ema(0.0)
@@ -111,8 +123,11 @@ def _fitted_policy(cfg, m=5):
 def test_inpainting_keeps_the_observation_exact():
     pol = _fitted_policy(_cfg())
     g = torch.Generator().manual_seed(5)
-    obs = {"particles": torch.randn(3, 5, 12, generator=g) * 0.3 + 0.1,
-           "proprio": torch.randn(3, 10, generator=g), "bg": torch.randn(3, 2, generator=g)}
+    obs = {
+        "particles": torch.randn(3, 5, 12, generator=g) * 0.3 + 0.1,
+        "proprio": torch.randn(3, 10, generator=g),
+        "bg": torch.randn(3, 2, generator=g),
+    }
     plan = pol.plan(obs, generator=g)
     assert plan.actions.shape == (3, 6, 7) and plan.particles.shape == (3, 6, 5, 12)
     assert torch.allclose(plan.particles[:, 0], obs["particles"], atol=1e-5)
@@ -158,7 +173,9 @@ def _demos(n=3, t=24, m=4, seed=0):
             prop.append(torch.cat([eef, torch.tensor([1.0, 0, 0, 0, 1, 0]), a[6:7]]))
             acts.append(a)
             eef = eef + a[:3] * 0.04
-        eps.append({"particles": torch.stack(parts), "proprio": torch.stack(prop), "action": torch.stack(acts)})
+        eps.append(
+            {"particles": torch.stack(parts), "proprio": torch.stack(prop), "action": torch.stack(acts)}
+        )
     return eps
 
 
@@ -168,8 +185,9 @@ def test_tiny_overfit_reproduces_demo_actions(tmp_path):
     cfg = _cfg(bg_dim=0, horizon=4, n_exe_steps=2, hidden_dim=64, n_layers=2, n_heads=4)
     windows = WindowSampler(eps, cfg.horizon)
     pol = ECDiffuserPolicy(cfg)
-    tcfg = PolicyTrainConfig(batch_size=16, lr=2e-3, steps=250, ema_start=10**9, log_every=50,
-                             ckpt_every=250, seed=0)
+    tcfg = PolicyTrainConfig(
+        batch_size=16, lr=2e-3, steps=250, ema_start=10**9, log_every=50, ckpt_every=250, seed=0
+    )
     res = train_policy(pol, windows, tcfg, tmp_path / "ckpt", progress=False)
     assert res.history[-1]["loss"] < 0.5 * res.history[0]["loss"]
     pol.eval()
@@ -221,7 +239,14 @@ def test_presets_and_horizons():
     assert horizon_for_task("square") == (24, 6)
     assert horizon_for_task("kitchen") == (32, 8)
     m, t = get_policy_preset("paper", "stack")
-    assert (m.n_layers, m.n_heads, m.hidden_dim, m.diffusion_steps, m.horizon, m.n_exe_steps) == (6, 8, 256, 5, 16, 8)
+    assert (m.n_layers, m.n_heads, m.hidden_dim, m.diffusion_steps, m.horizon, m.n_exe_steps) == (
+        6,
+        8,
+        256,
+        5,
+        16,
+        8,
+    )
     assert (t.batch_size, t.lr, t.ema_decay) == (512, 1e-4, 0.995)
     assert get_policy_preset("cpu", "threading")[0].horizon == 24
     with pytest.raises(ConfigError, match="preset"):

@@ -1,0 +1,175 @@
+"""Run configuration: what to train (model config), on what (DataConfig) and how (TrainConfig).
+
+A :class:`RunConfig` round-trips strictly through JSON: ``RunConfig.from_dict(cfg.to_dict()) == cfg``. Its
+``model`` field holds the model's own config dataclass; when loading from JSON the class is looked up in
+:mod:`dlp3d.core.models.registry` by ``model_name``, so an unknown or ill-typed model field is reported as
+``RunConfig.model.<field>``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from dlp3d.core.config import Config, ConfigError, _from_dict, doc, to_dict
+
+__all__ = ["TrainConfig", "DataConfig", "RunConfig", "DatasetInfo", "explain"]
+
+
+@dataclass
+class TrainConfig(Config):
+    """Optimisation, logging and checkpointing of one training run."""
+
+    steps: int = doc(1000, "number of optimiser steps (the run ends after this many)")
+    batch_size: int = doc(4, "GLOBAL batch size: under DDP it is split evenly over the processes")
+    lr: float = doc(8e-5, "Adam learning rate (paper: 8e-5)")
+    adam_eps: float = doc(1e-6, "Adam epsilon (paper code: 1e-6)")
+    adam_betas: tuple[float, float] = doc((0.9, 0.999), "Adam (beta1, beta2)")
+    grad_clip: float = doc(0.0, "clip the global gradient L2 norm to this value; 0 disables clipping")
+    eval_every: int = doc(500, "run validation every this many steps (and at the end); 0 disables")
+    val_batches: int = doc(0, "validate on at most this many batches of the val split; 0 = the whole split")
+    ckpt_every: int = doc(
+        500, "write a checkpoint every this many steps (always also at the end); 0 = end only"
+    )
+    keep_last: int = doc(3, "keep only the newest this-many checkpoints; 0 keeps all")
+    bf16: bool = doc(False, "bfloat16 autocast for forward and loss (CPU and CUDA); parameters stay fp32")
+    seed: int = doc(0, "seed of parameter init, data order and model sampling")
+    num_workers: int = doc(0, "DataLoader worker processes (0 = load in the training process)")
+    log_every: int = doc(10, "write the training loss terms to metrics.jsonl every this many steps")
+    device: str = doc("auto", "'auto' (CUDA if available, else CPU), 'cpu', 'cuda' or 'cuda:N'")
+    threads: int = doc(0, "torch intra-op threads; 0 = $DLP3D_THREADS if set, else torch's default")
+    ddp_find_unused_parameters: bool = doc(
+        False, "under DDP, tolerate parameters that get no gradient in a step (slower; needed by some models)"
+    )
+
+    def validate(self) -> None:
+        for name in ("steps", "batch_size"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"TrainConfig.{name}: must be >= 1, got {getattr(self, name)}")
+        for name in ("eval_every", "val_batches", "ckpt_every", "keep_last", "num_workers", "threads"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"TrainConfig.{name}: must be >= 0, got {getattr(self, name)}")
+        if self.log_every < 1:
+            raise ConfigError(f"TrainConfig.log_every: must be >= 1, got {self.log_every}")
+        if not self.lr > 0:
+            raise ConfigError(f"TrainConfig.lr: must be > 0, got {self.lr}")
+        if not self.adam_eps > 0:
+            raise ConfigError(f"TrainConfig.adam_eps: must be > 0, got {self.adam_eps}")
+        if self.grad_clip < 0:
+            raise ConfigError(f"TrainConfig.grad_clip: must be >= 0, got {self.grad_clip}")
+        if not (self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:")):
+            raise ConfigError(
+                f"TrainConfig.device: expected 'auto', 'cpu', 'cuda' or 'cuda:N', got {self.device!r}"
+            )
+
+
+@dataclass
+class DataConfig(Config):
+    """Which dataset to train on. ``resolution`` and ``options`` are passed to ``load_dataset``."""
+
+    dataset: str = doc("", "dataset name in dlp3d.core.data.registry (see `dlp3d-eval train --help`)")
+    root: str | None = doc(None, "data root; None = $DLP3D_DATA or ./data")
+    train_split: str = doc("train", "split used for training")
+    val_split: str = doc("val", "split used for periodic validation")
+    resolution: int | None = doc(None, "grid/image resolution passed to load_dataset; None = dataset default")
+    options: dict[str, Any] = doc(dict, "further keyword options passed to load_dataset", factory=True)
+
+    def validate(self) -> None:
+        if not self.dataset:
+            raise ConfigError("DataConfig.dataset: required (a dataset name)")
+        if self.resolution is not None and self.resolution < 1:
+            raise ConfigError(f"DataConfig.resolution: must be >= 1, got {self.resolution}")
+
+    def load_options(self) -> dict[str, Any]:
+        """Keyword options for :func:`dlp3d.core.data.registry.load_dataset`."""
+        opts = dict(self.options)
+        if self.resolution is not None:
+            opts["resolution"] = self.resolution
+        return opts
+
+
+def _model_entry(name: str):
+    from dlp3d.core.models.registry import UnknownModelError, get_model_entry
+
+    try:
+        return get_model_entry(name)
+    except UnknownModelError as e:
+        raise ConfigError(f"RunConfig.model_name: {e}") from None
+
+
+@dataclass
+class RunConfig(Config):
+    """One training run: model config + training + data. ``model_name`` selects the registry entry."""
+
+    model: Any = doc(None, "the model's config dataclass (its class comes from the registry entry)")
+    train: TrainConfig = doc(TrainConfig, "optimisation, logging and checkpointing", factory=True)
+    data: DataConfig = doc(DataConfig, "dataset selection and load options", factory=True)
+    model_name: str = doc("", "model name in dlp3d.core.models.registry (e.g. 3d-dlp-vc, ae)")
+    preset: str = doc("custom", "the preset this config was derived from (smoke, cpu, paper, custom)")
+
+    def __post_init__(self) -> None:
+        if not self.model_name:
+            raise ConfigError("RunConfig.model_name: required (a registered model name)")
+        entry = _model_entry(self.model_name)
+        if self.model is None:
+            self.model = entry.config_cls()
+        elif isinstance(self.model, dict):
+            self.model = _from_dict(entry.config_cls, self.model, "RunConfig.model")
+        elif not isinstance(self.model, entry.config_cls):
+            raise ConfigError(
+                f"RunConfig.model: expected {entry.config_cls.__name__} for model {self.model_name!r}, "
+                f"got {type(self.model).__name__}"
+            )
+        if isinstance(self.train, dict):
+            self.train = _from_dict(TrainConfig, self.train, "RunConfig.train")
+        if isinstance(self.data, dict):
+            self.data = _from_dict(DataConfig, self.data, "RunConfig.data")
+
+
+@dataclass(frozen=True)
+class DatasetInfo:
+    """What a model's ``build(model_cfg, dataset_info)`` needs to know about the data.
+
+    name:          dataset name
+    kind:          "voxels" or "rgbd"
+    channels:      model-input channels (3 RGB voxels, 1 occupancy, 4 RGB-D)
+    spatial_shape: spatial shape of one sample's ``x`` — (D, H, W) for voxels, (H, W) for images
+    views:         number of views V for multi-view RGB-D datasets (``x [V, 4, H, W]``), else None
+    num_train:     number of samples in the training split
+
+    Also readable as a mapping (``info["kind"]``).
+    """
+
+    name: str
+    kind: str
+    channels: int
+    spatial_shape: tuple[int, ...]
+    views: int | None = None
+    num_train: int = 0
+
+    def __getitem__(self, key: str) -> Any:
+        return getattr(self, key)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: to_dict(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> DatasetInfo:
+        d = dict(d)
+        d["spatial_shape"] = tuple(d["spatial_shape"])
+        return cls(**d)
+
+
+def explain(cfg: Any, indent: str = "") -> str:
+    """The resolved values of a config instance, one per line, each with its field documentation."""
+    lines = []
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        text = f.metadata.get("doc", "")
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            lines.append(f"{indent}{f.name}: {type(value).__name__}  # {text}".rstrip(" #"))
+            lines.append(explain(value, indent + "  "))
+        else:
+            lines.append(f"{indent}{f.name} = {value!r}" + (f"  # {text}" if text else ""))
+    return "\n".join(lines)

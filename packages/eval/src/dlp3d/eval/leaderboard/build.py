@@ -1,0 +1,263 @@
+"""Regenerates the leaderboard tables from result files only.
+
+For every paper table (``paper_results.csv``'s ``table`` column) and every further table id found in the
+result files, writes ``<out>/<table>.md`` and ``<out>/<table>.csv``, plus ``<out>/README.md`` (an index).
+Each row is one (paper dataset, our dataset, method, setting, preset): our mean ± std **over seeds** of each
+seed's test-set mean (``std`` with ``ddof=1``; ``± 0`` with one seed, and the seed count is printed) next to
+the paper's published mean ± std, with the hardware, dates and git revisions of the runs that produced it.
+Paper rows we have not reproduced are listed with "—" for ours.
+
+The output depends only on the result files' content: rows and columns are sorted, nothing about the time of
+generation is written, so regenerating from the same files is byte-identical.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dlp3d.core.io import atomic_write_text
+
+from ..results import iter_results
+from .paper import TABLES, paper_rows, table_info
+
+__all__ = ["build_leaderboard", "aggregate"]
+
+PRESET_ORDER = {"smoke": 0, "cpu": 1, "paper": 2}
+DECIMALS = {"masked_psnr": 2, "psnr": 2, "psnr_depth": 2, "success_rate_pct": 1}
+METRIC_LABEL = {
+    "masked_psnr": "Masked PSNR ↑",
+    "iou": "IoU ↑",
+    "psnr": "PSNR ↑",
+    "ssim": "SSIM ↑",
+    "lpips": "LPIPS ↓",
+    "fg_ari": "FG-ARI ↑",
+    "psnr_depth": "depth PSNR ↑",
+    "depth_rmse_m": "depth RMSE m ↓",
+    "depth_mae_m": "depth MAE m ↓",
+    "success_rate_pct": "success % ↑",
+}
+
+
+def _fmt(x: float | None, metric: str) -> str:
+    if x is None or not math.isfinite(x):
+        return "—"
+    return f"{x:.{DECIMALS.get(metric, 3)}f}"
+
+
+def _hw(h: dict[str, Any]) -> str:
+    dev = h.get("gpu") or h.get("cpu", "?")
+    return f"{dev}, {h.get('torch_threads', '?')} threads, torch {h.get('torch', '?')}"
+
+
+def aggregate(results: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:
+    """Groups result records by (table, paper_dataset, paper_method, setting, dataset, method, preset).
+
+    Returns ``{key: {"seeds": [...], "metrics": {m: (mean, std, n)}, "hardware": [...], "dates": [...],
+    "git": [...]}}``; a (key, seed) present twice keeps the first record in path order.
+    """
+    groups: dict[tuple, dict[int, dict[str, Any]]] = defaultdict(dict)
+    for r in results:
+        key = (
+            r["table"],
+            r["paper_dataset"],
+            r["paper_method"],
+            r["setting"],
+            r["dataset"],
+            r["method"],
+            r["preset"],
+        )
+        groups[key].setdefault(int(r["seed"]), r)
+    out: dict[tuple, dict[str, Any]] = {}
+    for key, by_seed in groups.items():
+        recs = [by_seed[s] for s in sorted(by_seed)]
+        names = sorted({m for r in recs for m in r["metrics"]})
+        metrics = {}
+        for m in names:
+            vals = [r["metrics"][m]["mean"] for r in recs if m in r["metrics"]]
+            vals = np.asarray([v for v in vals if v is not None], dtype=np.float64)
+            if vals.size == 0:
+                metrics[m] = (None, None, 0)
+            else:
+                std = float(vals.std(ddof=1)) if vals.size > 1 else 0.0
+                metrics[m] = (float(vals.mean()), std, int(vals.size))
+        out[key] = {
+            "seeds": sorted(by_seed),
+            "metrics": metrics,
+            "hardware": sorted({_hw(r.get("hardware", {})) for r in recs}),
+            "dates": sorted({r.get("date", "?") for r in recs}),
+            "git": sorted({(r.get("git_revision") or "unknown")[:12] for r in recs}),
+            "higher_is_better": {
+                m: r.get("higher_is_better", {}).get(m, True) for r in recs for m in r["metrics"]
+            },
+        }
+    return out
+
+
+def _paper_index() -> tuple[
+    dict[str, list[tuple[str, str, str]]], dict[tuple, tuple[str, str]], dict[str, list[str]]
+]:
+    order: dict[str, list[tuple[str, str, str]]] = defaultdict(list)
+    values: dict[tuple, tuple[str, str]] = {}
+    metrics: dict[str, list[str]] = defaultdict(list)
+    for p in paper_rows():
+        k = (p.dataset, p.method, p.setting)
+        if k not in order[p.table]:
+            order[p.table].append(k)
+        if p.metric not in metrics[p.table]:
+            metrics[p.table].append(p.metric)
+        values[(p.table, *k, p.metric)] = (p.mean, p.std)
+    return order, values, metrics
+
+
+def _render(
+    table: str, agg: dict[tuple, dict[str, Any]], order, values, paper_metrics, n_files: int
+) -> tuple[str, str]:
+    info = table_info(table)
+    ours = {k: v for k, v in agg.items() if k[0] == table}
+    pm = list(paper_metrics.get(table, []))
+    extra = sorted({m for v in ours.values() for m in v["metrics"]} - set(pm))
+    has_setting = any(k[2] for k in order.get(table, [])) or any(k[3] for k in ours)
+    # rows: paper order first, then our rows without a paper counterpart (sorted)
+    paper_keys = order.get(table, [])
+    rows: list[tuple[tuple[str, str, str], tuple | None]] = []
+    for pk in paper_keys:
+        matches = sorted(
+            (k for k in ours if (k[1], k[2], k[3]) == pk),
+            key=lambda k: (k[4], k[5], PRESET_ORDER.get(k[6], 9), k[6]),
+        )
+        rows += [(pk, k) for k in matches] or [(pk, None)]
+    rest = sorted(
+        (k for k in ours if (k[1], k[2], k[3]) not in set(paper_keys)),
+        key=lambda k: (k[1], k[2], k[3], k[4], k[5], PRESET_ORDER.get(k[6], 9), k[6]),
+    )
+    rows += [((k[1], k[2], k[3]), k) for k in rest]
+
+    head = ["Dataset", "Method"] + (["Setting"] if has_setting else []) + ["Ours: data / preset", "Seeds"]
+    for m in pm:
+        head += [f"{METRIC_LABEL.get(m, m)} (ours)", f"{METRIC_LABEL.get(m, m)} (paper)"]
+    head += [f"{METRIC_LABEL.get(m, m)} (ours)" for m in extra]
+    head += ["Hardware", "Date", "Git"]
+    md = [
+        f"# {info.title}",
+        "",
+        f"Paper: {info.where}. Table id `{table}`.",
+        "",
+        "Ours: mean ± std over seeds of each seed's test-set mean, regenerated by `dlp3d-eval leaderboard` "
+        "from result files only. Paper: published mean ± std. — : not run / not reported.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
+    csv_buf = io.StringIO()
+    w = csv.writer(csv_buf, lineterminator="\n")
+    w.writerow(
+        [
+            "table",
+            "paper_dataset",
+            "paper_method",
+            "setting",
+            "dataset",
+            "method",
+            "preset",
+            "seeds",
+            "metric",
+            "ours_mean",
+            "ours_std",
+            "paper_mean",
+            "paper_std",
+            "hardware",
+            "date",
+            "git_revision",
+        ]
+    )
+    for (pds, pmeth, setting), k in rows:
+        g = ours.get(k) if k else None
+        cells = [pds, pmeth] + ([setting or "—"] if has_setting else [])
+        cells += [f"{k[4]} / {k[6]}" if k else "—", str(len(g["seeds"])) if g else "0"]
+        for m in pm + extra:
+            if g and m in g["metrics"] and g["metrics"][m][0] is not None:
+                mean, std, _ = g["metrics"][m]
+                cells.append(f"{_fmt(mean, m)} ± {_fmt(std, m)}")
+            else:
+                mean = std = None
+                cells.append("—")
+            pv = values.get((table, pds, pmeth, setting, m))
+            if m in pm:
+                cells.append(f"{pv[0]} ± {pv[1]}" if pv else "—")
+            if g or pv:
+                w.writerow(
+                    [
+                        table,
+                        pds,
+                        pmeth,
+                        setting,
+                        k[4] if k else "",
+                        k[5] if k else "",
+                        k[6] if k else "",
+                        len(g["seeds"]) if g else 0,
+                        m,
+                        "" if mean is None else repr(round(mean, 6)),
+                        "" if std is None else repr(round(std, 6)),
+                        pv[0] if pv else "",
+                        pv[1] if pv else "",
+                        "; ".join(g["hardware"]) if g else "",
+                        " … ".join(g["dates"][:: max(1, len(g["dates"]) - 1)]) if g else "",
+                        " ".join(g["git"]) if g else "",
+                    ]
+                )
+        cells += [
+            "; ".join(g["hardware"]) if g else "—",
+            (" … ".join(g["dates"][:: max(1, len(g["dates"]) - 1)]) if g else "—"),
+            (" ".join(g["git"]) if g else "—"),
+        ]
+        md.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    md += [
+        "",
+        f"{sum(len(v['seeds']) for v in ours.values())} result file(s) in this table "
+        f"({n_files} read in total).",
+        "",
+    ]
+    return "\n".join(md), csv_buf.getvalue()
+
+
+def build_leaderboard(
+    results_dir: str | os.PathLike, out_dir: str | os.PathLike, *, strict: bool = True
+) -> list[Path]:
+    """Reads every result file under ``results_dir`` and writes the tables into ``out_dir``; returns paths."""
+    recs = [r for _, r in iter_results(results_dir, strict=strict)]
+    agg = aggregate(recs)
+    order, values, paper_metrics = _paper_index()
+    tables = list(TABLES) + sorted({k[0] for k in agg} - set(TABLES))
+    out = Path(out_dir)
+    written = []
+    index = [
+        "# Leaderboard",
+        "",
+        "Generated by `dlp3d-eval leaderboard --results DIR --out DIR` from result files only "
+        "(see docs/EVALUATION.md). Each table puts our measured mean ± std over seeds next to the paper's "
+        "published numbers.",
+        "",
+        "| Table | Title | Our results (files) |",
+        "|---|---|---|",
+    ]
+    for t in tables:
+        md, cs = _render(t, agg, order, values, paper_metrics, len(recs))
+        for suffix, text in ((".md", md), (".csv", cs)):
+            p = out / f"{t}{suffix}"
+            atomic_write_text(p, text)
+            written.append(p)
+        n = sum(len(v["seeds"]) for k, v in agg.items() if k[0] == t)
+        index.append(f"| [{t}]({t}.md) | {table_info(t).title} | {n} |")
+    index.append("")
+    p = out / "README.md"
+    atomic_write_text(p, "\n".join(index))
+    written.append(p)
+    return written

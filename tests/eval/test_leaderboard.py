@@ -1,0 +1,93 @@
+"""Result-file schema and leaderboard regeneration (byte-identical, values aggregated over seeds)."""
+
+import json
+
+import pytest
+
+from dlp3d.core.io import CorruptFileError
+from dlp3d.eval.leaderboard import build_leaderboard
+from dlp3d.eval.results import make_result, read_result, result_path, write_result
+
+
+def _write(root, seed, psnr_values, iou_values, method="3d-dlp-vc", paper_method="3D-DLP-VC", preset="cpu"):
+    rec = make_result(
+        protocol="recon",
+        table="recon_rgb_voxels",
+        dataset="generic-shapes-rgb",
+        paper_dataset="GenericShapes",
+        method=method,
+        paper_method=paper_method,
+        setting="",
+        seed=seed,
+        preset=preset,
+        per_sample={"masked_psnr": psnr_values, "iou": iou_values},
+        higher_is_better={},
+        config={"a": 1},
+        config_hash="abc",
+        wall_time_s={"total": 1.0},
+    )
+    rec["date"] = "2026-12-14"
+    rec["git_revision"] = "0123456789abcdef"
+    p = result_path(root, "recon", rec["dataset"], method, "", seed, preset)
+    write_result(p, rec)
+    return p
+
+
+def test_result_roundtrip_nan_and_checksum(tmp_path):
+    p = _write(tmp_path, 0, [10.0, float("nan"), 12.0], [0.5, 0.5, 0.5])
+    rec = read_result(p)
+    assert rec["per_sample"]["masked_psnr"] == [10.0, None, 12.0]
+    assert rec["metrics"]["masked_psnr"] == {"mean": 11.0, "std": 1.0, "n": 3, "n_nan": 1}
+    data = json.loads(p.read_text())
+    data["metrics"]["iou"]["mean"] = 0.99  # a hand-edited number is detected
+    p.write_text(json.dumps(data))
+    with pytest.raises(CorruptFileError, match="checksum"):
+        read_result(p)
+
+
+def test_leaderboard_values_and_byte_identical(tmp_path):
+    res = tmp_path / "runs"
+    # seed means 10, 12, 14 -> mean 12.00, std (ddof=1) 2.00; IoU 0.2, 0.3, 0.4 -> 0.300 ± 0.100
+    for seed, (ps, io) in enumerate([(10.0, 0.2), (12.0, 0.3), (14.0, 0.4)]):
+        _write(res, seed, [ps - 1, ps + 1], [io, io])
+    _write(res, 0, [9.0], [0.1], method="ae", paper_method="AE", preset="smoke")
+    out1, out2 = tmp_path / "lb1", tmp_path / "lb2"
+    build_leaderboard(res, out1)
+    build_leaderboard(res, out2)
+    files1 = sorted(p.name for p in out1.iterdir())
+    assert files1 == sorted(p.name for p in out2.iterdir())
+    assert "recon_rgb_voxels.md" in files1 and "policy_mimicgen12.csv" in files1 and "README.md" in files1
+    for name in files1:
+        assert (out1 / name).read_bytes() == (out2 / name).read_bytes(), name
+    md = (out1 / "recon_rgb_voxels.md").read_text()
+    row = next(line for line in md.splitlines() if line.startswith("| GenericShapes | 3D-DLP-VC |"))
+    assert "12.00 ± 2.00" in row and "0.300 ± 0.100" in row and "10.68 ± 0.86" in row  # ours and paper
+    assert "generic-shapes-rgb / cpu" in row and "| 3 |" in row and "2026-12-14" in row
+    ae = next(line for line in md.splitlines() if line.startswith("| GenericShapes | AE |"))
+    assert "9.00 ± 0.00" in ae and "9.64 ± 0.5" in ae
+    # paper rows we did not run stay listed with — for ours
+    assert any(line.startswith("| MimicGen | VAE |") and "| — |" in line for line in md.splitlines())
+    csv = (out1 / "recon_rgb_voxels.csv").read_text().splitlines()
+    assert csv[0].startswith("table,paper_dataset")
+    # adding a result changes the table; removing it restores the original bytes
+    extra = _write(res, 3, [20.0], [0.9])
+    build_leaderboard(res, out2)
+    assert (out2 / "recon_rgb_voxels.md").read_bytes() != (out1 / "recon_rgb_voxels.md").read_bytes()
+    extra.unlink()
+    build_leaderboard(res, out2)
+    assert (out2 / "recon_rgb_voxels.md").read_bytes() == (out1 / "recon_rgb_voxels.md").read_bytes()
+
+
+def test_leaderboard_cli_and_corrupt(tmp_path):
+    from dlp3d.eval.cli import main
+
+    p = _write(tmp_path / "r", 0, [10.0], [0.5])
+    assert main(["leaderboard", "--results", str(tmp_path / "r"), "--out", str(tmp_path / "lb")]) == 0
+    p.write_text(p.read_text()[:50])
+    assert main(["leaderboard", "--results", str(tmp_path / "r"), "--out", str(tmp_path / "lb")]) == 1
+    assert (
+        main(
+            ["leaderboard", "--results", str(tmp_path / "r"), "--out", str(tmp_path / "lb"), "--skip-corrupt"]
+        )
+        == 0
+    )

@@ -208,7 +208,7 @@ def test_tiny_overfit_reproduces_demo_actions(tmp_path):
     a = pol.plan(obs, generator=torch.Generator().manual_seed(1)).actions
     b = pol2.plan(obs, generator=torch.Generator().manual_seed(1)).actions
     assert torch.allclose(a, b, atol=1e-6)
-    assert conf["model"]["horizon"] == 4
+    assert conf["run_config"]["model"]["horizon"] == 4 and conf["run_config"]["kind"] == "ec-diffuser"
 
 
 def test_resume_matches_uninterrupted_run_and_detects_corruption(tmp_path):
@@ -227,11 +227,13 @@ def test_resume_matches_uninterrupted_run_and_detects_corruption(tmp_path):
     train_policy(p_res, w, full, tmp_path / "b", progress=False)
     for (k, a), b in zip(p_full.state_dict().items(), p_res.state_dict().values()):
         assert torch.allclose(a, b, atol=1e-6), k
-    with open(tmp_path / "b" / "model.safetensors", "r+b") as f:
+    last = tmp_path / "b" / "checkpoints" / "step_00000006"
+    assert last.is_dir()
+    with open(last / "model.safetensors", "r+b") as f:
         f.seek(200)
         f.write(b"\x00\x01\x02")
-    with pytest.raises(CorruptFileError, match="checksum"):
-        load_policy(tmp_path / "b")
+    with pytest.raises(CorruptFileError, match="SHA-256"):
+        load_policy(last)
 
 
 def test_presets_and_horizons():

@@ -13,7 +13,7 @@ from .configuration_ec_diffuser import (
 )
 from .modeling_ec_diffuser import ECDiffuserPolicy, PINTDenoiser, Plan, cosine_beta_schedule
 from .normalization import TokenNormalizer
-from .training import PolicyTrainResult, load_policy, read_meta, save_policy, train_policy
+from .training import KIND, PolicyTrainResult, load_policy, read_meta, save_policy, train_policy
 from .windows import WindowSampler
 
 __all__ = [
@@ -28,6 +28,7 @@ __all__ = [
     "Plan",
     "cosine_beta_schedule",
     "TokenNormalizer",
+    "KIND",
     "PolicyTrainResult",
     "load_policy",
     "read_meta",

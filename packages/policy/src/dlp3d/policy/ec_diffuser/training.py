@@ -1,9 +1,10 @@
 """Training the diffusion policy: seeded, resumable, atomic checkpoints, EMA, NaN guard, progress bar.
 
-Checkpoint directory layout (the suite's checkpoint contract): ``model.safetensors`` (policy weights incl. the
-EMA denoiser and the normaliser statistics), ``optim.safetensors`` (Adam state), ``trainer_state.json`` (step,
-loss history), ``config.json`` (model + train config, config hash, git revision, format version, checksums,
-and caller metadata such as the representation and the language encoder).
+Checkpoints use the suite's format (:mod:`dlp3d.core.train.checkpoint`): ``<out>/checkpoints/step_<n>/`` with
+``model.safetensors`` (policy weights incl. the EMA denoiser and the normaliser statistics),
+``optim.safetensors``, ``trainer_state.json`` (step, loss history) and ``config.json`` (``run_config`` =
+``{"kind": "ec-diffuser", "model": ..., "train": ...}``, config hash, git revision, checksums, plus caller
+metadata such as the representation and the text encoder under ``meta``).
 
 Batches are drawn with a generator seeded by ``(seed, step)``, so a resumed run sees exactly the batches and
 noise an uninterrupted run would have.
@@ -11,80 +12,48 @@ noise an uninterrupted run would have.
 
 from __future__ import annotations
 
-import subprocess
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load_file
-from safetensors.torch import save as save_safetensors
 from tqdm.auto import tqdm
 
-from dlp3d.core.io import CorruptFileError, atomic_write_bytes, atomic_write_json, read_json, sha256_file
+from dlp3d.core.io import CorruptFileError
+from dlp3d.core.train.checkpoint import (
+    find_resume_checkpoint,
+    load_checkpoint,
+    resolve_checkpoint,
+    save_checkpoint,
+    unflatten_optimizer,
+)
 
 from .configuration_ec_diffuser import ECDiffuserConfig, PolicyTrainConfig
 from .modeling_ec_diffuser import ECDiffuserPolicy
 from .windows import WindowSampler
 
-__all__ = ["train_policy", "save_policy", "load_policy", "read_meta", "PolicyTrainResult", "FORMAT_VERSION"]
+__all__ = ["train_policy", "save_policy", "load_policy", "read_meta", "PolicyTrainResult", "KIND"]
 
-FORMAT_VERSION = 1
+KIND = "ec-diffuser"
 
 
 @dataclass
 class PolicyTrainResult:
     out_dir: Path
+    checkpoint: Path
     steps: int
     final_loss: float
     seconds: float
     history: list[dict[str, float]] = field(default_factory=list)
 
 
-def _git_revision() -> str:
-    try:
-        return (
-            subprocess.run(
-                ["git", "rev-parse", "HEAD"],
-                capture_output=True,
-                text=True,
-                timeout=5,
-                cwd=Path(__file__).parent,
-            ).stdout.strip()
-            or "unknown"
-        )
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
-def _save_tensors(path: Path, tensors: dict[str, torch.Tensor]) -> None:
-    atomic_write_bytes(path, save_safetensors({k: v.detach().contiguous().cpu() for k, v in tensors.items()}))
-
-
-def _optim_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    sd = opt.state_dict()
-    tensors = {}
-    scalars: dict[str, Any] = {"param_groups": sd["param_groups"], "state": {}}
-    for pid, st in sd["state"].items():
-        for name, v in st.items():
-            if torch.is_tensor(v):
-                tensors[f"{pid}.{name}"] = v
-            else:
-                scalars["state"].setdefault(str(pid), {})[name] = v
-    return tensors, scalars
-
-
-def _load_optim(
-    opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], scalars: dict[str, Any]
-) -> None:
-    state: dict[int, dict[str, Any]] = {}
-    for key, v in tensors.items():
-        pid, name = key.split(".", 1)
-        state.setdefault(int(pid), {})[name] = v
-    for pid, st in scalars.get("state", {}).items():
-        state.setdefault(int(pid), {}).update(st)
-    opt.load_state_dict({"state": state, "param_groups": scalars["param_groups"]})
+def _run_config(policy: ECDiffuserPolicy, train_cfg: PolicyTrainConfig | None) -> dict[str, Any]:
+    return {
+        "kind": KIND,
+        "model": policy.cfg.to_dict(),
+        "train": train_cfg.to_dict() if train_cfg is not None else None,
+    }
 
 
 def save_policy(
@@ -97,63 +66,44 @@ def save_policy(
     optimizer: torch.optim.Optimizer | None = None,
     meta: dict[str, Any] | None = None,
 ) -> Path:
-    """Writes a checkpoint directory (atomic per file; ``config.json`` last, carrying the checksums)."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    _save_tensors(out / "model.safetensors", policy.state_dict())
-    files = ["model.safetensors"]
-    opt_scalars = None
-    if optimizer is not None:
-        tensors, opt_scalars = _optim_tensors(optimizer)
-        _save_tensors(out / "optim.safetensors", tensors)
-        files.append("optim.safetensors")
-    atomic_write_json(
-        out / "trainer_state.json", {"step": step, "history": history or [], "optimizer": opt_scalars}
+    """Writes ``<out_dir>/checkpoints/step_<step>/`` atomically (keeps the last two); returns its path."""
+    opt_state = optimizer.state_dict() if optimizer is not None else {"state": {}, "param_groups": []}
+    return save_checkpoint(
+        Path(out_dir) / "checkpoints",
+        step,
+        policy.state_dict(),
+        opt_state,
+        {"history": history or []},
+        _run_config(policy, train_cfg),
+        extra_meta={"meta": meta or {}},
+        keep_last=2,
     )
-    files.append("trainer_state.json")
-    atomic_write_json(
-        out / "config.json",
-        {
-            "format_version": FORMAT_VERSION,
-            "kind": "ec-diffuser",
-            "model": policy.cfg.to_dict(),
-            "train": train_cfg.to_dict() if train_cfg is not None else None,
-            "config_hash": policy.cfg.hash() + ("-" + train_cfg.hash() if train_cfg is not None else ""),
-            "git_revision": _git_revision(),
-            "checksums": {f: sha256_file(out / f) for f in files},
-            "meta": meta or {},
-        },
-    )
-    return out
 
 
-def _read_checked(ckpt: Path) -> dict[str, Any]:
-    cfg_path = ckpt / "config.json"
-    if not cfg_path.exists():
-        raise FileNotFoundError(f"{ckpt}: no config.json — not a policy checkpoint directory")
-    conf = read_json(cfg_path)
-    if conf.get("format_version") != FORMAT_VERSION or conf.get("kind") != "ec-diffuser":
+def _kind_checked(ckpt) -> None:
+    kind = ckpt.meta.get("run_config", {}).get("kind")
+    if kind != KIND:
         raise CorruptFileError(
-            cfg_path,
-            f"unknown checkpoint format {conf.get('kind')!r} "
-            f"v{conf.get('format_version')} (expected ec-diffuser v{FORMAT_VERSION})",
+            ckpt.path / "config.json",
+            f"holds a {kind!r} checkpoint, not {KIND!r}",
+            "point at an EC-Diffuser policy run directory",
         )
-    for name, sha in conf.get("checksums", {}).items():
-        p = ckpt / name
-        if not p.exists() or sha256_file(p) != sha:
-            raise CorruptFileError(p, "missing or checksum mismatch (truncated or modified checkpoint)")
-    return conf
 
 
 def load_policy(
-    ckpt_dir: str | Path, map_location: str | torch.device = "cpu"
+    path: str | Path, map_location: str | torch.device = "cpu"
 ) -> tuple[ECDiffuserPolicy, dict[str, Any]]:
-    """Rebuilds a policy from a checkpoint directory; returns ``(policy in eval mode, config.json dict)``."""
-    ckpt = Path(ckpt_dir)
-    conf = _read_checked(ckpt)
-    policy = ECDiffuserPolicy(ECDiffuserConfig.from_dict(conf["model"]))
-    policy.load_state_dict(load_file(str(ckpt / "model.safetensors"), device=str(map_location)))
-    return policy.to(map_location).eval(), conf
+    """Rebuilds a policy from a run folder or checkpoint directory (verified); ``(policy.eval(), config)``."""
+    ckpt = load_checkpoint(resolve_checkpoint(path))
+    _kind_checked(ckpt)
+    policy = ECDiffuserPolicy(ECDiffuserConfig.from_dict(ckpt.meta["run_config"]["model"]))
+    policy.load_state_dict(ckpt.model_state)
+    return policy.to(map_location).eval(), ckpt.meta
+
+
+def read_meta(path: str | Path) -> dict[str, Any]:
+    """The caller metadata stored with a policy checkpoint."""
+    return load_checkpoint(resolve_checkpoint(path)).meta.get("meta", {})
 
 
 def train_policy(
@@ -173,15 +123,16 @@ def train_policy(
     policy.to(dev)
     opt = torch.optim.AdamW(policy.denoiser.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, history = 0, []
-    if resume and (out / "config.json").exists():
-        conf = _read_checked(out)
-        if conf["model"] != policy.cfg.to_dict():
+    found = find_resume_checkpoint(out / "checkpoints") if resume else None
+    if found is not None:
+        ckpt = load_checkpoint(found)
+        _kind_checked(ckpt)
+        if ckpt.meta["run_config"]["model"] != policy.cfg.to_dict():
             raise ValueError(f"{out}: holds a checkpoint of a different policy config; use another directory")
-        policy.load_state_dict(load_file(str(out / "model.safetensors"), device=str(dev)))
-        state = read_json(out / "trainer_state.json")
-        step, history = int(state["step"]), list(state["history"])
-        if (out / "optim.safetensors").exists() and state.get("optimizer"):
-            _load_optim(opt, load_file(str(out / "optim.safetensors"), device=str(dev)), state["optimizer"])
+        policy.load_state_dict(ckpt.model_state)
+        policy.to(dev)
+        step, history = ckpt.step, list(ckpt.trainer_state.get("history", []))
+        opt.load_state_dict(unflatten_optimizer(ckpt.optim_tensors, ckpt.trainer_state["optimizer"]))
     else:
         policy.normalizer.fit(windows.episodes())
         policy.normalizer.to(dev)
@@ -229,9 +180,6 @@ def train_policy(
     policy.eval()
     if history:
         last = history[-1]["loss"]
-    return PolicyTrainResult(out, step, last, time.time() - t0, history)
+    ckpt_path = find_resume_checkpoint(out / "checkpoints")
+    return PolicyTrainResult(out, ckpt_path, step, last, time.time() - t0, history)
 
-
-def read_meta(ckpt_dir: str | Path) -> dict[str, Any]:
-    """The caller metadata stored in a checkpoint's config.json."""
-    return read_json(Path(ckpt_dir) / "config.json")["meta"]

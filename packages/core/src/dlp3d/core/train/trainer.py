@@ -370,6 +370,12 @@ def train(
 
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     device = resolve_device(tc.device, local_rank)
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if tc.batch_size % world:  # checked before joining the process group, so a bad config never hangs
+        raise ConfigError(
+            f"TrainConfig.batch_size: the global batch {tc.batch_size} must be divisible by the number of "
+            f"processes ({world})"
+        )
     dist = ddp.init_distributed(device)
     try:
         return _train(
@@ -395,11 +401,6 @@ def _train(
     tc = cfg.train
     main = dist.is_main
     say = (lambda msg: print(msg, file=sys.stderr)) if main else (lambda msg: None)
-    if tc.batch_size % dist.world_size:
-        raise ConfigError(
-            f"TrainConfig.batch_size: the global batch {tc.batch_size} must be divisible by the number of "
-            f"processes ({dist.world_size})"
-        )
     run_dict = to_dict(cfg)
 
     # ---- data

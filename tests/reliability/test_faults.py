@@ -1,0 +1,228 @@
+"""Fault injection for training: SIGKILL + resume, damaged checkpoints, bad configs, NaN loss/gradient."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+FIXTURES = Path(__file__).resolve().parents[1] / "core"
+sys.path.insert(0, str(FIXTURES))
+
+import trainer_fixture as tf  # noqa: E402
+
+from dlp3d.core.config import ConfigError  # noqa: E402
+from dlp3d.core.data.registry import DatasetSpec, register_dataset  # noqa: E402
+from dlp3d.core.io import CorruptFileError  # noqa: E402
+from dlp3d.core.train import NonFiniteError, RunConfig, load_trained, train  # noqa: E402
+from dlp3d.core.train.checkpoint import list_checkpoints, verify_checkpoint  # noqa: E402
+from dlp3d.core.train.trainer import batch_indices  # noqa: E402
+from dlp3d.eval.cli import main as cli  # noqa: E402
+
+BASE = ["--model", "test-tiny-ae", "--dataset", "test-blobs", "--preset", "smoke", "--no-progress"]
+
+
+def _rows(run_dir: Path) -> list[dict]:
+    rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    for r in rows:
+        r.pop("elapsed_s")
+    return rows
+
+
+def _params(run_dir: Path) -> dict[str, torch.Tensor]:
+    return tf.state_of(load_trained(run_dir)[0])
+
+
+def test_sigkill_mid_run_then_resume_is_bitwise_identical(tmp_path):
+    steps = 12
+    sets = ["train.ckpt_every=2", "train.eval_every=4", "model.step_delay=0.15", "train.threads=1"]
+    overrides = sum((["--set", s] for s in sets), [])
+    killed = tmp_path / "killed"
+    code = (
+        f"import sys; sys.path.insert(0, {str(FIXTURES)!r}); import torch; torch.set_num_threads(1); "
+        "import trainer_fixture; from dlp3d.eval.cli import main; sys.exit(main(sys.argv[1:]))"
+    )
+    argv = [
+        sys.executable,
+        "-c",
+        code,
+        "train",
+        *BASE,
+        "--steps",
+        str(steps),
+        "--out",
+        str(killed),
+        *overrides,
+    ]
+    proc = subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "CUDA_VISIBLE_DEVICES": ""}
+    )
+    try:
+        deadline = time.time() + 240
+        while not (killed / "checkpoints" / "step_00000004").exists():
+            assert proc.poll() is None, proc.communicate()[1].decode()[-2000:]
+            assert time.time() < deadline, "the training subprocess made no progress"
+            time.sleep(0.02)
+        time.sleep(0.2)  # land somewhere inside step 5-6 (or the step-6 checkpoint write)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    done = [int(p.name[5:]) for p in list_checkpoints(killed / "checkpoints")]
+    assert done and max(done) < steps  # really interrupted mid-run
+
+    assert cli(["train", *BASE, "--steps", str(steps), "--out", str(killed), *overrides]) == 0
+    full = tmp_path / "full"
+    assert cli(["train", *BASE, "--steps", str(steps), "--out", str(full), *overrides]) == 0
+    a, b = _params(killed), _params(full)
+    assert all(torch.equal(a[k], b[k]) for k in a)  # bitwise
+    assert _rows(killed) == _rows(full)  # the same loss curve, train and val, no duplicated or lost rows
+
+
+def test_truncated_or_corrupted_checkpoints_are_detected(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert cli(["train", *BASE, "--steps", "4", "--out", str(run), "--set", "train.ckpt_every=2"]) == 0
+    ck2, ck4 = run / "checkpoints" / "step_00000002", run / "checkpoints" / "step_00000004"
+    data = (ck4 / "model.safetensors").read_bytes()
+    (ck4 / "model.safetensors").write_bytes(data[: len(data) // 2])  # truncated, as by a full disk
+
+    with pytest.raises(CorruptFileError) as err:
+        load_trained(ck4)
+    msg = str(err.value)
+    assert str(ck4 / "model.safetensors") in msg and "truncated" in msg and "To fix: delete" in msg
+
+    capsys.readouterr()
+    assert cli(["train", *BASE, "--steps", "6", "--out", str(run)]) == 0  # resumes from the older valid one
+    err_text = capsys.readouterr().err
+    assert "skipping corrupt checkpoint" in err_text and f"resuming from {ck2}" in err_text
+
+    # every checkpoint damaged: resume refuses, naming the newest and what to do
+    for ck in list_checkpoints(run / "checkpoints"):
+        blob = bytearray((ck / "optim.safetensors").read_bytes())
+        blob[-1] ^= 0x55
+        (ck / "optim.safetensors").write_bytes(bytes(blob))
+    assert cli(["train", *BASE, "--steps", "8", "--out", str(run)]) == 1
+    err_text = capsys.readouterr().err
+    assert "step_00000006" in err_text and "SHA-256 mismatch" in err_text and "--no-resume" in err_text
+
+
+def test_killed_between_checkpoint_rename_and_pointer_update(tmp_path):
+    run = tmp_path / "run"
+    train(tf.run_config(steps=4, ckpt_every=2, eval_every=0), run, progress=False)
+    (run / "checkpoints" / "latest").write_text("step_00000002\n")  # pointer lagging behind
+    res = train(tf.run_config(steps=5, ckpt_every=2, eval_every=0), run, progress=False)
+    assert res.resumed_from.name == "step_00000004"
+
+
+def test_config_errors_name_the_field(tmp_path, capsys):
+    for setting, expected in [
+        ("train.lr=fast", "RunConfig.train.lr: expected float, got str ('fast')"),
+        ("train.stepz=3", "unknown field 'stepz'"),
+        ("model.hidden=[1]", "RunConfig.model.hidden: expected int"),
+        ("train.bf16=maybe", "RunConfig.train.bf16: expected bool"),
+        ("train.device=tpu", "TrainConfig.device"),
+    ]:
+        assert cli(["train", *BASE, "--out", str(tmp_path), "--set", setting]) == 2, setting
+        assert expected in capsys.readouterr().err, setting
+    saved = tf.run_config().to_dict()
+    saved["train"]["ckpt_evry"] = 5
+    with pytest.raises(ConfigError, match=r"RunConfig\.train: unknown field\(s\) \['ckpt_evry'\]"):
+        RunConfig.from_dict(saved)
+    saved = tf.run_config().to_dict()
+    saved["model_name"] = "no-such-model"
+    with pytest.raises(ConfigError, match="RunConfig.model_name: unknown model 'no-such-model'"):
+        RunConfig.from_dict(saved)
+
+
+def test_missing_dataset_says_how_to_get_it(tmp_path, capsys):
+    register_dataset(
+        DatasetSpec(
+            name="test-absent",
+            kind="voxels",
+            channels=3,
+            load=lambda root, split: None,
+            is_available=lambda root: False,
+            instructions="put the files in <root>/absent",
+        )
+    )
+    rc = cli(
+        [
+            "train",
+            "--model",
+            "test-tiny-ae",
+            "--dataset",
+            "test-absent",
+            "--out",
+            str(tmp_path),
+            "--no-progress",
+        ]
+    )
+    assert rc == 1
+    assert "test-absent" in (err := capsys.readouterr().err) and "put the files in" in err
+
+
+def _nan_config(**kw):
+    # the NaN sample sits in the batch of 0-based step 2, so steps 1-2 are clean and checkpointed
+    k = batch_indices(2, tf.SPLIT_SIZES["train"], 4, seed=0)[0]
+    return tf.run_config(steps=6, ckpt_every=1, eval_every=0, data_options={"nan_index": k}, **kw)
+
+
+def test_nan_loss_stops_the_run_without_a_poisoned_checkpoint(tmp_path, capsys):
+    with pytest.raises(NonFiniteError) as err:
+        train(_nan_config(), tmp_path, progress=False)
+    e = err.value
+    assert e.step == 3 and not torch.isfinite(torch.tensor(e.terms["loss"]))
+    assert "step 3" in str(e) and "loss=nan" in str(e) and "rec=nan" in str(e)
+    assert [p.name for p in list_checkpoints(tmp_path / "checkpoints")] == ["step_00000001", "step_00000002"]
+    assert e.last_checkpoint == tmp_path / "checkpoints" / "step_00000002"
+    verify_checkpoint(e.last_checkpoint)
+    model, _ = load_trained(tmp_path)
+    assert all(torch.isfinite(v).all() for v in model.state_dict().values())
+    report = json.loads((tmp_path / "nonfinite_report.json").read_text())
+    assert report["step"] == 3 and report["terms"]["loss"] == "nan"
+    assert [r["step"] for r in _rows(tmp_path)] == [1, 2]  # nothing logged for the poisoned step
+    # the CLI reports it and exits non-zero
+    capsys.readouterr()
+    k = batch_indices(2, tf.SPLIT_SIZES["train"], 4, seed=0)[0]
+    rc = cli(
+        [
+            "train",
+            *BASE,
+            "--out",
+            str(tmp_path / "cli"),
+            "--set",
+            f"data.options.nan_index={k}",
+            "--set",
+            "train.eval_every=0",
+            "--set",
+            "train.ckpt_every=1",
+        ]
+    )
+    assert rc == 1 and "training stopped at step 3" in capsys.readouterr().err
+
+
+def test_nan_gradient_with_finite_loss_is_caught(tmp_path):
+    orig = tf.TinyAE.loss
+
+    def loss(self, batch, out):
+        terms = orig(self, batch, out)
+        trap = torch.sqrt((self.enc.weight * 0).sum())  # value 0, gradient 0 * inf = NaN
+        return {**terms, "loss": terms["loss"] + trap}
+
+    tf.TinyAE.loss = loss
+    try:
+        with pytest.raises(NonFiniteError, match="the gradient non-finite") as err:
+            train(tf.run_config(steps=3, eval_every=0), tmp_path, progress=False)
+    finally:
+        tf.TinyAE.loss = orig
+    assert err.value.step == 1 and all(v == v for v in err.value.terms.values())  # loss terms finite
+    assert list_checkpoints(tmp_path / "checkpoints") == []

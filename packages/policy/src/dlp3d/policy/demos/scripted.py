@@ -1,0 +1,343 @@
+"""Scripted demonstrators: closed-loop pick-and-place waypoint controllers for the tasks built here.
+
+Every demonstrator reads the simulator's ground-truth object poses (never the cameras) and emits robosuite 1.5
+OSC_POSE delta actions ``[dx, dy, dz, drx, dry, drz, gripper]`` in [-1, 1] (0.05 m and 0.5 rad per unit, base
+frame = world orientation for the table-mounted Panda; gripper -1 open, +1 close).
+
+One *pick-and-place* is a fixed sequence of phases — hover over the grasp point with the gripper yawed to the
+object, descend, close, lift, carry over the goal, descend, open, retreat — each tracked in closed loop: while
+carrying, the end-effector target is ``eef + (goal - object)`` recomputed every step, so the object (not the
+hand) is steered onto the goal and grasp offsets or slip are corrected. Multi-object tasks chain several
+pick-and-places. The episode ends at the env's success check (then a few settle steps) or at the step limit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..envs.capture import quat_xyzw_to_matrix
+
+__all__ = ["PickPlaceStep", "ScriptedPolicy", "make_scripted_policy", "SCRIPTED_TASKS", "yaw_of"]
+
+POS_SCALE = 0.05  # metres per unit action
+ROT_SCALE = 0.5  # radians per unit action
+
+
+def _wrap(a: np.ndarray | float, period: float) -> float:
+    """Wraps an angle to [-period / 2, period / 2)."""
+    return float((a + period / 2) % period - period / 2)
+
+
+def yaw_of(R: np.ndarray) -> float:
+    """Yaw (rotation about world z) of a rotation matrix's x axis."""
+    return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+def _rotvec(R: np.ndarray) -> np.ndarray:
+    """Axis-angle vector of rotation matrix ``R``."""
+    c = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
+    ang = np.arccos(c)
+    if ang < 1e-6:
+        return np.zeros(3)
+    if np.pi - ang < 1e-4:  # near 180 degrees
+        w, v = np.linalg.eigh((R + R.T) / 2)
+        axis = v[:, np.argmax(w)]
+        return axis * ang
+    axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / (2 * np.sin(ang))
+    return axis * ang
+
+
+def _rz(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+@dataclass
+class PickPlaceStep:
+    """One pick-and-place.
+
+    Attributes:
+        obj: callable ``env -> (position [3], rotation [3, 3])`` of the object's reference point.
+        grasp: callable ``env -> position [3]`` where the fingers close (object frame point, world coords).
+        grasp_yaw: callable ``env -> yaw`` (rad) the gripper should have at the grasp.
+        yaw_period: symmetry period of the grasp yaw (pi/2 for cubes, pi for a handle, 2 pi for none).
+        goal: callable ``env -> position [3]`` where the object's reference point must end up.
+        goal_yaw: optional callable ``env -> (object yaw error to remove, period)`` while carrying.
+        release_height: the object reference point is released this far above ``goal``'s z.
+        descend_offset: hover height above the grasp / goal.
+        done: callable ``env -> bool``: this step's sub-goal is achieved (skip it if already true).
+    """
+
+    obj: object
+    grasp: object
+    grasp_yaw: object
+    yaw_period: float
+    goal: object
+    goal_yaw: object = None
+    release_height: float = 0.01
+    descend_offset: float = 0.10
+    done: object = None
+    grasp_depth: float = 0.0
+
+
+@dataclass
+class ScriptedPolicy:
+    """Closed-loop phase machine over a list of :class:`PickPlaceStep` (see the module docstring).
+
+    Call :meth:`reset` after ``env.reset()`` and :meth:`act` once per ``env.step``.
+    """
+
+    steps: list[PickPlaceStep]
+    lift_height: float = 0.12  # carry height of the object above the goal's z
+    pos_tol: float = 0.006
+    close_steps: int = 12
+    open_steps: int = 10
+    max_phase_steps: int = 120
+    seed: int = 0
+    noise: float = 0.0  # std of Gaussian action noise (diversity of demos); 0: deterministic
+    _i: int = 0
+    _phase: str = "hover"
+    _t: int = 0
+    _down: np.ndarray = field(default_factory=lambda: np.eye(3))
+    _rng: np.random.Generator | None = None
+
+    def reset(self, env) -> None:
+        self._i, self._phase, self._t = 0, "hover", 0
+        R = _eef_R(env)
+        self._down = _rz(-yaw_of(R)) @ R  # the start orientation with its yaw removed (gripper pointing down)
+        self._rng = np.random.default_rng(self.seed)
+        self._yaw_cmd = yaw_of(R)
+
+    @property
+    def finished(self) -> bool:
+        return self._i >= len(self.steps)
+
+    def _next_phase(self, name: str) -> None:
+        self._phase, self._t = name, 0
+
+    def act(self, env) -> np.ndarray:
+        eef = _eef_pos(env)
+        R = _eef_R(env)
+        yaw_now = yaw_of(R)
+        grip = -1.0
+        if self.finished:
+            return self._command(eef, eef + np.array([0, 0, 0.02]), R, self._yaw_cmd, -1.0)
+        st = self.steps[self._i]
+        if self._phase == "hover" and st.done is not None and st.done(env):
+            self._i += 1
+            return self.act(env) if not self.finished else self._command(eef, eef, R, yaw_now, -1.0)
+        self._t += 1
+        p_obj, _ = st.obj(env)
+        if self._phase in ("hover", "descend", "close"):
+            g = st.grasp(env)
+            yaw_t = yaw_now + _wrap(st.grasp_yaw(env) - yaw_now, st.yaw_period)
+            self._yaw_cmd = yaw_t
+            if self._phase == "hover":
+                target = g + np.array([0, 0, st.descend_offset])
+                xy_err = np.linalg.norm((target - eef)[:2])
+                if (xy_err < 0.01 and abs(target[2] - eef[2]) < 0.02 and abs(yaw_t - yaw_now) < 0.05) or (
+                    self._t > self.max_phase_steps
+                ):
+                    self._next_phase("descend")
+                # approach from above: do not go lower than the hover height before being above the object
+                target[2] = max(target[2], eef[2]) if xy_err > 0.03 else target[2]
+                return self._command(eef, target, R, yaw_t, -1.0)
+            if self._phase == "descend":
+                target = g - np.array([0, 0, st.grasp_depth])
+                if np.linalg.norm(target - eef) < self.pos_tol or self._t > self.max_phase_steps:
+                    self._next_phase("close")
+                return self._command(eef, target, R, yaw_t, -1.0)
+            # close
+            if self._t >= self.close_steps:
+                self._next_phase("lift")
+            return self._command(eef, eef, R, self._yaw_cmd, 1.0)
+        grip = 1.0
+        goal = st.goal(env)
+        if self._phase in ("lift", "carry", "lower"):
+            yaw_t = self._yaw_cmd
+            if st.goal_yaw is not None and self._phase in ("carry", "lower"):
+                err, period = st.goal_yaw(env)
+                yaw_t = yaw_now - _wrap(err, period)
+            if self._phase == "lift":
+                z_carry = goal[2] + self.lift_height
+                target = eef + np.array([0, 0, z_carry - p_obj[2]])
+                target[:2] = eef[:2]
+                if p_obj[2] > z_carry - 0.02 or self._t > self.max_phase_steps:
+                    self._next_phase("carry")
+                return self._command(eef, target, R, yaw_t, grip)
+            if self._phase == "carry":
+                z_carry = goal[2] + self.lift_height
+                obj_target = np.array([goal[0], goal[1], z_carry])
+                target = eef + (obj_target - p_obj)
+                ok_yaw = st.goal_yaw is None or abs(_wrap(st.goal_yaw(env)[0], st.goal_yaw(env)[1])) < 0.05
+                if (
+                    np.linalg.norm((obj_target - p_obj)[:2]) < 0.006 and ok_yaw
+                ) or self._t > self.max_phase_steps:
+                    self._next_phase("lower")
+                return self._command(eef, target, R, yaw_t, grip)
+            # lower
+            obj_target = goal + np.array([0, 0, st.release_height])
+            target = eef + (obj_target - p_obj)
+            if np.linalg.norm(obj_target - p_obj) < 0.006 or self._t > self.max_phase_steps:
+                self._next_phase("release")
+            return self._command(eef, target, R, yaw_t, grip)
+        if self._phase == "release":
+            if self._t >= self.open_steps:
+                self._next_phase("retreat")
+            return self._command(eef, eef, R, self._yaw_cmd, -1.0)
+        # retreat
+        target = eef.copy()
+        target[2] = goal[2] + self.lift_height
+        if eef[2] > target[2] - 0.03 or self._t > 40:
+            self._i += 1
+            self._next_phase("hover")
+        return self._command(eef, target, R, self._yaw_cmd, -1.0)
+
+    def _command(self, eef, target, R, yaw_t, grip) -> np.ndarray:
+        a = np.zeros(7)
+        a[:3] = np.clip((target - eef) / POS_SCALE, -1, 1)
+        R_des = _rz(yaw_t) @ self._down
+        a[3:6] = np.clip(_rotvec(R_des @ R.T) / ROT_SCALE, -1, 1)
+        if self.noise > 0:
+            a[:6] = np.clip(a[:6] + self._rng.normal(0, self.noise, 6), -1, 1)
+        a[6] = grip
+        return a
+
+
+# ---------------------------------------------------------------------------------------------- env probes
+def _eef_site(env) -> int:
+    sid = env.robots[0].eef_site_id
+    return sid["right"] if isinstance(sid, dict) else sid
+
+
+def _eef_pos(env) -> np.ndarray:
+    return np.array(env.sim.data.site_xpos[_eef_site(env)])
+
+
+def _eef_R(env) -> np.ndarray:
+    return np.array(env.sim.data.site_xmat[_eef_site(env)]).reshape(3, 3)
+
+
+def _body(env, name: str):
+    bid = env.sim.model.body_name2id(name)
+    q = np.array(env.sim.data.body_xquat[bid])  # wxyz
+    return np.array(env.sim.data.body_xpos[bid]), quat_xyzw_to_matrix(np.r_[q[1:], q[0]])
+
+
+def _site(env, name: str) -> np.ndarray:
+    return np.array(env.sim.data.site_xpos[env.sim.model.site_name2id(name)])
+
+
+def _cube_step(env, top: str, bottom: str, top_half: float, bottom_half: float, done) -> PickPlaceStep:
+    def obj(e, _n=top):
+        return _body(e, f"{_n}_main")
+
+    return PickPlaceStep(
+        obj=obj,
+        grasp=lambda e: obj(e)[0],
+        grasp_yaw=lambda e: yaw_of(obj(e)[1]),
+        yaw_period=np.pi / 2,
+        goal=lambda e: _body(e, f"{bottom}_main")[0] + np.array([0, 0, bottom_half + top_half]),
+        release_height=0.008,
+        done=done,
+        grasp_depth=0.005,
+    )
+
+
+def _stack(env, seed: int, noise: float) -> ScriptedPolicy:
+    return ScriptedPolicy([_cube_step(env, "cubeA", "cubeB", 0.02, 0.025, None)], seed=seed, noise=noise)
+
+
+def _stack_three(env, seed: int, noise: float) -> ScriptedPolicy:
+    return ScriptedPolicy(
+        [
+            _cube_step(env, "cubeA", "cubeB", 0.02, 0.025, lambda e: e._stacked(e.cubeA, e.cubeB)),
+            _cube_step(env, "cubeC", "cubeA", 0.02, 0.02, None),
+        ],
+        seed=seed,
+        noise=noise,
+    )
+
+
+def _nut_step(env, nut_index: int) -> PickPlaceStep:
+    nut = env.nuts[nut_index]
+    peg = "peg1" if nut_index == 0 else "peg2"
+    square = "square" in nut.name.lower()
+
+    def obj(e):
+        return _body(e, nut.root_body)
+
+    def handle(e):
+        return _site(e, nut.important_sites["handle"])
+
+    def goal(e):
+        p = np.array(e.sim.data.body_xpos[e.sim.model.body_name2id(peg)])
+        return np.array([p[0], p[1], e.table_offset[2] + 0.02])  # nut centre rests 2 cm above the table
+
+    def goal_yaw(e):
+        return (yaw_of(obj(e)[1]), np.pi / 2 if square else 2 * np.pi)
+
+    return PickPlaceStep(
+        obj=obj,
+        grasp=handle,
+        grasp_yaw=lambda e: yaw_of(obj(e)[1]) + np.pi / 2,
+        yaw_period=np.pi,
+        goal=goal,
+        goal_yaw=goal_yaw if square else None,
+        release_height=0.06,
+        done=lambda e, _i=nut_index: bool(e.on_peg(obj(e)[0], _i)),
+        grasp_depth=0.0,
+    )
+
+
+def _square(env, seed: int, noise: float) -> ScriptedPolicy:
+    return ScriptedPolicy([_nut_step(env, env.nut_id)], seed=seed, noise=noise, lift_height=0.15)
+
+
+def _nut_assembly(env, seed: int, noise: float) -> ScriptedPolicy:
+    return ScriptedPolicy([_nut_step(env, 0), _nut_step(env, 1)], seed=seed, noise=noise, lift_height=0.15)
+
+
+def _pick_place(env, seed: int, noise: float) -> ScriptedPolicy:
+    obj_i = env.object_id
+    obj = env.objects[obj_i]
+
+    def pose(e):
+        return _body(e, obj.root_body)
+
+    return ScriptedPolicy(
+        [
+            PickPlaceStep(
+                obj=pose,
+                grasp=lambda e: pose(e)[0],
+                grasp_yaw=lambda e: 0.0,
+                yaw_period=np.pi / 2,
+                goal=lambda e: np.array(e.target_bin_placements[obj_i]) + np.array([0, 0, 0.05]),
+                release_height=0.03,
+            )
+        ],
+        seed=seed,
+        noise=noise,
+        lift_height=0.15,
+    )
+
+
+SCRIPTED_TASKS = {
+    "stack": _stack,
+    "stack_three": _stack_three,
+    "square": _square,
+    "nut_assembly": _nut_assembly,
+    "pick_place": _pick_place,
+}
+
+
+def make_scripted_policy(task: str, env, seed: int = 0, noise: float = 0.0) -> ScriptedPolicy:
+    """The scripted demonstrator of ``task`` for ``env`` (call ``.reset(env)`` after each env reset)."""
+    if task not in SCRIPTED_TASKS:
+        raise KeyError(
+            f"no scripted demonstrator for task {task!r} (scripted: {', '.join(SCRIPTED_TASKS)}); the "
+            "MimicGen-only tasks use the official MimicGen datasets (dlp3d-eval data frames --hdf5 FILE)"
+        )
+    return SCRIPTED_TASKS[task](env, seed, noise)

@@ -1,0 +1,176 @@
+"""Posterior (encoder) modules of the image particle models.
+
+- :class:`AttributeEncoder`: a glimpse CNN over all K proposals' glimpses → Gaussian position offset
+  (μ = tanh, log σ²), Gaussian scale in logit space around ``logit(0.75 · glimpse_ratio)``, Beta transparency.
+- :func:`select_particles`: keeps the M most certain proposals (smallest proposal variance + offset variance).
+- :class:`GlimpseEncoder`: appearance encoder on the glimpse at the posterior position/scale → z̄_f.
+- :class:`BackgroundEncoder`: CNN on the image with the active particles' boxes masked out → z̄_bg.
+- :class:`InteractionEncoder`: a transformer over particle tokens, the background token and a learned global
+  token → composition order z_c (μ, log σ²) and residual appearance/background latents Δz_f, Δz_bg
+  (μ, log σ²).
+All appearance features before the interaction encoder are deterministic (paper appendix, 3D-DLP-D encoder).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from .nets import DownCNN, mlp
+
+__all__ = [
+    "AttributeEncoder",
+    "select_particles",
+    "GlimpseEncoder",
+    "BackgroundEncoder",
+    "InteractionEncoder",
+]
+
+_CONC_LOG_MIN, _CONC_LOG_MAX = math.log(1e-2), math.log(1e2)
+
+
+class AttributeEncoder(nn.Module):
+    """Glimpses ``[N, C, g, g]`` → dict of attribute posterior parameters, each ``[N, ·]``.
+
+    offset_mu ``[N, 2]`` (tanh, normalised image units), offset_logvar ``[N, 2]``, scale_mu ``[N, 2]``
+    (logit space), scale_logvar ``[N, 2]``, t_a / t_b ``[N]`` (Beta concentrations in [0.01, 100]).
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        glimpse: int,
+        widths: list[int],
+        hidden: int,
+        glimpse_ratio: float,
+        offset_std: float,
+        scale_std: float,
+    ):
+        super().__init__()
+        self.cnn = DownCNN(in_channels, widths, glimpse, first_stride=2)
+        self.head = mlp(self.cnn.out_features, hidden, 10)
+        r = 0.75 * glimpse_ratio
+        self.scale_centre = math.log(r / (1.0 - r))
+        last = self.head[-1]
+        nn.init.normal_(last.weight, std=1e-3)
+        with torch.no_grad():
+            last.bias.zero_()
+            last.bias[2:4] = 2.0 * math.log(offset_std)  # start at the prior's spread
+            last.bias[6:8] = 2.0 * math.log(scale_std)
+
+    def forward(self, glimpses: torch.Tensor) -> dict[str, torch.Tensor]:
+        h = self.head(self.cnn(glimpses)).float()
+        log_ab = h[:, 8:10].clamp(_CONC_LOG_MIN, _CONC_LOG_MAX).exp()
+        return {
+            "offset_mu": torch.tanh(h[:, 0:2]),
+            "offset_logvar": h[:, 2:4],
+            "scale_mu": self.scale_centre + h[:, 4:6],
+            "scale_logvar": h[:, 6:8],
+            "t_a": log_ab[:, 0],
+            "t_b": log_ab[:, 1],
+        }
+
+
+def select_particles(proposal_var: torch.Tensor, offset_logvar: torch.Tensor, m: int) -> torch.Tensor:
+    """Indices ``[B, M]`` of the M proposals with the smallest uncertainty
+    Σ_axes (var_prop + exp(offset_logvar)).
+
+    proposal_var, offset_logvar ``[B, K, 2]``. Hard selection (no gradient); ties broken by proposal index,
+    and the selected indices are returned in increasing certainty rank.
+    """
+    u = proposal_var.detach().float().sum(-1) + offset_logvar.detach().float().exp().sum(-1)
+    return torch.topk(u, m, dim=1, largest=False, sorted=True).indices
+
+
+class GlimpseEncoder(nn.Module):
+    """Appearance encoder: glimpses ``[N, C, g, g]`` → deterministic features ``[N, d]``."""
+
+    def __init__(self, in_channels: int, glimpse: int, widths: list[int], hidden: int, d: int):
+        super().__init__()
+        self.cnn = DownCNN(in_channels, widths, glimpse, first_stride=2)
+        self.head = mlp(self.cnn.out_features, hidden, d)
+
+    def forward(self, glimpses: torch.Tensor) -> torch.Tensor:
+        return self.head(self.cnn(glimpses))
+
+
+class BackgroundEncoder(nn.Module):
+    """Masked background encoder: ``(x [B, C, H, W], keep [B, 1, H, W]) → [B, d]``.
+
+    The CNN sees ``[x · keep, keep]`` (the keep mask as an extra channel, so a masked pixel is distinguishable
+    from a black one). One stride-2 stage per width.
+    """
+
+    def __init__(self, in_channels: int, size: int, widths: list[int], hidden: int, d: int):
+        super().__init__()
+        self.cnn = DownCNN(in_channels + 1, widths, size, first_stride=2)
+        self.head = mlp(self.cnn.out_features, hidden, d)
+
+    def forward(self, x: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+        return self.head(self.cnn(torch.cat([x * keep, keep], 1)))
+
+
+class InteractionEncoder(nn.Module):
+    """Transformer over ``[global token, background token, M particle tokens]`` (no positional/index
+    embedding: equivariant to the order of the particles).
+
+    particle_in ``[B, M, d_p]`` (z_p, z_s, z_t, z̄_f), bg_in ``[B, d_b]`` (z̄_bg). Returns
+    ``z_c_mu, z_c_logvar [B, M]``, ``df_mu, df_logvar [B, M, d_f]``, ``dbg_mu, dbg_logvar [B, d_bg]``.
+    """
+
+    def __init__(
+        self,
+        d_particle_in: int,
+        d_bg_in: int,
+        d_f: int,
+        d_bg: int,
+        width: int,
+        layers: int,
+        heads: int,
+        hidden: int,
+    ):
+        super().__init__()
+        self.d_f, self.d_bg = d_f, d_bg
+        self.particle_proj = mlp(d_particle_in, hidden, width)
+        self.bg_proj = mlp(d_bg_in, hidden, width)
+        self.type_emb = nn.Parameter(torch.zeros(3, width))  # global, background, particle
+        self.global_token = nn.Parameter(torch.randn(width) * 0.02)
+        layer = nn.TransformerEncoderLayer(
+            width,
+            heads,
+            dim_feedforward=2 * width,
+            dropout=0.0,
+            activation="gelu",
+            batch_first=True,
+            norm_first=True,
+        )
+        self.transformer = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(width)
+        self.particle_head = nn.Linear(width, 2 + 2 * d_f)
+        self.bg_head = nn.Linear(width, 2 * d_bg)
+        for head in (self.particle_head, self.bg_head):
+            nn.init.normal_(head.weight, std=1e-3)
+            nn.init.zeros_(head.bias)  # z_c starts at its prior N(0, 1)
+        with torch.no_grad():  # residual latents start small and nearly deterministic
+            self.particle_head.bias[2 + self.d_f :] = -4.0
+            self.bg_head.bias[self.d_bg :] = -4.0
+
+    def forward(self, particle_in: torch.Tensor, bg_in: torch.Tensor) -> dict[str, torch.Tensor]:
+        b, m, _ = particle_in.shape
+        tp = self.particle_proj(particle_in) + self.type_emb[2]
+        tb = (self.bg_proj(bg_in) + self.type_emb[1])[:, None]
+        tg = (self.global_token + self.type_emb[0]).expand(b, 1, -1)
+        h = self.norm(self.transformer(torch.cat([tg, tb, tp], 1)))
+        hp = self.particle_head(h[:, 2:]).float()
+        hb = self.bg_head(h[:, 1]).float()
+        d = self.d_f
+        return {
+            "z_c_mu": hp[..., 0],
+            "z_c_logvar": hp[..., 1],
+            "df_mu": hp[..., 2 : 2 + d],
+            "df_logvar": hp[..., 2 + d :],
+            "dbg_mu": hb[:, : self.d_bg],
+            "dbg_logvar": hb[:, self.d_bg :],
+        }

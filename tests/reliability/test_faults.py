@@ -220,9 +220,20 @@ def test_nan_gradient_with_finite_loss_is_caught(tmp_path):
 
     tf.TinyAE.loss = loss
     try:
-        with pytest.raises(NonFiniteError, match="the gradient non-finite") as err:
+        with pytest.raises(NonFiniteError, match="the gradient norm became non-finite") as err:
             train(tf.run_config(steps=3, eval_every=0), tmp_path, progress=False)
     finally:
         tf.TinyAE.loss = orig
     assert err.value.step == 1 and all(v == v for v in err.value.terms.values())  # loss terms finite
     assert list_checkpoints(tmp_path / "checkpoints") == []
+
+
+def test_checkpoint_that_does_not_fit_the_model_is_named(tmp_path):
+    from dlp3d.core.train.trainer import _load_weights
+
+    info = tf.DatasetInfo("test-blobs", "voxels", 3, (4, 4, 4))
+    small = tf.TinyAE(tf.TinyConfig(hidden=5), info)
+    with pytest.raises(ValueError, match=r"does not fit TinyAE.*enc\.weight: checkpoint \(8, 3, 3, 3, 3\)"):
+        _load_weights(
+            small, tf.TinyAE(tf.TinyConfig(hidden=8), info).state_dict(), tmp_path / "step_00000001"
+        )

@@ -98,9 +98,10 @@ class NonFiniteError(FloatingPointError):
         self.last_checkpoint, self.report = last_checkpoint, report
         shown = ", ".join(f"{k}={v:.6g}" for k, v in terms.items())
         bad = [k for k, v in terms.items() if not math.isfinite(v)]
-        what = f"loss term(s) {bad}" if bad else "the gradient"
+        what = f"loss term(s) {bad}" if bad else "the gradient norm"
         super().__init__(
-            f"training stopped at step {step}: {what} non-finite ({shown}, grad_norm={grad_norm:.6g}). "
+            f"training stopped at step {step}: {what} became non-finite "
+            f"({shown}, grad_norm={grad_norm:.6g}). "
             "The optimiser step was not taken and no checkpoint was written for this state; "
             + (
                 f"the last valid checkpoint is {last_checkpoint}. "
@@ -468,7 +469,7 @@ def _train(
                 f"cannot resume from {ck.path}: it was trained on {order.get('num_samples')} samples, the "
                 f"dataset now has {info.num_train}; regenerate the same data or use --no-resume"
             )
-        model.load_state_dict({k: v.to(device) for k, v in ck.model_state.items()})
+        _load_weights(model, ck.model_state, ck.path)
         optimizer.load_state_dict(unflatten_optimizer(ck.optim_tensors, st["optimizer"]))
         rngs = st["rng"]
         if len(rngs) == dist.world_size:
@@ -482,6 +483,8 @@ def _train(
         start, history, resumed_from, last_ckpt = ck.step, list(st.get("history", [])), ck.path, ck.path
         last_val = st.get("last_val")
         say(f"resuming from {ck.path} (step {start})")
+        if start >= tc.steps:
+            say(f"the run is already complete ({start} >= train.steps = {tc.steps}); nothing to train")
     if main:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_json(out / "run_config.json", run_dict)
@@ -635,6 +638,25 @@ def _train(
 # ----------------------------------------------------------------------------------------------- loading
 
 
+def _load_weights(model: nn.Module, state: dict[str, torch.Tensor], path: Path) -> None:
+    """``load_state_dict`` with an error that names the checkpoint and the mismatching keys/shapes."""
+    own = model.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    shapes = [
+        f"{k}: checkpoint {tuple(state[k].shape)} vs model {tuple(own[k].shape)}"
+        for k in sorted(set(own) & set(state))
+        if own[k].shape != state[k].shape
+    ]
+    if missing or unexpected or shapes:
+        raise ValueError(
+            f"{path}: the checkpoint does not fit {type(model).__name__} as configured "
+            f"(missing {missing[:5]}, unexpected {unexpected[:5]}, shape mismatches {shapes[:5]}); it was "
+            "written by a different model version or config"
+        )
+    model.load_state_dict(state)
+
+
 def load_trained(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[nn.Module, RunConfig]:
     """``(model, run_cfg)`` from a checkpoint directory or a run folder (its newest valid checkpoint).
 
@@ -648,6 +670,6 @@ def load_trained(path: str | os.PathLike, device: str | torch.device = "cpu") ->
     run_cfg = RunConfig.from_dict(ck.meta["run_config"])
     info = DatasetInfo.from_dict(ck.meta["dataset_info"])
     model = get_model_entry(run_cfg.model_name).build(run_cfg.model, info)
-    model.load_state_dict(ck.model_state)
+    _load_weights(model, ck.model_state, ck.path)
     model.to(device).eval()
     return model, run_cfg

@@ -1,0 +1,204 @@
+"""2D-DLP / 3D-DLP-D models: shapes (split vs unified), invariances, determinism, bad input, optimisation."""
+
+import pytest
+import torch
+
+from dlp3d.core.models.image import DLP2D, DLP3DD, DLP2DConfig, DLP3DDConfig, encode_multiview
+from dlp3d.core.models.image.presets import PRESETS_3DD
+from dlp3d.core.models.image.register import build_3d_dlp_d
+from dlp3d.core.particles import Particles
+
+SMOKE = PRESETS_3DD("smoke", "generic-shapes-rgbd").model.to_dict()
+
+
+def _cfg(cls=DLP3DDConfig, **kw):
+    return cls.from_dict({k: v for k, v in {**SMOKE, **kw}.items() if k in cls.__dataclass_fields__})
+
+
+def _batch(b=2, s=32, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.rand(b, 4, s, s, generator=g)
+    return {"x": x, "valid": torch.ones(b, 1, s, s, dtype=torch.bool)}
+
+
+def test_split_vs_unified_shapes():
+    batch = _batch()
+    c = _cfg()
+    m, g = c.n_particles, c.glimpse_size
+    split = DLP3DD(_cfg(encoding="split")).eval()
+    unified = DLP3DD(_cfg(encoding="unified")).eval()
+    assert set(split.appearance_enc) == {"rgb", "depth"} and set(split.glimpse_dec) == {"rgb", "depth"}
+    assert set(unified.appearance_enc) == {"rgbd"}
+    ps, pu = split.encode(batch["x"]), unified.encode(batch["x"])
+    assert ps.z_f.shape == (2, m, 2 * c.d_obj) and ps.z_bg.shape == (2, 2 * c.d_bg)
+    assert pu.z_f.shape == (2, m, c.d_obj) and pu.z_bg.shape == (2, c.d_bg)
+    for p in (ps, pu):
+        assert isinstance(p, Particles) and p.z_c.shape == (2, m) and p.z_p.shape == (2, m, 2)
+        assert p.proposals.shape == (2, c.n_proposals, 2)
+    for model in (split, unified):
+        out = model(batch)
+        assert out["recon"].shape == (2, 4, 32, 32)
+        assert out["patches"].shape == (2, m, 5, g, g)  # α + RGB + depth
+        assert out["masks"].shape == (2, m, 32, 32)
+    # 2D-DLP: one RGB branch, 3-channel reconstruction, depth ignored
+    m2 = DLP2D(_cfg(DLP2DConfig)).eval()
+    out2 = m2(batch)
+    assert out2["recon"].shape == (2, 3, 32, 32) and out2["patches"].shape == (2, m, 4, g, g)
+    other = dict(batch, x=torch.cat([batch["x"][:, :3], torch.rand(2, 1, 32, 32)], 1))
+    assert torch.allclose(m2(other)["recon"], out2["recon"])
+    assert torch.allclose(m2({"x": batch["x"][:, :3]})["recon"], out2["recon"])
+
+
+def test_reconstruct_follows_the_protocol():
+    model = DLP3DD(_cfg()).eval()
+    r = model.reconstruct(_batch())
+    m = model.cfg.n_particles
+    assert r.recon.shape == (2, 4, 32, 32) and 0 <= r.recon.min() and r.recon.max() <= 1
+    assert r.entity_masks.shape == (2, m, 32, 32) and r.bg_mask.shape == (2, 1, 32, 32)
+    total = r.entity_masks.sum(1, keepdim=True) + r.bg_mask
+    assert torch.allclose(total, torch.ones_like(total), atol=1e-5)
+    assert r.keypoints.shape == (2, m, 2) and r.scales.shape == (2, m, 2) and r.presence.shape == (2, m)
+    p = model.encode(_batch()["x"])
+    assert torch.allclose(r.scales, 2 * p.scale, atol=1e-6) and torch.allclose(r.keypoints, p.z_p)
+
+
+def test_permuting_particles_leaves_the_reconstruction_unchanged():
+    model = DLP3DD(_cfg()).eval()
+    with torch.no_grad():
+        p = model.encode(_batch()["x"])
+        ref = model.decode(p)
+        perm = torch.randperm(p.num_particles)
+        out = model.decode(p.permute(perm))
+    assert torch.allclose(out["recon"], ref["recon"], atol=1e-5)
+    assert torch.allclose(out["masks"], ref["masks"][:, perm], atol=1e-6)
+    # decode(encode(x)) is the model's eval-mode reconstruction
+    assert torch.allclose(ref["recon"].clamp(0, 1), model.reconstruct(_batch()).recon, atol=1e-5)
+
+
+def test_determinism_under_a_seed():
+    def run(seed):
+        torch.manual_seed(seed)
+        model = DLP3DD(_cfg()).train()
+        out = model(_batch())
+        return model.loss(_batch(), out)["loss"].item(), out["z_p"].detach()
+
+    l1, z1 = run(3)
+    l2, z2 = run(3)
+    l3, _ = run(4)
+    assert l1 == l2 and torch.equal(z1, z2)
+    assert l1 != l3
+    model = DLP3DD(_cfg()).eval()  # eval mode uses posterior means: no sampling
+    assert torch.equal(model.reconstruct(_batch()).recon, model.reconstruct(_batch()).recon)
+
+
+def test_bad_input_gets_a_clear_error():
+    model = DLP3DD(_cfg()).eval()
+    with pytest.raises(ValueError, match="4 channels"):
+        model({"x": torch.rand(1, 3, 32, 32)})
+    with pytest.raises(ValueError, match="image_size"):
+        model({"x": torch.rand(1, 4, 48, 48)})
+    with pytest.raises(ValueError, match=r"\[B, C, H, W\]"):
+        model({"x": torch.rand(4, 32, 32)})
+    x = torch.rand(1, 4, 32, 32)
+    x[0, 3, 5, 5] = float("nan")
+    with pytest.raises(ValueError, match="non-finite"):
+        model.encode(x)
+    with pytest.raises(ValueError, match="3 \\(RGB\\) or 4"):
+        DLP2D(_cfg(DLP2DConfig))({"x": torch.rand(1, 2, 32, 32)})
+    with pytest.raises(ValueError, match="image_size=32"):
+        build_3d_dlp_d(_cfg(), {"kind": "rgbd", "channels": 4, "spatial_shape": (64, 64)})
+    with pytest.raises(ValueError, match="4-channel"):
+        build_3d_dlp_d(_cfg(), {"kind": "rgbd", "channels": 3, "spatial_shape": (32, 32)})
+
+
+def test_loss_terms_and_depth_validity_mask():
+    torch.manual_seed(0)
+    model = DLP3DD(_cfg()).train()
+    batch = _batch()
+    out = model(batch)
+    t = model.loss(batch, out)
+    for key in (
+        "rec_rgb",
+        "rec_depth",
+        "kl_kp",
+        "kl_offset",
+        "kl_scale",
+        "kl_depth",
+        "kl_transparency",
+        "kl_f_rgb",
+        "kl_f_depth",
+        "kl_bg_rgb",
+        "kl_bg_depth",
+        "obj",
+        "loss",
+    ):
+        assert key in t and torch.isfinite(t[key]) and t[key].shape == ()
+    c = model.cfg
+    kl = (
+        t["kl_kp"]
+        + t["kl_offset"]
+        + t["kl_scale"]
+        + t["kl_depth"]
+        + t["kl_transparency"]
+        + c.beta_f * (t["kl_f_rgb"] + t["kl_f_depth"] + t["kl_bg_rgb"] + t["kl_bg_depth"])
+    )
+    total = (
+        c.beta_rec * (t["rec_rgb"] + c.depth_weight * t["rec_depth"]) + c.beta_kl * kl + c.beta_obj * t["obj"]
+    )
+    assert torch.allclose(t["loss"], total, rtol=1e-5)
+    assert torch.allclose(t["obj"], (out["z_t"].sum(1) ** 2).mean())
+    # invalid-depth pixels do not count in the depth term
+    valid = torch.ones_like(batch["valid"])
+    valid[:, :, :16] = False
+    changed = batch["x"].clone()
+    changed[:, 3, :16] = 0.0
+    a = model.loss({"x": batch["x"], "valid": valid}, out)["rec_depth"]
+    b = model.loss({"x": changed, "valid": valid}, out)["rec_depth"]
+    assert torch.allclose(a, b) and a < t["rec_depth"]
+
+
+def test_a_few_optimiser_steps_reduce_the_loss():
+    torch.manual_seed(0)
+    model = DLP3DD(_cfg())
+    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
+    batch = _batch(b=4)
+
+    def eval_loss():
+        model.eval()
+        with torch.no_grad():
+            return model.loss(batch, model(batch))["loss"].item()
+
+    before = eval_loss()
+    model.train()
+    for _ in range(12):
+        loss = model.loss(batch, model(batch))["loss"]
+        opt.zero_grad()
+        loss.backward()
+        assert all(p.grad is None or torch.isfinite(p.grad).all() for p in model.parameters())
+        opt.step()
+    assert eval_loss() < before
+
+
+def test_multiview_concatenates_the_views_particles():
+    model = DLP3DD(_cfg()).eval()
+    g = torch.Generator().manual_seed(1)
+    x = torch.rand(2, 3, 4, 32, 32, generator=g)  # B = 2 samples, V = 3 views
+    p, view_ids = encode_multiview(model, x)
+    m = model.cfg.n_particles
+    assert (
+        p.z_p.shape == (2, 3 * m, 2)
+        and p.z_c.shape == (2, 3 * m)
+        and p.z_bg.shape == (2, 3 * 2 * model.cfg.d_bg)
+    )
+    assert view_ids.shape == (2, 3 * m) and view_ids[0, m].item() == 1 and view_ids[1, -1].item() == 2
+    single = model.encode(x[:, 1])  # view 1 alone gives exactly the particles of view 1 in the merged set
+    assert torch.allclose(p.z_p[:, m : 2 * m], single.z_p, atol=1e-5)
+    r = model.reconstruct({"x": x})
+    assert r.recon.shape == x.shape
+    assert r.entity_masks.shape == (2, 3 * m, 3, 32, 32) and r.bg_mask.shape == (2, 1, 3, 32, 32)
+    assert r.entity_masks[:, :m, 1:].abs().max() == 0  # view-0 particles have no mass in other views
+    assert torch.allclose(r.recon[:, 1], model.reconstruct({"x": x[:, 1]}).recon, atol=1e-5)
+    # training on a multi-view batch folds the views into the batch axis
+    model.train()
+    batch = {"x": x, "valid": torch.ones(2, 3, 1, 32, 32, dtype=torch.bool)}
+    assert torch.isfinite(model.loss(batch, model(batch))["loss"])

@@ -1,0 +1,60 @@
+"""``dlp3d-eval recon``: the seeded reconstruction protocol (train/reuse, evaluate, result files)."""
+
+from __future__ import annotations
+
+import argparse
+
+from ._protocol_args import add_common, common_kwargs, execute, split_names
+
+HELP = "seeded reconstruction protocol: train/reuse, evaluate, write result files"
+
+DESCRIPTION = """Seeded reconstruction protocol.
+
+For each (dataset, method, seed): train (or reuse the checkpoint with the same config hash, or resume an
+interrupted training), evaluate in eval mode on the test split, and write one JSON result file with per-sample
+metrics, config, seed, git revision, hardware and wall time (docs/EVALUATION.md). Prints mean ± std over
+seeds, regenerates the leaderboard and writes a rerun recording + PNG figures per (dataset, method).
+
+--dataset all = every registered dataset present or generatable locally (missing local ones are generated);
+datasets that need external files are listed as skipped with the instructions to get them.
+Default methods: RGB voxels: 3d-dlp-vc ae vae; occupancy voxels: 3d-dlp-v ae vae; RGB-D: 3d-dlp-d ae vae savi
+slate 2d-dlp. Models missing from this checkout are reported and skipped.
+
+Interrupt it at any time and run the same command again: finished result files are kept, the interrupted
+training resumes from its last checkpoint.
+
+examples:
+  dlp3d-eval recon --dataset all --preset smoke --out runs/quickstart
+  dlp3d-eval recon --dataset generic-shapes-rgb --methods 3d-dlp-vc,ae --seeds 3 --preset cpu --out runs/cpu
+  dlp3d-eval recon --dataset all --preset paper --launcher submitit \
+      --slurm gpus_per_node=1 --slurm timeout_min=720"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--dataset",
+        nargs="+",
+        default=["all"],
+        metavar="NAME",
+        help="'all' or dataset names (space- or comma-separated)",
+    )
+    parser.add_argument(
+        "--methods", nargs="+", metavar="NAME", help="model names (default: per dataset kind, see above)"
+    )
+    add_common(parser, "runs/recon")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..protocols.recon import plan_recon
+
+    plan = plan_recon(
+        split_names(args.dataset) or ["all"],
+        split_names(args.methods),
+        args.seeds,
+        args.preset,
+        args.out,
+        overrides=tuple(args.overrides),
+        seed_offset=args.seed_offset,
+        **common_kwargs(args),
+    )
+    return execute(plan, args)

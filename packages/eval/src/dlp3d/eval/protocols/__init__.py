@@ -1,0 +1,1 @@
+"""Seeded protocols: reconstruction (:mod:`.recon`), ablations (:mod:`.ablate`); jobs in :mod:`.runner`."""

@@ -1,0 +1,77 @@
+"""Our model/dataset names ↔ the paper's names and tables (what the leaderboard groups by)."""
+
+from __future__ import annotations
+
+__all__ = [
+    "PAPER_METHOD",
+    "paper_method",
+    "paper_dataset",
+    "recon_table",
+    "DEFAULT_METHODS",
+    "default_methods",
+]
+
+PAPER_METHOD = {
+    "3d-dlp-vc": "3D-DLP-VC",
+    "3d-dlp-v": "3D-DLP-V",
+    "3d-dlp-d": "3D-DLP-D",
+    "2d-dlp": "2D-DLP",
+    "ae": "AE",
+    "vae": "VAE",
+    "savi": "SAVi",
+    "slate": "SLATE",
+}
+
+# Our dataset name (prefix) -> the paper's dataset name. Ours are regenerated locally, not the authors' files:
+# the leaderboard always prints our dataset name next to the paper's.
+_PAPER_DATASET = [
+    ("generic-shapes-rgbd", "BlenderShapes"),
+    ("2d-generic-shapes", "2DGenericShapes"),
+    ("generic-shapes", "GenericShapes"),
+    ("shapenet-scenes", "ShapeNetScenes"),
+    ("rgbd-scenes-v2", "RGB-D-SD-v2"),
+    ("uw-rgbd", "RGB-D-SD-v2"),
+    ("mimicgen-stack", "MimicGen"),
+    ("mimicgen", "MimicGen"),
+    ("robosuite", "MimicGen"),
+]
+
+#: Default methods per dataset kind (models absent from this checkout are reported and skipped).
+DEFAULT_METHODS = {
+    "rgb_voxels": ["3d-dlp-vc", "ae", "vae"],
+    "occupancy_voxels": ["3d-dlp-v", "ae", "vae"],
+    "rgbd": ["3d-dlp-d", "ae", "vae", "savi", "slate", "2d-dlp"],
+}
+
+
+def paper_method(method: str) -> str:
+    return PAPER_METHOD.get(method, method)
+
+
+def paper_dataset(name: str, tags: tuple[str, ...] = ()) -> str:
+    """The paper's name for our dataset: a ``paper:<Name>`` spec tag wins, else a name prefix."""
+    for t in tags:
+        if t.startswith("paper:"):
+            return t.removeprefix("paper:")
+    for prefix, paper in _PAPER_DATASET:
+        if name.startswith(prefix):
+            return paper
+    return name
+
+
+def modality(kind: str, channels: int) -> str:
+    if kind == "voxels":
+        return "rgb_voxels" if channels == 3 else "occupancy_voxels"
+    return "rgbd"
+
+
+def default_methods(kind: str, channels: int) -> list[str]:
+    return list(DEFAULT_METHODS[modality(kind, channels)])
+
+
+def recon_table(kind: str, channels: int, method: str) -> str:
+    """The paper table a reconstruction result belongs to."""
+    mod = modality(kind, channels)
+    if mod == "rgbd":
+        return "slot_comparison_rgbd" if method in ("savi", "slate") else "recon_rgbd"
+    return "recon_rgb_voxels" if mod == "rgb_voxels" else "recon_occupancy_voxels"

@@ -1,0 +1,208 @@
+"""The seeded reconstruction protocol: every (dataset, method, seed) → one result file.
+
+``plan_recon`` resolves ``--dataset all|<names>`` and ``--methods`` into jobs (see
+:mod:`dlp3d.eval.protocols.runner`) and reports what it skips and why: a dataset that needs external files
+(with its exact instructions), a model not in this checkout, a model that does not accept the dataset's kind.
+``all`` = every registered dataset that is present under the data root or can be generated locally (missing
+local ones are generated first with their ``DatasetSpec.generate``); datasets tagged ``test`` are excluded.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .naming import default_methods, recon_table
+from .runner import Job, JobOutcome, import_plugins, run_jobs
+
+__all__ = ["Skip", "Plan", "resolve_datasets", "plan_recon", "run_protocol", "summary_table"]
+
+
+@dataclass
+class Skip:
+    what: str  # "dataset" | "method"
+    name: str
+    reason: str
+
+
+@dataclass
+class Plan:
+    jobs: list[Job] = field(default_factory=list)
+    skipped: list[Skip] = field(default_factory=list)
+    generated: list[tuple[str, float]] = field(default_factory=list)  # (dataset, seconds)
+
+
+def resolve_datasets(
+    names: list[str],
+    data_root: str | None,
+    *,
+    generate: bool = True,
+    generate_options: dict[str, Any] | None = None,
+    plan: Plan | None = None,
+) -> list[str]:
+    """The usable datasets among ``names`` (``["all"]`` = every registered one); records skips in ``plan``."""
+    from dlp3d.core.data.registry import data_root as _root
+    from dlp3d.core.data.registry import get_dataset_spec, list_datasets
+
+    plan = plan if plan is not None else Plan()
+    root = _root(data_root)
+    if names == ["all"] or "all" in names:
+        names = [n for n in list_datasets() if "test" not in get_dataset_spec(n).tags]
+    usable = []
+    for name in names:
+        try:
+            spec = get_dataset_spec(name)
+        except KeyError as e:
+            plan.skipped.append(Skip("dataset", name, str(e.args[0])))
+            continue
+        if spec.is_available(root):
+            usable.append(name)
+            continue
+        if spec.generate is None:
+            plan.skipped.append(Skip("dataset", name, f"needs external files: {spec.instructions}"))
+            continue
+        if not generate:
+            plan.skipped.append(Skip("dataset", name, f"not generated yet: run `dlp3d-eval data {name}`"))
+            continue
+        t = time.time()
+        print(f"generating dataset {name} under {root} ...", file=sys.stderr)
+        try:
+            spec.generate(root, **(generate_options or {}))
+        except Exception as e:
+            plan.skipped.append(
+                Skip(
+                    "dataset",
+                    name,
+                    f"generation failed: {type(e).__name__}: {e}; {spec.instructions}".rstrip("; "),
+                )
+            )
+            continue
+        plan.generated.append((name, round(time.time() - t, 1)))
+        if spec.is_available(root):
+            usable.append(name)
+        else:
+            plan.skipped.append(Skip("dataset", name, "generated but still not available (generator bug)"))
+    return usable
+
+
+def plan_recon(
+    datasets: list[str],
+    methods: list[str] | None,
+    seeds: int,
+    preset: str,
+    out: str,
+    *,
+    data_root: str | None = None,
+    generate: bool = True,
+    generate_options: dict | None = None,
+    overrides: tuple[str, ...] = (),
+    record: bool = True,
+    progress: bool = True,
+    plugins: tuple[str, ...] = (),
+    seed_offset: int = 0,
+) -> Plan:
+    """Jobs of the reconstruction protocol (datasets × methods × seeds)."""
+    from dlp3d.core.config import ConfigError
+    from dlp3d.core.data.registry import get_dataset_spec
+    from dlp3d.core.models.registry import UnknownModelError, get_model_entry
+
+    import_plugins(plugins)
+    plan = Plan()
+    for ds in resolve_datasets(
+        datasets, data_root, generate=generate, generate_options=generate_options, plan=plan
+    ):
+        spec = get_dataset_spec(ds)
+        for m in methods or default_methods(spec.kind, spec.channels):
+            try:
+                entry = get_model_entry(m)
+            except UnknownModelError:
+                plan.skipped.append(Skip("method", f"{ds}/{m}", f"model {m!r} is not in this checkout"))
+                continue
+            if spec.kind not in entry.kinds:
+                plan.skipped.append(
+                    Skip(
+                        "method", f"{ds}/{m}", f"{m} accepts {list(entry.kinds)} data, {ds} is {spec.kind!r}"
+                    )
+                )
+                continue
+            jobs = [
+                Job(
+                    "recon",
+                    ds,
+                    m,
+                    seed_offset + s,
+                    preset,
+                    str(out),
+                    recon_table(spec.kind, spec.channels, m),
+                    overrides=tuple(overrides),
+                    data_root=data_root,
+                    record=record and s == 0,
+                    progress=progress,
+                    plugins=tuple(plugins),
+                )
+                for s in range(seeds)
+            ]
+            try:  # validate the config once (unknown override, missing preset) before any work starts
+                from .runner import run_config_for
+
+                run_config_for(jobs[0])
+            except (ConfigError, KeyError, ValueError, TypeError) as e:
+                plan.skipped.append(Skip("method", f"{ds}/{m}", f"config: {e}"))
+                continue
+            plan.jobs += jobs
+    return plan
+
+
+def summary_table(outcomes: list[JobOutcome]) -> str:
+    """Console table: mean ± std over seeds of each (dataset, method, setting)'s metrics."""
+    from ..leaderboard.build import _fmt, aggregate
+    from ..results import read_result
+
+    recs = [read_result(o.result_file) for o in outcomes if o.result_file and Path(o.result_file).exists()]
+    agg = aggregate(recs)
+    lines = []
+    for key in sorted(agg, key=lambda k: (k[4], k[5], k[3], k[6])):
+        g = agg[key]
+        ms = "  ".join(f"{m}={_fmt(v[0], m)}±{_fmt(v[1], m)}" for m, v in sorted(g["metrics"].items()))
+        setting = f"@{key[3]}" if key[3] else ""
+        lines.append(f"{key[4]:<24} {key[5] + setting:<22} seeds={len(g['seeds'])}  {ms}")
+    return "\n".join(lines)
+
+
+def run_protocol(
+    plan: Plan,
+    *,
+    launcher: str = "local",
+    cluster: str | None = None,
+    slurm: dict | None = None,
+    leaderboard: str | None = None,
+    out: str = "runs",
+) -> int:
+    """Runs a plan, prints skips/failures and the summary, regenerates the leaderboard. Exit status."""
+    for s in plan.skipped:
+        print(f"skipped {s.what} {s.name}: {s.reason}", file=sys.stderr)
+    for name, secs in plan.generated:
+        print(f"generated dataset {name} in {secs} s", file=sys.stderr)
+    outcomes = run_jobs(plan.jobs, launcher, cluster=cluster, slurm=slurm)
+    done = sum(o.status == "done" for o in outcomes)
+    reused = sum(o.status == "skipped" for o in outcomes)
+    failed = [o for o in outcomes if o.status == "failed"]
+    print(
+        f"\n{len(outcomes)} job(s): {done} run, {reused} already done, {len(failed)} failed; "
+        f"{len(plan.skipped)} skipped before running"
+    )
+    table = summary_table(outcomes)
+    if table:
+        print(table)
+    if any(o.result_file for o in outcomes):
+        from ..leaderboard import build_leaderboard
+
+        lb = leaderboard or str(Path(out, "leaderboard"))
+        build_leaderboard(Path(out, "results"), lb)
+        print(f"leaderboard: {lb}/README.md")
+    for o in failed:
+        print(f"FAILED {o.job.label}: {o.message.splitlines()[0] if o.message else ''}", file=sys.stderr)
+    return 1 if failed else 0

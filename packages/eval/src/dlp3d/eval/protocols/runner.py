@@ -1,0 +1,309 @@
+"""Jobs of the seeded protocols and how they run: train or reuse, evaluate, write one result file.
+
+A :class:`Job` is one (protocol, dataset, method, setting, seed, preset). :func:`run_job` is idempotent and
+resumable:
+
+1. if the job's result file exists and verifies, it is left alone (``"skipped"``);
+2. the run config is ``get_run_config(method, dataset, preset, overrides + ["train.seed=<seed>"])``; the
+   checkpoint folder is keyed by the config's hash (``<out>/checkpoints/<dataset>/<method>/<hash>/``), so an
+   identical config — from any protocol — reuses the same checkpoint, and an interrupted training resumes
+   from its last checkpoint (the trainer's resume);
+3. the trained model is evaluated in eval mode under ``torch.no_grad()`` on the dataset's test split;
+4. the result file is written atomically (:mod:`dlp3d.eval.results`), then (for the first seed) a rerun
+   recording and PNG figures of one test sample.
+
+A job killed at any point leaves either no result file or a complete one; re-running the protocol finishes the
+missing jobs only. Jobs are plain picklable dataclasses, so they run in-process or as submitit jobs.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .naming import paper_dataset as _paper_dataset
+from .naming import paper_method as _paper_method
+
+__all__ = ["Job", "JobOutcome", "run_job", "run_jobs", "import_plugins"]
+
+
+@dataclass(frozen=True)
+class Job:
+    protocol: str  # "recon" or "ablate/<name>"
+    dataset: str
+    method: str
+    seed: int
+    preset: str
+    out: str  # protocol output root
+    table: str
+    setting: str = ""
+    overrides: tuple[str, ...] = ()
+    data_root: str | None = None
+    record: bool = (
+        True  # write a rerun recording + PNG figures (first seed of each (dataset, method, setting))
+    )
+    progress: bool = True
+    plugins: tuple[str, ...] = ()  # modules imported first (they register extra models/datasets)
+    eval_batch_size: int = 0  # 0 = the run config's train.batch_size
+    tags: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def label(self) -> str:
+        s = f"@{self.setting}" if self.setting else ""
+        return f"{self.dataset}/{self.method}{s}/seed{self.seed}"
+
+    def result_file(self) -> Path:
+        from ..results import result_path
+
+        return result_path(
+            self.out, self.protocol, self.dataset, self.method, self.setting, self.seed, self.preset
+        )
+
+    def recording_file(self) -> Path:
+        s = f"@{self.setting}" if self.setting else ""
+        return Path(
+            self.out,
+            "recordings",
+            *self.protocol.split("/"),
+            self.preset,
+            self.dataset,
+            f"{self.method}{s}.rrd",
+        )
+
+
+@dataclass
+class JobOutcome:
+    job: Job
+    status: str  # "done" | "skipped" | "failed"
+    result_file: str | None = None
+    message: str = ""
+    seconds: float = 0.0
+
+
+def import_plugins(plugins: tuple[str, ...] | list[str]) -> None:
+    """Imports the model/dataset packages (and any user plugin modules) so their registrations exist."""
+    for mod in ("dlp3d.baselines", "dlp3d.policy", "dlp3d.policy.data", *plugins):
+        try:
+            importlib.import_module(mod)
+        except ModuleNotFoundError as e:
+            if mod in plugins or e.name is None or not mod.startswith(e.name):
+                raise
+
+
+def run_config_for(job: Job):
+    from dlp3d.core.presets import get_run_config
+
+    overrides = [*job.overrides, f"train.seed={job.seed}"]
+    if job.data_root is not None:
+        overrides.append(f"data.root={job.data_root}")
+    return get_run_config(job.method, job.dataset, job.preset, overrides)
+
+
+def checkpoint_dir(job: Job, cfg) -> Path:
+    return Path(job.out, "checkpoints", job.dataset, job.method, cfg.hash())
+
+
+def _evaluate(model, cfg, job: Job, device) -> tuple[dict[str, list[float]], int, dict[str, Any]]:
+    import torch
+    from torch.utils.data import DataLoader
+    from torch.utils.data._utils.collate import default_collate
+    from tqdm.auto import tqdm
+
+    from dlp3d.core.data.registry import get_dataset_spec, load_dataset
+    from dlp3d.core.train.trainer import _to_device
+
+    from ..metrics import compute_metrics
+
+    spec = get_dataset_spec(job.dataset)
+    test = load_dataset(job.dataset, "test", root=cfg.data.root, **cfg.data.load_options())
+    if len(test) == 0:
+        raise ValueError(f"dataset {job.dataset!r}: the test split is empty")
+    bs = job.eval_batch_size or cfg.train.batch_size
+    loader = DataLoader(test, batch_size=bs, shuffle=False, collate_fn=default_collate)
+    per: dict[str, list[float]] = {}
+    model.eval()
+    torch.manual_seed(job.seed)
+    first_batch = None
+    with torch.no_grad():
+        for batch in tqdm(
+            loader,
+            desc=f"eval {job.label}",
+            unit="batch",
+            disable=not job.progress,
+            file=sys.stderr,
+            dynamic_ncols=True,
+        ):
+            batch = _to_device(batch, device)
+            out = model.reconstruct(batch)
+            if first_batch is None:
+                first_batch = (batch, out)
+            for k, v in compute_metrics(batch, out, spec.kind).items():
+                per.setdefault(k, []).extend(v.tolist())
+    return per, len(test), {"spec": spec, "first": first_batch}
+
+
+def run_job(job: Job) -> JobOutcome:
+    """Runs one job (see the module docstring). Never raises for an ordinary failure: returns ``"failed"``."""
+    t0 = time.time()
+    import_plugins(job.plugins)
+    from ..results import read_result
+
+    res_file = job.result_file()
+    if res_file.exists():
+        try:
+            read_result(res_file)
+            return JobOutcome(job, "skipped", str(res_file), "result file exists", time.time() - t0)
+        except Exception as e:  # corrupt: recompute it
+            print(f"{res_file}: {e}; recomputing", file=sys.stderr)
+    try:
+        return _run(job, t0)
+    except KeyboardInterrupt:
+        raise
+    except Exception as e:
+        tb = traceback.format_exc(limit=6)
+        return JobOutcome(job, "failed", None, f"{type(e).__name__}: {e}\n{tb}", time.time() - t0)
+
+
+def _run(job: Job, t0: float) -> JobOutcome:
+    import torch
+
+    from dlp3d.core.train import load_trained, train
+    from dlp3d.core.train.trainer import resolve_device
+
+    from ..metrics import HIGHER_IS_BETTER
+    from ..results import hardware_info, make_result, write_result
+
+    cfg = run_config_for(job)
+    ckdir = checkpoint_dir(job, cfg)
+    tr = train(cfg, ckdir, resume=True, progress=job.progress)
+    t_train = time.time() - t0
+    device = resolve_device(cfg.train.device)
+    model, _ = load_trained(tr.checkpoint, device=device)
+    t1 = time.time()
+    per, n, ctx = _evaluate(model, cfg, job, device)
+    t_eval = time.time() - t1
+    spec = ctx["spec"]
+    extra: dict[str, Any] = {
+        "resumed_from": str(tr.resumed_from) if tr.resumed_from else None,
+        "train_steps": tr.step,
+    }
+    rec = make_result(
+        protocol=job.protocol,
+        table=job.table,
+        dataset=job.dataset,
+        paper_dataset=_paper_dataset(job.dataset, tuple(spec.tags)),
+        method=job.method,
+        paper_method=_paper_method(job.method),
+        setting=job.setting,
+        seed=job.seed,
+        preset=job.preset,
+        per_sample=per,
+        higher_is_better={k: HIGHER_IS_BETTER.get(k, True) for k in per},
+        split="test",
+        num_samples=n,
+        config=cfg.to_dict(),
+        config_hash=cfg.hash(),
+        overrides=list(job.overrides),
+        checkpoint=str(Path(tr.checkpoint).resolve().relative_to(Path(job.out).resolve()))
+        if Path(tr.checkpoint).resolve().is_relative_to(Path(job.out).resolve())
+        else str(tr.checkpoint),
+        wall_time_s={
+            "train": round(t_train, 3),
+            "eval": round(t_eval, 3),
+            "total": round(time.time() - t0, 3),
+        },
+        extra=extra,
+    )
+    rec["hardware"] = hardware_info(str(device))
+    rec["hardware"]["torch_threads"] = torch.get_num_threads()
+    write_result(job.result_file(), rec)
+    msg = ""
+    if job.record and ctx["first"] is not None:
+        try:
+            from ..viz.figures import save_figures
+            from ..viz.rerun import record_decomposition
+
+            batch, out = ctx["first"]
+            rrd = job.recording_file()
+            if not rrd.exists():
+                record_decomposition(
+                    rrd, batch, out, kind=spec.kind, sample=0, name=f"{job.dataset}/{job.method}"
+                )
+            save_figures(
+                rrd.with_suffix(""),
+                batch,
+                out,
+                kind=spec.kind,
+                sample=0,
+                title=f"{job.dataset} / {job.method}",
+            )
+        except Exception as e:  # a recording failure must not lose a finished result
+            msg = f"recording failed: {type(e).__name__}: {e}"
+            print(f"{job.label}: {msg}", file=sys.stderr)
+    return JobOutcome(job, "done", str(job.result_file()), msg, time.time() - t0)
+
+
+def run_jobs(
+    jobs: list[Job],
+    launcher: str = "local",
+    *,
+    folder: str | None = None,
+    cluster: str | None = None,
+    slurm: dict[str, Any] | None = None,
+) -> list[JobOutcome]:
+    """Runs ``jobs`` in-process (``local``) or as one submitit job each (``submitit``); same result files.
+
+    ``cluster``: submitit's AutoExecutor cluster (``None`` = auto-detect SLURM, ``"local"``, ``"debug"``);
+    ``slurm``: executor parameters (e.g. ``{"timeout_min": 60, "slurm_partition": "gpu"}``).
+    """
+    if launcher == "local":
+        from tqdm.auto import tqdm
+
+        outs = []
+        bar = tqdm(
+            jobs,
+            desc="protocol",
+            unit="job",
+            file=sys.stderr,
+            dynamic_ncols=True,
+            disable=not (jobs and jobs[0].progress),
+        )
+        for j in bar:
+            bar.set_postfix_str(j.label)
+            o = run_job(j)
+            outs.append(o)
+            if o.status == "failed":
+                print(f"FAILED {j.label}: {o.message}", file=sys.stderr)
+        return outs
+    if launcher != "submitit":
+        raise ValueError(f"unknown launcher {launcher!r} (expected 'local' or 'submitit')")
+    try:
+        import submitit
+    except ImportError as e:  # pragma: no cover - declared dependency
+        raise RuntimeError("--launcher submitit needs the submitit package: pip install submitit") from e
+    todo = []
+    outs_by_job: dict[int, JobOutcome] = {}
+    for i, j in enumerate(jobs):  # finished jobs are not even submitted
+        if j.result_file().exists():
+            outs_by_job[i] = JobOutcome(j, "skipped", str(j.result_file()), "result file exists")
+        else:
+            todo.append((i, j))
+    if todo:
+        folder = folder or str(Path(jobs[0].out, "submitit", "%j"))
+        ex = submitit.AutoExecutor(folder=folder, cluster=cluster)
+        ex.update_parameters(**({"timeout_min": 24 * 60} | (slurm or {})))
+        with ex.batch():
+            futures = [(i, j, ex.submit(run_job, j)) for i, j in todo]
+        for i, j, f in futures:
+            try:
+                outs_by_job[i] = f.result()
+            except Exception as e:
+                outs_by_job[i] = JobOutcome(j, "failed", None, f"submitit job {f.job_id}: {e}")
+            if outs_by_job[i].status == "failed":
+                print(f"FAILED {j.label}: {outs_by_job[i].message}", file=sys.stderr)
+    return [outs_by_job[i] for i in range(len(jobs))]

@@ -1,0 +1,131 @@
+"""PNG figures (matplotlib, headless) for people without rerun.
+
+- :func:`save_figures` — one sample's decomposition ``<prefix>_decomposition.png`` (input, reconstruction,
+  per-particle masks, keypoints; voxels drawn as a top view) and its projections ``<prefix>.npz`` (input and
+  reconstruction images) for the comparison grids;
+- :func:`comparison_grid` — reconstruction comparison across methods (or ablation settings) of one dataset:
+  input next to each method's reconstruction, from the ``.npz`` files of a folder. The chroma ablation's grid
+  (``chroma on`` / ``chroma off``) is the chroma-loss colour figure.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from dlp3d.core.io import atomic_write
+
+from .scene import entity_assignment, project_top, sample_of, to_np
+
+__all__ = ["save_figures", "comparison_grid"]
+
+_MAX_MASKS = 8
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> None:
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
+    with atomic_write(path) as f:
+        f.write(buf.getvalue())
+
+
+def _images(batch: dict, out, kind: str, i: int):
+    x = to_np(batch["x"][i])
+    r = np.clip(to_np(out.recon[i]), 0, 1)
+    masks = to_np(sample_of(out.entity_masks, i))
+    bg = to_np(sample_of(out.bg_mask, i))
+    if kind == "voxels":
+        occ = to_np(batch["occ"][i])[0] > 0.5
+        occ_prob = to_np(sample_of(getattr(out, "occupancy", None), i))
+        if occ_prob is not None:
+            pocc = occ_prob[0] > 0.5
+        else:
+            pocc = r[0] > 0.5 if r.shape[0] == 1 else np.linalg.norm(r, axis=0) > 0.1
+        inp, rec = project_top(x, occ), project_top(r, pocc)
+        mask_imgs = []
+        if masks is not None:
+            a = entity_assignment(masks, bg, pocc | occ)
+            for e in range(masks.shape[0]):
+                sel = a == e
+                if sel.any():
+                    mask_imgs.append((f"p{e}", project_top(r if r.shape[0] == 3 else x, sel)))
+        return inp, rec, mask_imgs
+    x0 = x if x.ndim == 3 else x[0]
+    r0 = r if r.ndim == 3 else r[0]
+    inp, rec = np.moveaxis(x0[:3], 0, -1), np.moveaxis(r0[:3], 0, -1)
+    mask_imgs = []
+    if masks is not None and masks.shape[-2:] == inp.shape[:2]:
+        for e in range(masks.shape[0]):
+            m = masks[e]
+            if m.max() > 0.1:
+                mask_imgs.append((f"p{e}", np.clip(m[..., None] * inp, 0, 1)))
+    return inp, rec, mask_imgs
+
+
+def save_figures(
+    prefix: str | os.PathLike, batch: dict, out, *, kind: str, sample: int = 0, title: str = ""
+) -> list[Path]:
+    """Writes ``<prefix>_decomposition.png`` and ``<prefix>.npz``; returns the paths."""
+    plt = _plt()
+    prefix = Path(prefix)
+    prefix.parent.mkdir(parents=True, exist_ok=True)
+    inp, rec, masks = _images(batch, out, kind, sample)
+    with atomic_write(prefix.with_suffix(".npz")) as f:
+        np.savez_compressed(f, input=inp.astype(np.float32), recon=rec.astype(np.float32))
+    masks = sorted(masks, key=lambda m: -float((m[1] < 0.999).any(-1).sum()))[:_MAX_MASKS]
+    n = 2 + len(masks)
+    fig, axes = plt.subplots(1, n, figsize=(2.2 * n, 2.6))
+    axes = np.atleast_1d(axes)
+    kp = to_np(sample_of(out.keypoints, sample))
+    for ax, (name, img) in zip(axes, [("input", inp), ("reconstruction", rec), *masks]):
+        ax.imshow(img, interpolation="nearest")
+        ax.set_title(name, fontsize=8)
+        ax.axis("off")
+    if kp is not None and len(axes) > 1:
+        h, w = rec.shape[:2]
+        # voxel top view: x → column, y → row (flipped); image: (x, y) → (column, row)
+        px = (kp[:, 0] + 1) / 2 * w - 0.5
+        py = ((1 - (kp[:, 1] + 1) / 2) if kind == "voxels" else (kp[:, 1] + 1) / 2) * h - 0.5
+        axes[1].scatter(px, py, s=12, c="red", marker="x", linewidths=1)
+    fig.suptitle(title or "decomposition", fontsize=9)
+    p = Path(str(prefix) + "_decomposition.png")
+    _save(fig, p)
+    plt.close(fig)
+    return [p, prefix.with_suffix(".npz")]
+
+
+def comparison_grid(folder: str | os.PathLike, out_png: str | os.PathLike, title: str = "") -> Path | None:
+    """Input + each ``<name>.npz``'s reconstruction in ``folder`` side by side (sorted by name)."""
+    files = sorted(Path(folder).glob("*.npz"))
+    if not files:
+        return None
+    plt = _plt()
+    data = [(f.stem, np.load(f)) for f in files]
+    n = 1 + len(data)
+    fig, axes = plt.subplots(1, n, figsize=(2.2 * n, 2.6))
+    axes = np.atleast_1d(axes)
+    axes[0].imshow(data[0][1]["input"], interpolation="nearest")
+    axes[0].set_title("input", fontsize=8)
+    for ax, (name, d) in zip(axes[1:], data):
+        ax.imshow(d["recon"], interpolation="nearest")
+        ax.set_title(name, fontsize=8)
+    for ax in axes:
+        ax.axis("off")
+    fig.suptitle(title or "reconstruction comparison", fontsize=9)
+    out_png = Path(out_png)
+    _save(fig, out_png)
+    plt.close(fig)
+    return out_png

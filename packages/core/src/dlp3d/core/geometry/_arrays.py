@@ -34,12 +34,15 @@ def as_points(points: Any, name: str = "points") -> np.ndarray:
     return p.astype(np.float64, copy=False)
 
 
-def as_colors(colors: Any, n: int, name: str = "colors") -> np.ndarray:
-    """``[N, 3]`` float32 colours in [0, 1]; uint8 input is divided by 255."""
+def as_colors(colors: Any, n: int, name: str = "colors", *, keep_uint8: bool = False) -> np.ndarray:
+    """``[N, 3]`` float32 colours in [0, 1]; uint8 input is divided by 255 (or returned as is with
+    ``keep_uint8``)."""
     c = as_numpy(colors, name)
     if c.ndim != 2 or c.shape[1] != 3 or c.shape[0] != n:
         raise ValueError(f"{name}: expected shape [{n}, 3] (one RGB per point), got {list(c.shape)}")
     if c.dtype == np.uint8:
+        if keep_uint8:
+            return c
         return c.astype(np.float32) / np.float32(255.0)
     c = c.astype(np.float32, copy=False)
     if c.size and (not np.all(np.isfinite(c)) or c.min() < 0.0 or c.max() > 1.0):

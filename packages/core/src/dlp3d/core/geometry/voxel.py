@@ -49,22 +49,31 @@ def _inside_mask(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndar
 def _linear_index(
     p: np.ndarray, lo: np.ndarray, hi: np.ndarray, shape: tuple[int, int, int]
 ) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """Inside mask ``[N]`` and linear voxel index ``(d * H + h) * W + w`` of the inside points.
+    """Linear voxel index ``(d * H + h) * W + w`` of every point, ``D * H * W`` (a dump bin) for dropped ones.
 
-    One pass over ``[N, 3]``: NaN fails ``p < pmax``, -inf/huge values cast to a negative index.
+    Works axis by axis on contiguous ``[N]`` columns (NaN fails both comparisons). Returns
+    ``(inside [N] bool, lin [N] int64, n_nonfinite, n_outside)``.
     """
     D, H, W = shape
-    n = np.array([W, H, D], dtype=np.int64)
+    pt = np.ascontiguousarray(p.T)  # [3, N]
+    inside = np.ones(p.shape[0], dtype=bool)
+    lin = np.zeros(p.shape[0], dtype=np.int64)
     with np.errstate(invalid="ignore", over="ignore"):
-        ijk = np.floor((p - lo) * (n / (hi - lo))).astype(np.int64)  # (ix, iy, iz)
-        ok = (ijk >= 0) & (p < hi)
-    inside = ok[:, 0] & ok[:, 1] & ok[:, 2]
-    ijk = ijk[inside]
-    # rounding can put a point just below pmax at index N: it is inside the box, so it goes in the last voxel
-    np.minimum(ijk, n - 1, out=ijk)
-    lin = ijk @ np.array([1, W, W * H], dtype=np.int64)
-    n_rejected = p.shape[0] - int(np.count_nonzero(inside))
-    n_nonfinite = int(np.count_nonzero(~np.isfinite(p[~inside]).all(1))) if n_rejected else 0
+        for axis, (n, stride) in enumerate(((W, 1), (H, W), (D, W * H))):
+            x = pt[axis]
+            inside &= x >= lo[axis]
+            inside &= x < hi[axis]
+            q = (x - lo[axis]) * (n / (hi[axis] - lo[axis]))
+            # q >= 0 for kept points, so truncation is floor; rounding can give n for a point just below pmax:
+            # it is inside the box, so it goes in the last voxel
+            i = np.minimum(q.astype(np.int64), n - 1)
+            if stride != 1:
+                i *= stride
+            lin += i
+    n_in = int(np.count_nonzero(inside))
+    lin[~inside] = D * H * W
+    n_rejected = p.shape[0] - n_in
+    n_nonfinite = int(np.count_nonzero(~np.isfinite(pt[:, ~inside]).all(0))) if n_rejected else 0
     return inside, lin, n_nonfinite, n_rejected - n_nonfinite
 
 
@@ -188,24 +197,24 @@ def voxelize(
     if mode != "occ":
         if colors is None:
             raise ValueError(f"colors: mode {mode!r} needs per-point colours [N, 3]; use mode='occ' without")
-        c = as_colors(colors, n)
+        c = as_colors(colors, n, keep_uint8=True)
     lab = as_labels(labels, n) if labels is not None else None
 
     inside, lin, n_nonfinite, n_outside = _linear_index(p, lo, hi, (D, H, W))
     nvox = D * H * W
-    counts = np.bincount(lin, minlength=nvox)
+    counts = np.bincount(lin, minlength=nvox + 1)[:nvox]  # bin nvox collects the dropped points
     occ = counts > 0
     grid = np.zeros((_CHANNELS[mode], nvox), dtype=np.float32)
     if c is not None:
-        c_in = c[inside]
-        denom = np.maximum(counts, 1)
+        ct = np.ascontiguousarray(c.T, dtype=np.float64)  # [3, N]
+        denom = np.maximum(counts, 1) * (255.0 if c.dtype == np.uint8 else 1.0)
         for ch in range(3):  # 3 channels, each a vectorised bincount over all points
-            grid[ch] = np.bincount(lin, weights=c_in[:, ch], minlength=nvox) / denom
+            grid[ch] = np.bincount(lin, weights=ct[ch], minlength=nvox + 1)[:nvox] / denom
     if mode in ("occ", "rgbo"):
         grid[-1] = occ
     vlabels = None
     if lab is not None:
-        vlabels = majority_vote(lin, lab[inside], nvox).reshape(D, H, W)
+        vlabels = majority_vote(lin[inside], lab[inside], nvox).reshape(D, H, W)
     return VoxelGrid(
         grid=grid.reshape(-1, D, H, W),
         occupancy=occ.reshape(D, H, W),

@@ -1,0 +1,181 @@
+"""Configuration of the voxel particle models 3D-DLP-VC (RGB voxels) and 3D-DLP-V (occupancy voxels).
+
+Defaults are the paper's (GenericShapes column of the voxel hyperparameter table, the prior table for
+glimpse ratio 0.25, and the authors' code defaults where the paper is silent).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from dlp3d.core.config import Config, ConfigError, doc
+
+__all__ = ["DLP3DVoxelConfig"]
+
+
+@dataclass
+class DLP3DVoxelConfig(Config):
+    """3D-DLP-V / 3D-DLP-VC. Names follow the paper: z_p position, z_s scale, z_t transparency,
+    z_f particle appearance, z_bg background; K proposals from the prior, M particles kept."""
+
+    variant: Literal["rgb", "occ"] = doc(
+        "rgb", "'rgb' = 3D-DLP-VC (3-channel RGB voxels), 'occ' = 3D-DLP-V (occupancy)"
+    )
+    # --- prior -------------------------------------------------------------------------------------------
+    prior: Literal["kmeans", "ssm", "ssm-raw"] = doc(
+        "kmeans",
+        "keypoint proposals: 'kmeans' (appearance-aware for rgb, geometry-only for occ; the paper's method), "
+        "'ssm' (spatial softmax on a learned 3D heatmap per patch) or 'ssm-raw' (spatial softmax on the raw "
+        "voxels per patch) — the two ablation priors",
+    )
+    num_proposals: int = doc(
+        64, "K: number of keypoint proposals (exactly this many; SSM priors need a cube, e.g. 64)"
+    )
+    num_particles: int = doc(16, "M: particles kept (the M most confident of the K proposals)")
+    kmeans_iters: int = doc(5, "Lloyd iterations after k-means++ seeding (paper: 5)")
+    kmeans_keep: int = doc(
+        4000, "N_keep: voxels kept per sample (top by L* for rgb; a random subset for occ)"
+    )
+    kmeans_samples: int = doc(
+        2048, "n_samp: voxels sampled from the kept set (∝ L* for rgb, uniform for occ)"
+    )
+    kmeans_ridge: float = doc(1e-4, "λ: ridge added to each intra-cluster covariance (normalised units²)")
+    kmeans_min_weight: float = doc(
+        1e-3,
+        "a sample whose kept voxels' total lightness weight (rgb) or count (occ) is below this is treated as "
+        "empty and gets the fallback lattice proposals with covariance `fallback_var`·I",
+    )
+    fallback_var: float = doc(1.0, "isotropic variance of fallback proposals (empty clusters / empty grids)")
+    # --- glimpses, scales, patches -----------------------------------------------------------------------
+    anchor_s: float = doc(
+        0.25,
+        "glimpse ratio: glimpse side as a fraction of the grid side; "
+        "the scale prior's mean is logit(anchor_s)",
+    )
+    max_scale: float = doc(
+        0.5,
+        "largest particle box side (fraction of the grid side) used for placement; "
+        "scales are clamped to it so "
+        "that each particle touches only a window of ceil(max_scale·(1+1/P)·N)+2 voxels per axis",
+    )
+    patch_size: int = doc(
+        16, "P: side of each particle's decoded canonical patch (P³ voxels); divisible by 2^len(fg_mults)"
+    )
+    # --- networks ----------------------------------------------------------------------------------------
+    base_channels: int = doc(32, "base CNN channel count (paper: 32)")
+    fg_mults: tuple[int, ...] = doc(
+        (1, 2, 4), "glimpse/particle CNN channel multipliers per level", factory=False
+    )
+    bg_mults: tuple[int, ...] = doc(
+        (1, 1, 1, 2, 4), "background CNN channel multipliers per level (each level halves)"
+    )
+    hidden_dim: int = doc(256, "MLP hidden width and interaction-transformer width")
+    d_obj: int = doc(4, "d_obj: particle appearance latent z_f dimension")
+    d_bg: int = doc(4, "d_bg: background latent z_bg dimension")
+    interaction_layers: int = doc(1, "interaction-encoder transformer layers (authors: 1)")
+    interaction_heads: int = doc(1, "interaction-encoder attention heads (authors: 1)")
+    bg_mask_threshold: float = doc(
+        0.2, "particles with z_t above this mask their box out of the background encoder's input"
+    )
+    occ_bias_init: float = doc(0.05, "p0: the final occupancy-logit biases start at logit(p0) (paper: 0.05)")
+    # --- losses ------------------------------------------------------------------------------------------
+    chroma: bool = doc(
+        True, "rgb: add the chroma loss on ground-truth-occupied voxels (False = the no-chroma ablation)"
+    )
+    lambda_chroma: float = doc(500.0, "λ_chroma: weight of the chroma term (paper: 500)")
+    occ_loss: Literal["bce_dice", "mse"] = doc(
+        "bce_dice", "occ: 'bce_dice' = positive-weighted BCE + λ_dice soft Dice (paper); 'mse' = the ablation"
+    )
+    lambda_dice: float = doc(0.2, "λ_dice: weight of the soft Dice term (paper: 0.2)")
+    dice_eps: float = doc(1e-6, "ε of the soft Dice term (paper: 1e-6)")
+    beta_rec: float = doc(1.0, "β_rec: weight of the reconstruction loss (paper: 1)")
+    beta_kl: float = doc(0.2, "β_KL: weight of the KL terms (GenericShapes: 0.2)")
+    beta_f: float = doc(
+        0.005, "β_f: extra weight of the appearance (z_f, z_bg) KLs inside the KL term (paper: 0.005)"
+    )
+    beta_obj: float = doc(0.02, "β_obj: weight of the active-particle regulariser (Σ_m z_t)² (paper: 0.02)")
+    prior_offset_std: float = doc(0.2, "σ of the offset prior N(0, σ²) on Δz_p (0.2 at glimpse ratio 0.25)")
+    prior_scale_std: float = doc(
+        0.3, "σ of the scale prior N(logit(anchor_s), σ²) on z_s (0.3 at glimpse ratio 0.25)"
+    )
+    prior_t_a: float = doc(0.01, "a of the transparency prior Beta(a, b) (paper: 0.01)")
+    prior_t_b: float = doc(0.01, "b of the transparency prior Beta(a, b) (paper: 0.01)")
+
+    @property
+    def in_channels(self) -> int:
+        """Model-input channels: 3 for rgb, 1 for occ."""
+        return 3 if self.variant == "rgb" else 1
+
+    def glimpse_size(self, spatial_shape: tuple[int, int, int]) -> int:
+        """Glimpse side in voxels: round(anchor_s · (S − 1)) with S the largest grid side (16 at 64³,
+        0.25)."""
+        return max(2, round(self.anchor_s * (max(spatial_shape) - 1)))
+
+    def validate(self) -> None:
+        def err(name: str, msg: str) -> None:
+            raise ConfigError(f"DLP3DVoxelConfig.{name}: {msg}, got {getattr(self, name)!r}")
+
+        for name in (
+            "num_proposals",
+            "num_particles",
+            "kmeans_keep",
+            "kmeans_samples",
+            "patch_size",
+            "base_channels",
+            "hidden_dim",
+            "d_obj",
+            "d_bg",
+            "interaction_layers",
+            "interaction_heads",
+        ):
+            if getattr(self, name) < 1:
+                err(name, "must be >= 1")
+        if self.kmeans_iters < 0:
+            err("kmeans_iters", "must be >= 0")
+        if self.num_particles > self.num_proposals:
+            raise ConfigError(
+                f"DLP3DVoxelConfig.num_particles: M={self.num_particles} must be <= "
+                f"num_proposals K={self.num_proposals}"
+            )
+        if not 0.0 < self.anchor_s < 1.0:
+            err("anchor_s", "must be in (0, 1)")
+        if not self.anchor_s <= self.max_scale <= 1.0:
+            err("max_scale", f"must be in [anchor_s={self.anchor_s}, 1]")
+        if not 0.0 < self.occ_bias_init < 1.0:
+            err("occ_bias_init", "must be in (0, 1)")
+        if self.patch_size % (2 ** len(self.fg_mults)) != 0:
+            err("patch_size", f"must be divisible by 2^len(fg_mults) = {2 ** len(self.fg_mults)}")
+        if not self.fg_mults or not self.bg_mults:
+            raise ConfigError("DLP3DVoxelConfig.fg_mults/bg_mults: must be non-empty")
+        if self.hidden_dim % self.interaction_heads != 0:
+            err("interaction_heads", f"must divide hidden_dim={self.hidden_dim}")
+        if self.prior in ("ssm", "ssm-raw"):
+            k = round(self.num_proposals ** (1.0 / 3.0))
+            if k**3 != self.num_proposals:
+                err(
+                    "num_proposals",
+                    f"the '{self.prior}' prior tiles the grid into k³ patches, so K must be a cube",
+                )
+        for name in (
+            "prior_offset_std",
+            "prior_scale_std",
+            "prior_t_a",
+            "prior_t_b",
+            "fallback_var",
+            "dice_eps",
+        ):
+            if not getattr(self, name) > 0:
+                err(name, "must be > 0")
+        for name in (
+            "lambda_chroma",
+            "lambda_dice",
+            "beta_rec",
+            "beta_kl",
+            "beta_f",
+            "beta_obj",
+            "kmeans_ridge",
+            "kmeans_min_weight",
+        ):
+            if getattr(self, name) < 0:
+                err(name, "must be >= 0")

@@ -1,0 +1,136 @@
+"""Named presets of 3D-DLP-VC / 3D-DLP-V: ``presets(preset, dataset, variant) -> RunConfig``.
+
+* ``paper`` — the paper's voxel hyperparameter table for the dataset (64³, K = 64, 5 K-means iterations,
+  N_keep 4000, n_samp 2048, base 32 channels, Adam 8e-5 / eps 1e-6, batch 32) with the prior table of its
+  glimpse ratio. Steps = epochs × ceil(0.8 · N / 32) with the paper's dataset sizes N (GenericShapes and
+  ShapeNetScenes ≈ 40 000 scenes, MimicGen ≈ 180 000 frames, RGB-D-SD-v2 14 scenes × 5 augmentations).
+  Meant for a GPU.
+* ``cpu`` — a scaled-down model for 2 CPU cores (15–30 minutes), chosen from measured step costs here:
+  32³ grids (8× fewer voxels than 64³: glimpse 8³, patch 8³), base 16 channels (≈ 4× fewer conv FLOPs),
+  K = 27 proposals (a cube, so the SSM ablations run with the same K) and M = 12 particles (GenericShapes has
+  3–7 objects plus the table), background CNN 16·(1, 1, 2, 4) (four levels take 32³ to 2³), hidden width
+  128, N_keep 2000 / n_samp 1024 (a 32³ scene has ≈ 8× fewer occupied voxels), batch 8, 2500 steps, and
+  Adam lr 3e-4 (the run is ~100× shorter than the paper's, so it needs larger steps; 8e-5 barely moves in
+  2500 steps). β and prior values are the paper's.
+* ``smoke`` — seconds: 16³, K = 8, M = 4, 4 base channels, 4 steps (tests and CI).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from dlp3d.core.config import ConfigError
+from dlp3d.core.models.voxel.config import DLP3DVoxelConfig
+
+__all__ = ["paper_model_config", "presets"]
+
+# paper: (M, beta_kl, beta_f, beta_obj, glimpse ratio, d_obj, d_bg, fg mults, bg mults, epochs, dataset size)
+_PAPER_TABLE: dict[str, tuple[Any, ...]] = {
+    "mimicgen": (40, 0.02, 0.005, 0.02, 0.25, 4, 4, (2, 2, 4), (1, 1, 1, 2, 4), 16, 180_000),
+    "rgbd-sd-v2": (24, 0.2, 0.005, 0.02, 0.125, 4, 4, (1, 2, 4), (1, 1, 1, 2, 4), 15, 70),
+    "generic-shapes": (16, 0.2, 0.005, 0.02, 0.25, 4, 4, (1, 2, 4), (1, 1, 1, 2, 4), 18, 40_000),
+    "shapenet-scenes": (24, 0.02, 0.005, 0.02, 0.25, 5, 5, (1, 2, 4), (1, 1, 1, 2, 8), 200, 40_000),
+}
+# prior table per glimpse ratio: (offset σ, scale σ)
+_PRIOR_TABLE = {0.25: (0.2, 0.3), 0.125: (0.1, 0.15)}
+
+
+def _family(dataset: str) -> str:
+    d = dataset.lower()
+    if "mimicgen" in d or "robosuite" in d or d.startswith("mg-"):
+        return "mimicgen"
+    if "uw" in d or "rgbd-sd" in d or "rgb-d-sd" in d or "scenes-v2" in d:
+        return "rgbd-sd-v2"
+    if "shapenet" in d:
+        return "shapenet-scenes"
+    return "generic-shapes"
+
+
+def paper_model_config(dataset: str, variant: str) -> tuple[DLP3DVoxelConfig, int]:
+    """The paper's model config for ``dataset`` and its number of training steps at batch 32."""
+    M, bkl, bf, bobj, gr, dobj, dbg, fg, bg, epochs, size = _PAPER_TABLE[_family(dataset)]
+    off_std, sc_std = _PRIOR_TABLE[gr]
+    cfg = DLP3DVoxelConfig(
+        variant=variant,
+        num_proposals=64,
+        num_particles=M,
+        kmeans_iters=5,
+        kmeans_keep=4000,
+        kmeans_samples=2048,
+        anchor_s=gr,
+        max_scale=min(1.0, 2 * gr),
+        patch_size=16,
+        base_channels=32,
+        fg_mults=fg,
+        bg_mults=bg,
+        hidden_dim=256,
+        d_obj=dobj,
+        d_bg=dbg,
+        beta_kl=bkl,
+        beta_f=bf,
+        beta_obj=bobj,
+        prior_offset_std=off_std,
+        prior_scale_std=sc_std,
+    )
+    steps = epochs * math.ceil(0.8 * size / 32)
+    return cfg, steps
+
+
+def presets(preset: str, dataset: str, variant: str):
+    """RunConfig of ``preset`` for ``dataset`` (``variant`` 'rgb' for 3d-dlp-vc, 'occ' for 3d-dlp-v)."""
+    from dlp3d.core.train.config import DataConfig, RunConfig, TrainConfig
+
+    name = "3d-dlp-vc" if variant == "rgb" else "3d-dlp-v"
+    if preset == "paper":
+        model, steps = paper_model_config(dataset, variant)
+        train = TrainConfig(
+            steps=steps, batch_size=32, lr=8e-5, adam_eps=1e-6, eval_every=1000, ckpt_every=1000, log_every=50
+        )
+        data = DataConfig(dataset=dataset, resolution=64)
+    elif preset == "cpu":
+        model = DLP3DVoxelConfig(
+            variant=variant,
+            num_proposals=27,
+            num_particles=12,
+            kmeans_keep=2000,
+            kmeans_samples=1024,
+            anchor_s=0.25,
+            max_scale=0.5,
+            patch_size=8,
+            base_channels=16,
+            fg_mults=(1, 2, 4),
+            bg_mults=(1, 1, 2, 4),
+            hidden_dim=128,
+        )
+        train = TrainConfig(
+            steps=2500,
+            batch_size=8,
+            lr=3e-4,
+            adam_eps=1e-6,
+            eval_every=500,
+            val_batches=8,
+            ckpt_every=500,
+            log_every=25,
+        )
+        data = DataConfig(dataset=dataset, resolution=32)
+    elif preset == "smoke":
+        model = DLP3DVoxelConfig(
+            variant=variant,
+            num_proposals=8,
+            num_particles=4,
+            kmeans_keep=400,
+            kmeans_samples=128,
+            patch_size=4,
+            base_channels=4,
+            fg_mults=(1, 2),
+            bg_mults=(1, 2),
+            hidden_dim=32,
+        )
+        train = TrainConfig(
+            steps=4, batch_size=2, lr=1e-3, eval_every=2, val_batches=1, ckpt_every=2, log_every=1
+        )
+        data = DataConfig(dataset=dataset, resolution=16)
+    else:
+        raise ConfigError(f"unknown preset {preset!r} for {name}; available: smoke, cpu, paper")
+    return RunConfig(model=model, train=train, data=data, model_name=name, preset=preset)

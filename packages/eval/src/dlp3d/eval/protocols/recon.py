@@ -18,7 +18,31 @@ from typing import Any
 from .naming import default_methods, recon_table
 from .runner import Job, JobOutcome, import_plugins, run_jobs
 
-__all__ = ["Skip", "Plan", "resolve_datasets", "plan_recon", "run_protocol", "summary_table"]
+__all__ = [
+    "Skip",
+    "Plan",
+    "resolve_datasets",
+    "plan_recon",
+    "run_protocol",
+    "summary_table",
+    "GENERATE_DEFAULTS",
+]
+
+#: Options given to ``DatasetSpec.generate`` for a missing dataset, per preset (only those the generator
+#: accepts are passed; ``--generate-option`` overrides). ``smoke`` keeps generation to seconds.
+GENERATE_DEFAULTS: dict[str, dict[str, Any]] = {"smoke": {"count": 40}, "cpu": {}, "paper": {}}
+
+
+def _accepted(fn, options: dict[str, Any]) -> dict[str, Any]:
+    import inspect
+
+    try:
+        params = inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return options
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return options
+    return {k: v for k, v in options.items() if k in params}
 
 
 @dataclass
@@ -70,7 +94,7 @@ def resolve_datasets(
         t = time.time()
         print(f"generating dataset {name} under {root} ...", file=sys.stderr)
         try:
-            spec.generate(root, **(generate_options or {}))
+            spec.generate(root, **_accepted(spec.generate, dict(generate_options or {})))
         except Exception as e:
             plan.skipped.append(
                 Skip(
@@ -111,9 +135,8 @@ def plan_recon(
 
     import_plugins(plugins)
     plan = Plan()
-    for ds in resolve_datasets(
-        datasets, data_root, generate=generate, generate_options=generate_options, plan=plan
-    ):
+    gen = {**GENERATE_DEFAULTS.get(preset, {}), **(generate_options or {})}
+    for ds in resolve_datasets(datasets, data_root, generate=generate, generate_options=gen, plan=plan):
         spec = get_dataset_spec(ds)
         for m in methods or default_methods(spec.kind, spec.channels):
             try:
@@ -197,6 +220,16 @@ def run_protocol(
     table = summary_table(outcomes)
     if table:
         print(table)
+    grids = sorted({str(o.job.recording_file().parent) for o in outcomes if o.job.record})
+    for folder in grids:  # reconstruction comparison across methods / settings of one dataset
+        try:
+            from ..viz.figures import comparison_grid
+
+            comparison_grid(
+                folder, Path(folder, "comparison.png"), title=f"{Path(folder).name}: input vs methods"
+            )
+        except Exception as e:
+            print(f"comparison figure for {folder} failed: {type(e).__name__}: {e}", file=sys.stderr)
     if any(o.result_file for o in outcomes):
         from ..leaderboard import build_leaderboard
 

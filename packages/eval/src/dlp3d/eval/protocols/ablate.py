@@ -1,0 +1,185 @@
+"""Named ablation protocols: the reconstruction protocol with config overrides per setting.
+
+Every setting is a list of ``key=value`` overrides on the method's preset (the same mechanism as
+``--set``), so an ablation setting that equals the default configuration has the same config hash as the
+plain reconstruction run and reuses its checkpoint. Results go to ``results/ablate/<name>/...`` with the
+paper's table id and setting name (``paper_results.csv``), so the leaderboard puts them next to the paper's.
+
+| name | method | settings (paper table) |
+|---|---|---|
+| ``prior`` | 3d-dlp-vc | full (K-means), ssm, ssm_raw (``ablation_rgb_voxels``) |
+| ``chroma`` | 3d-dlp-vc | full (chroma on), no_chroma (``ablation_rgb_voxels``) |
+| ``glimpse`` | 3d-dlp-vc | full (0.25), glimpse_0.125, glimpse_0.0625 (``ablation_rgb_voxels``) |
+| ``particles`` | 3d-dlp-vc | M=8, M=16, M=24, M=40 (``ablation_num_particles``) |
+| ``occ-loss`` | 3d-dlp-v | bce_dice, mse (``ablation_occupancy_loss``) |
+| ``rgbd-encoding`` | 3d-dlp-d | split, unified (``ablation_rgbd_encoding``) |
+
+The paper runs them on MimicGen (stack) / ShapeNetScenes; here the default dataset is the first of
+``datasets`` that is present or generatable (override with ``--dataset``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .recon import Plan, Skip, resolve_datasets
+from .runner import Job, import_plugins, run_config_for
+
+__all__ = ["Ablation", "ABLATIONS", "plan_ablation"]
+
+
+@dataclass(frozen=True)
+class Ablation:
+    name: str
+    method: str
+    table: str
+    settings: tuple[tuple[str, tuple[str, ...]], ...]  # (paper setting name, overrides)
+    datasets: tuple[str, ...]  # default dataset candidates, in order of preference
+    summary: str
+
+
+_RGB = ("mimicgen-stack-rgb", "mimicgen-rgb", "generic-shapes-rgb")
+ABLATIONS: dict[str, Ablation] = {
+    a.name: a
+    for a in [
+        Ablation(
+            "prior",
+            "3d-dlp-vc",
+            "ablation_rgb_voxels",
+            (
+                ("full", ("model.prior=kmeans",)),
+                ("ssm", ("model.prior=ssm",)),
+                ("ssm_raw", ("model.prior=ssm-raw",)),
+            ),
+            _RGB,
+            "keypoint proposals: K-means vs spatial softmax on learned heatmaps / on raw voxels",
+        ),
+        Ablation(
+            "chroma",
+            "3d-dlp-vc",
+            "ablation_rgb_voxels",
+            (("full", ("model.chroma=true",)), ("no_chroma", ("model.chroma=false",))),
+            _RGB,
+            "chroma loss on/off (gray collapse without it)",
+        ),
+        Ablation(
+            "glimpse",
+            "3d-dlp-vc",
+            "ablation_rgb_voxels",
+            (
+                ("full", ("model.anchor_s=0.25",)),
+                ("glimpse_0.125", ("model.anchor_s=0.125",)),
+                ("glimpse_0.0625", ("model.anchor_s=0.0625",)),
+            ),
+            _RGB,
+            "glimpse ratio anchor_s 0.25 / 0.125 / 0.0625",
+        ),
+        Ablation(
+            "particles",
+            "3d-dlp-vc",
+            "ablation_num_particles",
+            tuple((f"M={m}", (f"model.num_particles={m}",)) for m in (8, 16, 24, 40)),
+            _RGB,
+            "number of particles M = 8 / 16 / 24 / 40",
+        ),
+        Ablation(
+            "occ-loss",
+            "3d-dlp-v",
+            "ablation_occupancy_loss",
+            (("bce_dice", ("model.occ_loss=bce_dice",)), ("mse", ("model.occ_loss=mse",))),
+            ("shapenet-scenes-occ", "generic-shapes-occ"),
+            "occupancy loss BCE+Dice vs MSE",
+        ),
+        Ablation(
+            "rgbd-encoding",
+            "3d-dlp-d",
+            "ablation_rgbd_encoding",
+            (("split", ("model.encoding=split",)), ("unified", ("model.encoding=unified",))),
+            ("mimicgen-stack-rgbd", "generic-shapes-rgbd"),
+            "RGB-D appearance encoding split vs unified",
+        ),
+    ]
+}
+
+
+def plan_ablation(
+    names: list[str],
+    datasets: list[str] | None,
+    seeds: int,
+    preset: str,
+    out: str,
+    *,
+    data_root: str | None = None,
+    generate: bool = True,
+    generate_options: dict | None = None,
+    overrides: tuple[str, ...] = (),
+    record: bool = True,
+    progress: bool = True,
+    plugins: tuple[str, ...] = (),
+    seed_offset: int = 0,
+) -> Plan:
+    """Jobs of the named ablations (``["all"]`` = every one) × settings × seeds."""
+    from dlp3d.core.config import ConfigError
+    from dlp3d.core.data.registry import list_datasets
+    from dlp3d.core.models.registry import UnknownModelError, get_model_entry
+
+    from .recon import GENERATE_DEFAULTS
+
+    import_plugins(plugins)
+    plan = Plan()
+    if "all" in names:
+        names = list(ABLATIONS)
+    gen = {**GENERATE_DEFAULTS.get(preset, {}), **(generate_options or {})}
+    registered = set(list_datasets())
+    for name in names:
+        if name not in ABLATIONS:
+            plan.skipped.append(
+                Skip("ablation", name, f"unknown ablation; available: {', '.join(ABLATIONS)}")
+            )
+            continue
+        ab = ABLATIONS[name]
+        try:
+            get_model_entry(ab.method)
+        except UnknownModelError:
+            plan.skipped.append(
+                Skip("method", f"{name}/{ab.method}", f"model {ab.method!r} is not in this checkout")
+            )
+            continue
+        if datasets:
+            cands = datasets
+        else:
+            cands = [d for d in ab.datasets if d in registered][:1]
+            if not cands:
+                plan.skipped.append(
+                    Skip("ablation", name, f"none of its datasets {list(ab.datasets)} is registered")
+                )
+                continue
+        for ds in resolve_datasets(
+            list(cands), data_root, generate=generate, generate_options=gen, plan=plan
+        ):
+            for setting, ov in ab.settings:
+                jobs = [
+                    Job(
+                        f"ablate/{name}",
+                        ds,
+                        ab.method,
+                        seed_offset + s,
+                        preset,
+                        str(out),
+                        ab.table,
+                        setting=setting,
+                        overrides=(*overrides, *ov),
+                        data_root=data_root,
+                        record=record and s == 0,
+                        progress=progress,
+                        plugins=tuple(plugins),
+                    )
+                    for s in range(seeds)
+                ]
+                try:
+                    run_config_for(jobs[0])
+                except (ConfigError, KeyError, ValueError, TypeError) as e:
+                    plan.skipped.append(Skip("setting", f"{name}/{ds}/{setting}", f"config: {e}"))
+                    continue
+                plan.jobs += jobs
+    return plan

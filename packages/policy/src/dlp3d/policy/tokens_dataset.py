@@ -1,0 +1,307 @@
+"""Token trajectories: a frozen representation run over a task's frames, with actions and proprio.
+
+Methods (the policy tables' rows; the representation is the only variable):
+
+- ``3d-dlp``    — 3D-DLP-VC on the fused RGB voxel grid (both cameras), 12-d voxel particle tokens;
+- ``2d-dlp``    — 2D-DLP on the ``agentview`` image (single view);
+- ``2d-dlp-mv`` — 2D-DLP on ``agentview`` and ``sideview``, both views' tokens concatenated (each token also
+  carries a one-hot of its camera, since positions are in that camera's image coordinates).
+
+Particle token layouts (``F`` columns):
+
+- voxels (d = 3): ``[z_p (3), z_s (3), depth (1) = 0, z_t (1), z_f (d_obj)]`` — 12 with d_obj = 4; the depth
+  column exists for parity with image tokens and is unused for voxels;
+- images (d = 2): ``[z_p (2), z_s (2), z_c (1), z_t (1), z_f (d_obj)] (+ one-hot view (V))``.
+
+The background stream is ``z_bg`` (per-view backgrounds concatenated for multi-view).
+
+:func:`build_token_episodes` encodes every frame of every demo in a :class:`~dlp3d.policy.frames.FrameStore`
+in eval mode (batched), and caches the result atomically (safetensors + checksummed JSON sidecar), keyed by
+the representation checkpoint, the frame store and the method — a second call loads the cache.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from safetensors.torch import load as st_load
+from safetensors.torch import save as st_save
+from tqdm.auto import tqdm
+
+from dlp3d.core.io import CorruptFileError, atomic_write_bytes, atomic_write_json, read_json, sha256_bytes
+from dlp3d.core.particles import Particles
+
+__all__ = [
+    "METHODS",
+    "REPRESENTATION_MODEL",
+    "Representation",
+    "particle_tokens",
+    "tokens_to_particles",
+    "build_token_episodes",
+    "voxel_episodes",
+    "TOKENS_FORMAT",
+]
+
+METHODS = ("3d-dlp", "2d-dlp", "2d-dlp-mv")
+#: registry name of the frozen representation each method uses
+REPRESENTATION_MODEL = {"3d-dlp": "3d-dlp-vc", "2d-dlp": "2d-dlp", "2d-dlp-mv": "2d-dlp"}
+TOKENS_FORMAT = 1
+SINGLE_VIEW_CAMERA = "agentview"
+
+
+def particle_tokens(p: Particles, view_ids: torch.Tensor | None = None, n_views: int = 0) -> torch.Tensor:
+    """Packs particles into tokens ``[B, M, F]`` (layouts in the module docstring)."""
+    if p.dims == 3:
+        depth = torch.zeros_like(p.z_t)[..., None]
+        return torch.cat([p.z_p, p.z_s, depth, p.z_t[..., None], p.z_f], dim=-1).float()
+    if p.z_c is None:
+        raise ValueError("particle_tokens: image particles need z_c (composition order)")
+    cols = [p.z_p, p.z_s, p.z_c[..., None], p.z_t[..., None], p.z_f]
+    if n_views > 1:
+        if view_ids is None:
+            raise ValueError("particle_tokens: multi-view tokens need view_ids [B, M]")
+        cols.append(F.one_hot(view_ids.long(), n_views).to(p.z_p.dtype))
+    return torch.cat(cols, dim=-1).float()
+
+
+def tokens_to_particles(tokens: torch.Tensor, bg: torch.Tensor, dims: int, n_views: int = 0) -> Particles:
+    """Inverse of :func:`particle_tokens` (for decoding imagined plans). ``tokens [B, M, F]``, ``bg [B, G]``.
+
+    Transparency is clamped to [0, 1] (denoised values may overshoot slightly)."""
+    d = dims
+    z_p, z_s = tokens[..., :d], tokens[..., d : 2 * d]
+    extra = tokens[..., 2 * d]
+    z_t = tokens[..., 2 * d + 1].clamp(0.0, 1.0)
+    end = tokens.shape[-1] - (n_views if (d == 2 and n_views > 1) else 0)
+    z_f = tokens[..., 2 * d + 2 : end]
+    return Particles(z_p=z_p, z_s=z_s, z_t=z_t, z_f=z_f, z_bg=bg, z_c=None if d == 3 else extra)
+
+
+@dataclass
+class Representation:
+    """A frozen particle model and how a method feeds it.
+
+    Attributes:
+        method: one of :data:`METHODS`. model: the trained model (kept in eval mode).
+        resolution: voxel grid side (3d-dlp). image_size: the model's image side (2d methods).
+        cameras: the frame store's / env's camera names, in order.
+        checkpoint: path of the model's checkpoint (recorded in caches and results).
+    """
+
+    method: str
+    model: torch.nn.Module
+    resolution: int = 0
+    image_size: int = 0
+    cameras: tuple[str, ...] = ("agentview", "sideview")
+    checkpoint: str = ""
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"Representation.method: unknown {self.method!r}; choose one of {list(METHODS)}")
+        if self.method == "3d-dlp" and self.resolution <= 0:
+            raise ValueError("Representation.resolution: 3d-dlp needs the voxel grid side")
+        if self.method != "3d-dlp" and self.image_size <= 0:
+            raise ValueError(f"Representation.image_size: {self.method} needs the model's image side")
+        self.model.eval()
+
+    @property
+    def views(self) -> list[int]:
+        if self.method == "2d-dlp":
+            if SINGLE_VIEW_CAMERA not in self.cameras:
+                raise ValueError(f"2d-dlp uses the {SINGLE_VIEW_CAMERA!r} camera; have {list(self.cameras)}")
+            return [self.cameras.index(SINGLE_VIEW_CAMERA)]
+        return list(range(len(self.cameras)))
+
+    @property
+    def n_views(self) -> int:
+        return len(self.views) if self.method == "2d-dlp-mv" else 0
+
+    @property
+    def dims(self) -> int:
+        return 3 if self.method == "3d-dlp" else 2
+
+    def images_to_input(self, rgb: np.ndarray) -> torch.Tensor:
+        """``rgb [B, V, H, W, 3]`` uint8 (all cameras) -> model input ``[B, V', 3, S, S]`` float in [0, 1]."""
+        x = torch.from_numpy(np.ascontiguousarray(rgb[:, self.views])).permute(0, 1, 4, 2, 3).float() / 255.0
+        b, v = x.shape[:2]
+        if x.shape[-1] != self.image_size or x.shape[-2] != self.image_size:
+            x = F.interpolate(
+                x.flatten(0, 1),
+                size=(self.image_size, self.image_size),
+                mode="bilinear",
+                antialias=True,
+                align_corners=False,
+            ).view(b, v, 3, self.image_size, self.image_size)
+        return x
+
+    @torch.no_grad()
+    def encode(self, x: torch.Tensor, occ: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Model input -> ``(tokens [B, M, F], bg [B, G])``. 3d-dlp: ``x [B, 3, D, H, W]`` (+ ``occ``);
+        2d: ``x [B, V', 3, S, S]`` from :meth:`images_to_input`."""
+        dev = next(self.model.parameters()).device
+        if self.method == "3d-dlp":
+            p = self.model.encode(x.to(dev), None if occ is None else occ.to(dev))
+            return particle_tokens(p).cpu(), p.z_bg.float().cpu()
+        if self.method == "2d-dlp":
+            p = self.model.encode(x[:, 0].to(dev))
+            return particle_tokens(p).cpu(), p.z_bg.float().cpu()
+        from dlp3d.core.models.image.multiview import encode_multiview
+
+        p, view_ids = encode_multiview(self.model, x.to(dev))
+        return particle_tokens(p, view_ids, x.shape[1]).cpu(), p.z_bg.float().cpu()
+
+    @torch.no_grad()
+    def decode_tokens(self, tokens: torch.Tensor, bg: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Decodes (denoised) tokens with the representation's decoder: ``recon`` and per-particle masks."""
+        dev = next(self.model.parameters()).device
+        if self.method == "2d-dlp-mv":
+            v = self.n_views
+            b, vm = tokens.shape[:2]
+            t = tokens.view(b * v, vm // v, -1)
+            p = tokens_to_particles(t, bg.reshape(b * v, -1), 2, v)
+            dec = self.model.decode(p.to(dev))
+            dec["recon"] = dec["recon"].reshape(b, v, *dec["recon"].shape[1:])  # [B, V, C, S, S]
+            return dec
+        p = tokens_to_particles(tokens, bg, self.dims)
+        return self.model.decode(p.to(dev))
+
+    def fingerprint(self) -> dict[str, Any]:
+        return {
+            "method": self.method,
+            "checkpoint": self.checkpoint,
+            "resolution": self.resolution,
+            "image_size": self.image_size,
+            "cameras": list(self.cameras),
+        }
+
+
+def _store_key(store) -> str:
+    return sha256_bytes(json.dumps(store.manifest, sort_keys=True, default=str).encode())[:16]
+
+
+def _cache_paths(cache_dir: Path, rep: Representation, store) -> tuple[Path, Path]:
+    key = sha256_bytes(
+        json.dumps({"rep": rep.fingerprint(), "store": _store_key(store)}, sort_keys=True).encode()
+    )[:20]
+    base = cache_dir / f"tokens-{rep.method}-{key}"
+    return base.with_suffix(".safetensors"), base.with_suffix(".json")
+
+
+def _load_cache(st_path: Path, meta_path: Path) -> list[dict[str, torch.Tensor]] | None:
+    if not meta_path.exists() or not st_path.exists():
+        return None
+    meta = read_json(meta_path)
+    if meta.get("format_version") != TOKENS_FORMAT:
+        raise CorruptFileError(meta_path, f"token cache format {meta.get('format_version')!r}")
+    blob = st_path.read_bytes()
+    if sha256_bytes(blob) != meta.get("sha256"):
+        raise CorruptFileError(st_path, "token cache checksum mismatch (truncated or modified)")
+    flat = st_load(blob)
+    out, off = [], 0
+    for n in meta["lengths"]:
+        out.append({k: v[off : off + n] for k, v in flat.items()})
+        off += n
+    return out
+
+
+def build_token_episodes(
+    rep: Representation,
+    store,
+    *,
+    demos: Sequence[str] | None = None,
+    batch_size: int = 16,
+    cache_dir: str | os.PathLike | None = None,
+    progress: bool = True,
+) -> list[dict[str, torch.Tensor]]:
+    """Encodes every frame of ``demos`` (default: all) of ``store`` -> one dict per demo with
+    ``particles [T, M, F]``, ``bg [T, G]``, ``proprio [T, 10]``, ``action [T, A]`` (float32)."""
+    demos = list(store.demos if demos is None else demos)
+    if not demos:
+        raise ValueError("build_token_episodes: no demos")
+    if tuple(store.cameras) != tuple(rep.cameras):
+        raise ValueError(
+            f"build_token_episodes: store cameras {store.cameras} != representation's {rep.cameras}"
+        )
+    paths = None
+    if cache_dir is not None:
+        paths = _cache_paths(Path(cache_dir), rep, store)
+        hit = _load_cache(*paths)
+        if hit is not None and len(hit) == len(demos):
+            return hit
+    episodes = []
+    total = sum(store.num_frames(d) for d in demos)
+    bar = tqdm(total=total, desc=f"tokens {rep.method}", disable=not progress, dynamic_ncols=True)
+    for demo in demos:
+        tr = store.trajectory(demo)
+        n = int(tr["frames"])
+        toks, bgs = [], []
+        for a in range(0, n, batch_size):
+            idx = range(a, min(n, a + batch_size))
+            if rep.method == "3d-dlp":
+                frames = [store.voxels(demo, t, rep.resolution) for t in idx]
+                x = torch.from_numpy(np.stack([f["rgb"] for f in frames]))
+                occ = torch.from_numpy(np.stack([f["occ"] for f in frames]))
+                tk, bg = rep.encode(x, occ)
+            else:
+                rgb = np.stack([store.rgbd(demo, t)["rgb"] for t in idx])
+                tk, bg = rep.encode(rep.images_to_input(rgb))
+            toks.append(tk)
+            bgs.append(bg)
+            bar.update(len(idx))
+        episodes.append(
+            {
+                "particles": torch.cat(toks),
+                "bg": torch.cat(bgs),
+                "proprio": torch.as_tensor(tr["proprio"], dtype=torch.float32),
+                "action": torch.as_tensor(tr["actions"], dtype=torch.float32),
+            }
+        )
+    bar.close()
+    if paths is not None:
+        flat = {k: torch.cat([e[k] for e in episodes]).contiguous() for k in episodes[0]}
+        blob = st_save(flat)
+        atomic_write_bytes(paths[0], blob)
+        atomic_write_json(
+            paths[1],
+            {
+                "format_version": TOKENS_FORMAT,
+                "sha256": sha256_bytes(blob),
+                "lengths": [int(e["action"].shape[0]) for e in episodes],
+                "demos": demos,
+                "representation": rep.fingerprint(),
+            },
+        )
+    return episodes
+
+
+def voxel_episodes(
+    store, resolution: int, demos: Sequence[str] | None = None, progress: bool = True
+) -> list[dict[str, torch.Tensor]]:
+    """Raw observations for voxel policies (EquiDiff): ``voxels [T, 3, N, N, N]`` uint8 RGB,
+    ``proprio [T, 10]``, ``action [T, A]`` per demo."""
+    demos = list(store.demos if demos is None else demos)
+    out = []
+    for demo in tqdm(demos, desc="voxel episodes", disable=not progress, dynamic_ncols=True):
+        tr = store.trajectory(demo)
+        vox = np.stack(
+            [
+                (store.voxels(demo, t, resolution)["rgb"] * 255.0 + 0.5).astype(np.uint8)
+                for t in range(int(tr["frames"]))
+            ]
+        )
+        out.append(
+            {
+                "voxels": torch.from_numpy(vox),
+                "proprio": torch.as_tensor(tr["proprio"]).float(),
+                "action": torch.as_tensor(tr["actions"]).float(),
+            }
+        )
+    return out

@@ -36,6 +36,12 @@ def _common(p: argparse.ArgumentParser, default_count: int) -> None:
         help="replace an existing dataset made with a different configuration",
     )
     p.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="generate scenes in this many processes (same files; default 1)",
+    )
 
 
 def _report(path, t0: float, count: int) -> int:
@@ -55,6 +61,7 @@ def _run_voxels(args: argparse.Namespace) -> int:
         resolutions=args.resolution,
         overwrite=args.overwrite,
         progress=args.progress,
+        workers=args.workers,
     )
     return _report(path, t0, args.count)
 
@@ -72,6 +79,7 @@ def _run_rgbd(args: argparse.Namespace) -> int:
         n_views=args.views,
         overwrite=args.overwrite,
         progress=args.progress,
+        workers=args.workers,
     )
     return _report(path, t0, args.count)
 

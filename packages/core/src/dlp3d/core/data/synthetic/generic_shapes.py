@@ -14,6 +14,7 @@ points) are dropped and counted in the sample metadata.
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +33,7 @@ from ..format import (
     write_manifest,
     write_voxel_sample,
 )
-from .common import existing_manifest, progress_bar, scene_rng
+from .common import existing_manifest, progress_bar, run_scenes, scene_rng
 from .shapes import SceneConfig, sample_scene, scene_point_cloud
 
 __all__ = [
@@ -113,11 +114,13 @@ def generate_generic_shapes(
     *,
     overwrite: bool = False,
     progress: bool = True,
+    workers: int = 1,
 ) -> Path:
     """Generates (or completes) a ``generic-shapes`` dataset in ``dataset_dir``; returns the directory.
 
     If the directory already holds the same scenes (same seed, scene config, workspace and count), only the
-    missing resolutions are added, by re-voxelising the stored PLY files.
+    missing resolutions are added, by re-voxelising the stored PLY files. ``workers > 1`` generates scenes in
+    that many processes (identical output).
     """
     cfg = cfg or GenericShapesConfig()
     cfg.scene.validate()
@@ -134,16 +137,15 @@ def generate_generic_shapes(
     ply_files: dict[str, str] = {}
     grid_files: dict[int, dict[str, str]] = {r: {} for r in res_list}
     n_objects: list[int] = []
-    with progress_bar(cfg.count, NAME, progress) as bar:
-        for i in range(cfg.count):
-            cloud, meta = make_scene_cloud(cfg, i)
-            sid = sample_id(i)
-            ply = write_ply(out / "ply" / f"{sid}.ply", cloud)
-            ply_files[ply.name] = _sha(ply)
-            for r in res_list:
-                grid_files[r][f"{sid}.npz"] = _write_grid(out, cloud, r, cfg, i, meta)
-            n_objects.append(meta["n_objects"])
-            bar.update(1)
+    job = functools.partial(_generate_scenes, out=out, cfg=cfg, res_list=res_list)
+    for i, (ply_sha, grid_sha, k) in enumerate(
+        run_scenes(job, cfg.count, workers=workers, desc=NAME, progress=progress)
+    ):
+        sid = sample_id(i)
+        ply_files[f"{sid}.ply"] = ply_sha
+        for r in res_list:
+            grid_files[r][f"{sid}.npz"] = grid_sha[r]
+        n_objects.append(k)
     splits = split_ids(cfg.count)
     manifest = {
         "kind": "voxels",
@@ -164,6 +166,25 @@ def generate_generic_shapes(
     }
     write_manifest(out, manifest)
     return out
+
+
+def _generate_scenes(
+    indices: list[int], on_done, *, out: Path, cfg: GenericShapesConfig, res_list: list[int]
+) -> list[tuple[str, dict[int, str], int]]:
+    """Writes the PLY and grids of scenes ``indices``.
+
+    Returns per scene ``(ply sha256, {resolution: grid sha256}, n_objects)``.
+    """
+    results = []
+    for i in indices:
+        cloud, meta = make_scene_cloud(cfg, i)
+        sid = sample_id(i)
+        ply = write_ply(out / "ply" / f"{sid}.ply", cloud)
+        grids = {r: _write_grid(out, cloud, r, cfg, i, meta) for r in res_list}
+        results.append((_sha(ply), grids, int(meta["n_objects"])))
+        if on_done is not None:
+            on_done()
+    return results
 
 
 def _sha(path: Path) -> str:

@@ -10,6 +10,7 @@ so every object appears in the labels.
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,7 +21,7 @@ import numpy as np
 
 from ...config import Config, doc
 from ..format import sample_id, split_ids, write_manifest, write_rgbd_sample
-from .common import existing_manifest, progress_bar, scene_rng
+from .common import existing_manifest, run_scenes, scene_rng
 from .render import CameraConfig, GeomSpec, OffscreenRenderer, RenderedViews, render_scene, yaw_quat
 from .shapes import ObjectSpec, SceneConfig, sample_scene
 
@@ -141,11 +142,13 @@ def generate_rgbd_dataset(
     make_scene: Callable[[np.random.Generator, OffscreenRenderer], tuple[RenderedViews, dict[str, Any]]],
     overwrite: bool = False,
     progress: bool = True,
+    workers: int = 1,
 ) -> Path:
-    """Renders ``count`` scenes with ``make_scene(rng, renderer)`` into an RGB-D dataset.
+    """Renders ``count`` scenes with ``make_scene(rng, renderer=renderer)`` into an RGB-D dataset.
 
     The format is described in docs/DATA_FORMAT.md; a finished dataset of the same ``generator`` block and
-    ``count`` is left as it is.
+    ``count`` is left as it is. ``make_scene`` must be picklable when ``workers > 1`` (a ``functools.partial``
+    of a module-level function); each worker process keeps its own offscreen renderer.
     """
     camera.validate()
     if count < 1:
@@ -154,32 +157,13 @@ def generate_rgbd_dataset(
     m = existing_manifest(out, generator, overwrite)
     if m is not None and m["count"] == count:
         return out
-    files: dict[str, str] = {}
-    n_objects: list[int] = []
-    cams: list[dict[str, Any]] = []
-    with progress_bar(count, name, progress) as bar, OffscreenRenderer(camera.image_size) as renderer:
-        for i in range(count):
-            views, meta = make_scene(scene_rng(seed, i), renderer)
-            sid = sample_id(i)
-            files[f"{sid}.npz"] = write_rgbd_sample(
-                out / "samples" / f"{sid}.npz",
-                rgb=views.rgb,
-                depth=views.depth,
-                labels=views.labels,
-                K=views.K,
-                T_wc=views.T_wc,
-                near=camera.near,
-                far=camera.far,
-                source=f"{name} scene {sid} (MuJoCo render)",
-                meta={"scene_id": sid, **meta},
-            )
-            if not cams:
-                cams = [
-                    {"name": f"cam{v}", "K": views.K[v].tolist(), "T_wc": views.T_wc[v].tolist()}
-                    for v in range(len(views.K))
-                ]
-            n_objects.append(int(meta["n_objects"]))
-            bar.update(1)
+    job = functools.partial(
+        _render_scenes, out=out, name=name, seed=seed, camera=camera, make_scene=make_scene
+    )
+    results = run_scenes(job, count, workers=workers, desc=name, progress=progress)
+    files = {f"{sample_id(i)}.npz": sha for i, (sha, _, _) in enumerate(results)}
+    n_objects = [k for _, k, _ in results]
+    cams = results[0][2]
     splits = split_ids(count)
     write_manifest(
         out,
@@ -203,12 +187,51 @@ def generate_rgbd_dataset(
     return out
 
 
+def _render_scenes(
+    indices: list[int],
+    on_done,
+    *,
+    out: Path,
+    name: str,
+    seed: int,
+    camera: CameraConfig,
+    make_scene: Callable[..., tuple[RenderedViews, dict[str, Any]]],
+) -> list[tuple[str, int, list[dict[str, Any]]]]:
+    """Renders and writes scenes ``indices``: ``(sha256, n_objects, cameras)`` per scene."""
+    results = []
+    with OffscreenRenderer(camera.image_size) as renderer:
+        for i in indices:
+            views, meta = make_scene(scene_rng(seed, i), renderer=renderer)
+            sid = sample_id(i)
+            sha = write_rgbd_sample(
+                out / "samples" / f"{sid}.npz",
+                rgb=views.rgb,
+                depth=views.depth,
+                labels=views.labels,
+                K=views.K,
+                T_wc=views.T_wc,
+                near=camera.near,
+                far=camera.far,
+                source=f"{name} scene {sid} (MuJoCo render)",
+                meta={"scene_id": sid, **meta},
+            )
+            cams = [
+                {"name": f"cam{v}", "K": views.K[v].tolist(), "T_wc": views.T_wc[v].tolist()}
+                for v in range(len(views.K))
+            ]
+            results.append((sha, int(meta["n_objects"]), cams))
+            if on_done is not None:
+                on_done()
+    return results
+
+
 def generate_generic_shapes_rgbd(
     dataset_dir: str | os.PathLike,
     cfg: GenericShapesRGBDConfig | None = None,
     *,
     overwrite: bool = False,
     progress: bool = True,
+    workers: int = 1,
 ) -> Path:
     """Generates a ``generic-shapes-rgbd`` dataset in ``dataset_dir``; returns the directory."""
     cfg = cfg or GenericShapesRGBDConfig()
@@ -220,7 +243,8 @@ def generate_generic_shapes_rgbd(
         seed=cfg.seed,
         camera=cfg.camera,
         generator=cfg.generator_block(),
-        make_scene=lambda rng, renderer: render_generic_scene(rng, cfg, renderer),
+        make_scene=functools.partial(render_generic_scene, cfg=cfg),
         overwrite=overwrite,
         progress=progress,
+        workers=workers,
     )

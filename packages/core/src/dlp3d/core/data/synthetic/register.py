@@ -12,9 +12,10 @@ name                        kind     channels  directory under the data root
 Options. Voxel ``load``: ``resolution`` (default 64), ``generate_missing`` (default True: a resolution that is
 not on disk yet is added by re-voxelising the stored PLY files; False raises
 :class:`~dlp3d.core.data.readers.MissingResolutionError` saying how to add it), ``verify``. Voxel
-``generate``: ``count``, ``seed``, ``resolution`` or ``resolutions``, ``overwrite``, ``progress``.
+``generate``: ``count``, ``seed``, ``resolution`` or ``resolutions``, ``overwrite``, ``progress``,
+``workers``.
 RGB-D ``load``: ``views`` ("all", "each", an int or a list), ``verify``. RGB-D ``generate``: ``count``,
-``seed``, ``image_size``, ``n_views``, ``overwrite``, ``progress``.
+``seed``, ``image_size``, ``n_views``, ``overwrite``, ``progress``, ``workers`` (processes).
 """
 
 from __future__ import annotations
@@ -59,11 +60,14 @@ def generate_voxels(
     resolutions: Sequence[int] | None = None,
     overwrite: bool = False,
     progress: bool = True,
+    workers: int = 1,
 ) -> Path:
     """Generates ``<root>/generic-shapes`` (PLY + voxel grids); an existing identical dataset only gets the
     missing resolutions."""
     cfg = gs.GenericShapesConfig(count=count, seed=seed, resolutions=_resolutions(resolution, resolutions))
-    return gs.generate_generic_shapes(Path(root) / VOXEL_DIR, cfg, overwrite=overwrite, progress=progress)
+    return gs.generate_generic_shapes(
+        Path(root) / VOXEL_DIR, cfg, overwrite=overwrite, progress=progress, workers=workers
+    )
 
 
 def _load_voxels(channels: str):
@@ -97,17 +101,18 @@ def _generate_rgbd(kind: str):
         n_views: int = 1,
         overwrite: bool = False,
         progress: bool = True,
+        workers: int = 1,
     ) -> Path:
         if kind == "generic":
             cfg = gsr.GenericShapesRGBDConfig(count=count, seed=seed)
             cfg.camera.image_size, cfg.camera.n_views = int(image_size), int(n_views)
             return gsr.generate_generic_shapes_rgbd(
-                Path(root) / RGBD_DIR, cfg, overwrite=overwrite, progress=progress
+                Path(root) / RGBD_DIR, cfg, overwrite=overwrite, progress=progress, workers=workers
             )
         cfg2 = s2d.Shapes2DConfig(count=count, seed=seed)
         cfg2.camera.image_size, cfg2.camera.n_views = int(image_size), int(n_views)
         return s2d.generate_2d_generic_shapes(
-            Path(root) / SHAPES2D_DIR, cfg2, overwrite=overwrite, progress=progress
+            Path(root) / SHAPES2D_DIR, cfg2, overwrite=overwrite, progress=progress, workers=workers
         )
 
     return generate

@@ -10,6 +10,7 @@ elevation 75 degrees) sees the shapes as 2D silhouettes, while the depth channel
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -180,6 +181,7 @@ def generate_2d_generic_shapes(
     *,
     overwrite: bool = False,
     progress: bool = True,
+    workers: int = 1,
 ) -> Path:
     """Generates a ``2d-generic-shapes`` RGB-D dataset in ``dataset_dir``; returns the directory."""
     cfg = cfg or Shapes2DConfig()
@@ -191,7 +193,8 @@ def generate_2d_generic_shapes(
         seed=cfg.seed,
         camera=cfg.camera,
         generator=cfg.generator_block(),
-        make_scene=lambda rng, renderer: render_2d_scene(rng, cfg, renderer),
+        make_scene=functools.partial(render_2d_scene, cfg=cfg),
         overwrite=overwrite,
         progress=progress,
+        workers=workers,
     )

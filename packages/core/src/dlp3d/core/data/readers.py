@@ -168,7 +168,7 @@ class RGBDDataset(Dataset):
     def __getitem__(self, index: int) -> dict[str, Any]:
         if not 0 <= index < len(self):
             raise IndexError(f"index {index} out of range for split {self.split!r} of size {len(self)}")
-        scene, views = (divmod(index, self.n_views) if self._each else (index, None))
+        scene, views = divmod(index, self.n_views) if self._each else (index, None)
         sel = [views] if self._each else self.views
         name = f"{self.ids[scene]}.npz"
         s = read_rgbd_sample(self._dir / name, expected_sha256=self._files[name] if self.verify else None)

@@ -129,7 +129,7 @@ def plan_ablation(
     plan = Plan()
     if "all" in names:
         names = list(ABLATIONS)
-    gen = {**GENERATE_DEFAULTS.get(preset, {}), **(generate_options or {})}
+    gen = {**GENERATE_DEFAULTS.get(preset, {}), "progress": progress, **(generate_options or {})}
     registered = set(list_datasets())
     for name in names:
         if name not in ABLATIONS:

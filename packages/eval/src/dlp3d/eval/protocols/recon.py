@@ -135,7 +135,7 @@ def plan_recon(
 
     import_plugins(plugins)
     plan = Plan()
-    gen = {**GENERATE_DEFAULTS.get(preset, {}), **(generate_options or {})}
+    gen = {**GENERATE_DEFAULTS.get(preset, {}), "progress": progress, **(generate_options or {})}
     for ds in resolve_datasets(datasets, data_root, generate=generate, generate_options=gen, plan=plan):
         spec = get_dataset_spec(ds)
         for m in methods or default_methods(spec.kind, spec.channels):

@@ -1,0 +1,103 @@
+"""``dlp3d-eval view``: a rerun recording (.rrd) and PNG figures of one sample's decomposition."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = "write a rerun recording (.rrd) and PNG figures of a decomposition"
+
+DESCRIPTION = """Write a rerun recording (.rrd) of a trained model's decomposition of one dataset sample.
+
+Voxel models: input voxels as coloured points, the reconstruction, each particle's keypoint, bounding box
+(from z_s) and mask, and the background. RGB-D models: image, depth, their reconstructions, entity masks,
+keypoints and boxes. Also writes <out>_decomposition.png (input, reconstruction, per-particle masks,
+keypoints) for people without rerun. Open the recording with `rerun X.rrd`.
+
+examples:
+  dlp3d-eval view --checkpoint runs/quickstart/checkpoints/generic-shapes-rgb/3d-dlp-vc/<hash> --sample 0 \\
+      --out scene0.rrd
+  dlp3d-eval view --checkpoint runs/vc-cpu --split val --sample 3 --out val3.rrd --verify"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--checkpoint", required=True, help="checkpoint directory or run folder (newest valid)"
+    )
+    parser.add_argument("--sample", type=int, default=0, help="sample index in the split (default 0)")
+    parser.add_argument("--split", default="test", help="dataset split (default: test)")
+    parser.add_argument("--out", required=True, help="output .rrd path")
+    parser.add_argument(
+        "--data-root", help="data root (default: the run config's, else $DLP3D_DATA or ./data)"
+    )
+    parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    parser.add_argument("--no-png", action="store_true", help="do not write the PNG figure")
+    parser.add_argument(
+        "--verify",
+        action="store_true",
+        help="check the file with `rerun rrd verify` and list its entity paths",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import torch
+    from torch.utils.data._utils.collate import default_collate
+
+    from dlp3d.core.data.registry import DatasetUnavailableError, get_dataset_spec, load_dataset
+    from dlp3d.core.io import CorruptFileError
+    from dlp3d.core.train import load_trained
+
+    from ..protocols.runner import import_plugins
+    from ..viz.figures import save_figures
+    from ..viz.rerun import record_decomposition, verify_recording
+
+    import_plugins(())
+    try:
+        model, cfg = load_trained(args.checkpoint, device=args.device)
+    except (FileNotFoundError, CorruptFileError) as e:
+        print(f"dlp3d-eval view: {e}", file=sys.stderr)
+        return 1
+    spec = get_dataset_spec(cfg.data.dataset)
+    try:
+        ds = load_dataset(
+            cfg.data.dataset, args.split, root=args.data_root or cfg.data.root, **cfg.data.load_options()
+        )
+    except (DatasetUnavailableError, KeyError) as e:
+        print(f"dlp3d-eval view: {e}", file=sys.stderr)
+        return 1
+    if not 0 <= args.sample < len(ds):
+        print(
+            f"dlp3d-eval view: --sample {args.sample} is out of range: split {args.split!r} of "
+            f"{cfg.data.dataset!r} has {len(ds)} samples",
+            file=sys.stderr,
+        )
+        return 2
+    batch = default_collate([ds[args.sample]])
+    batch = {k: v.to(args.device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+    with torch.no_grad():
+        out = model.reconstruct(batch)
+    path = record_decomposition(
+        args.out,
+        batch,
+        out,
+        kind=spec.kind,
+        sample=0,
+        name=f"{cfg.data.dataset}/{cfg.model_name}/{args.split}{args.sample}",
+    )
+    print(f"wrote {path}")
+    if not args.no_png:
+        p = save_figures(
+            Path(args.out).with_suffix(""),
+            batch,
+            out,
+            kind=spec.kind,
+            sample=0,
+            title=f"{cfg.data.dataset} / {cfg.model_name} / {args.split} #{args.sample}",
+        )[0]
+        print(f"wrote {p}")
+    if args.verify:
+        for e in sorted(verify_recording(path)):
+            print(f"  {e}")
+    return 0

@@ -1,0 +1,171 @@
+"""The reconstruction protocol end to end on the eval fixture: skips, result files, resume after a kill
+(between jobs and mid-training: nothing duplicated or lost), and the submitit local executor."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import eval_fixture  # noqa: F401  (registers the fixture model and datasets)
+import pytest
+
+from dlp3d.eval.protocols.recon import plan_recon, run_protocol
+from dlp3d.eval.protocols.runner import run_jobs
+from dlp3d.eval.results import iter_results, read_result
+
+HERE = Path(__file__).resolve().parent
+M = "test-eval-blobnet"
+
+
+def _plan(out, data, datasets, seeds=2, **kw):
+    return plan_recon(
+        datasets,
+        [M],
+        seeds,
+        "smoke",
+        str(out),
+        data_root=str(data),
+        progress=False,
+        plugins=("eval_fixture",),
+        **kw,
+    )
+
+
+def test_recon_protocol_skips_results_and_rerun(tmp_path):
+    out, data = tmp_path / "out", tmp_path / "data"
+    plan = _plan(out, data, ["test-eval-blobs", "test-eval-external", "no-such-dataset"], seeds=2)
+    skipped = {s.name: s.reason for s in plan.skipped}
+    assert "unpack it into <data root>/test-eval-external/" in skipped["test-eval-external"]
+    assert "unknown dataset" in skipped["no-such-dataset"]
+    assert [n for n, _ in plan.generated] == ["test-eval-blobs"]  # generated because it was missing
+    assert [j.label for j in plan.jobs] == [f"test-eval-blobs/{M}/seed0", f"test-eval-blobs/{M}/seed1"]
+    assert run_protocol(plan, out=str(out)) == 0
+    files = sorted(p for p, _ in iter_results(out / "results"))
+    assert len(files) == 2
+    rec = read_result(files[0])
+    assert rec["num_samples"] == 3 and len(rec["per_sample"]["masked_psnr"]) == 3
+    assert set(rec["metrics"]) == {"masked_psnr", "iou", "fg_ari"}
+    assert rec["table"] == "recon_rgb_voxels" and rec["config"]["train"]["seed"] == 0
+    assert rec["hardware"]["torch"] and rec["wall_time_s"]["total"] > 0 and rec["preset"] == "smoke"
+    rrd = out / "recordings" / "recon" / "smoke" / "test-eval-blobs" / f"{M}.rrd"
+    assert rrd.exists() and (rrd.parent / f"{M}_decomposition.png").exists()
+    assert (rrd.parent / "comparison.png").exists()
+    assert (out / "leaderboard" / "recon_rgb_voxels.md").exists()
+    # unknown method skipped, not crashed on
+    plan_m = plan_recon(["test-eval-blobs"], ["no-such-model"], 1, "smoke", str(out), data_root=str(data))
+    assert "not in this checkout" in plan_m.skipped[0].reason and not plan_m.jobs
+    # re-running does nothing new: same bytes
+    before = {p: p.read_bytes() for p in files}
+    plan2 = _plan(out, data, ["test-eval-blobs"], seeds=2)
+    outcomes = run_jobs(plan2.jobs)
+    assert [o.status for o in outcomes] == ["skipped", "skipped"]
+    assert {p: p.read_bytes() for p in files} == before
+
+
+def test_resume_after_kill_between_and_mid_job(tmp_path):
+    out, data = tmp_path / "out", tmp_path / "data"
+    env = {**os.environ, "PYTHONPATH": f"{HERE}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    cmd = [
+        sys.executable,
+        "-m",
+        "dlp3d.eval.cli",
+        "recon",
+        "--dataset",
+        "test-eval-occ",
+        "--methods",
+        M,
+        "--seeds",
+        "2",
+        "--preset",
+        "smoke",
+        "--out",
+        str(out),
+        "--data-root",
+        str(data),
+        "--plugin",
+        "eval_fixture",
+        "--no-progress",
+        "--no-record",
+        "--set",
+        "model.step_delay=0.4",
+    ]
+    proc = subprocess.Popen(
+        cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    seed0 = None
+    try:
+        deadline = time.time() + 50
+        # wait for: seed 0's result file, then the first checkpoint of seed 1's training (mid-job)
+        while time.time() < deadline and proc.poll() is None:
+            res = sorted((out / "results").rglob("seed0.json")) if (out / "results").exists() else []
+            ck = [p for p in (out / "checkpoints").rglob("step_*") if p.is_dir()] if res else []
+            runs = {p.parent.parent for p in ck}
+            if res and len(runs) >= 2:
+                seed0 = res[0]
+                break
+            time.sleep(0.1)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert seed0 is not None, "the protocol did not reach seed 1's first checkpoint in time"
+    assert not list((out / "results").rglob("seed1.json"))  # killed mid-job: no partial result file
+    seed0_bytes = seed0.read_bytes()
+    plan = plan_recon(
+        ["test-eval-occ"],
+        [M],
+        2,
+        "smoke",
+        str(out),
+        data_root=str(data),
+        progress=False,
+        record=False,
+        plugins=("eval_fixture",),
+        overrides=("model.step_delay=0.4",),
+    )
+    outcomes = run_jobs(plan.jobs)
+    assert [o.status for o in outcomes] == ["skipped", "done"]
+    assert seed0.read_bytes() == seed0_bytes
+    files = sorted((out / "results").rglob("*.json"))
+    assert [p.name for p in files] == ["seed0.json", "seed1.json"]  # nothing duplicated or lost
+    rec1 = read_result(files[1])
+    assert rec1["extra"]["resumed_from"] is not None  # the interrupted training resumed from its checkpoint
+    assert rec1["extra"]["train_steps"] == 4
+
+
+def test_submitit_local_executor_same_results(tmp_path, monkeypatch):
+    pytest.importorskip("submitit")
+    monkeypatch.setenv("PYTHONPATH", f"{HERE}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    data = tmp_path / "data"
+    plan_a = plan_recon(
+        ["test-eval-occ"],
+        [M],
+        1,
+        "smoke",
+        str(tmp_path / "a"),
+        data_root=str(data),
+        progress=False,
+        record=False,
+        plugins=("eval_fixture",),
+    )
+    plan_b = plan_recon(
+        ["test-eval-occ"],
+        [M],
+        1,
+        "smoke",
+        str(tmp_path / "b"),
+        data_root=str(data),
+        progress=False,
+        record=False,
+        plugins=("eval_fixture",),
+    )
+    local = run_jobs(plan_a.jobs, "local")
+    sub = run_jobs(plan_b.jobs, "submitit", cluster="local", slurm={"timeout_min": 5})
+    assert [o.status for o in sub] == ["done"], sub[0].message
+    ra, rb = read_result(local[0].result_file), read_result(sub[0].result_file)
+    assert Path(sub[0].result_file).relative_to(tmp_path / "b") == Path(local[0].result_file).relative_to(
+        tmp_path / "a"
+    )
+    assert ra["per_sample"] == rb["per_sample"] and ra["config_hash"] == rb["config_hash"]
+    assert list((tmp_path / "b" / "submitit").rglob("*_log.out"))  # it really ran as a submitit job

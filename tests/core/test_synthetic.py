@@ -215,8 +215,12 @@ def test_generic_shapes_rgbd_deterministic_every_object_visible(rgbd_ds, tmp_pat
         k = s.meta["n_objects"]
         assert set(np.unique(s.labels).tolist()) >= set(range(k + 1))
         assert s.depth.shape == (2, 48, 48) and (s.depth[s.labels < 0] == 0).all()
-    ds = load_dataset("generic-shapes-rgbd", "train", root=d.parent)
+    ds = load_dataset("generic-shapes-rgbd", "train", root=d.parent, resolution=48)
     assert ds[0]["x"].shape == (2, 4, 48, 48)
+    from dlp3d.core.data.readers import MissingResolutionError
+
+    with pytest.raises(MissingResolutionError, match="--image-size 64"):
+        load_dataset("generic-shapes-rgbd", "train", root=d.parent, resolution=64)
 
 
 def test_2d_generic_shapes_flat_plates_at_their_heights(tmp_path):

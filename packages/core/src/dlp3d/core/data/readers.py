@@ -126,6 +126,8 @@ class RGBDDataset(Dataset):
             ``"all"`` — every stored view (a leading ``V`` axis when more than one is stored);
             an int — that single view (no ``V`` axis); a list of ints — those views (always a ``V`` axis);
             ``"each"`` — every (scene, view) pair is its own single-view sample.
+        resolution: if given, the image side the caller expects (a mismatch raises
+            :class:`MissingResolutionError` saying how to regenerate).
         verify: check each file's SHA-256 against the manifest on every read.
     """
 
@@ -135,12 +137,21 @@ class RGBDDataset(Dataset):
         split: str,
         *,
         views: str | int | Sequence[int] = "all",
+        resolution: int | None = None,
         verify: bool = True,
     ):
         self.root = Path(dataset_dir)
         self.manifest = read_manifest(self.root)
         if self.manifest.get("kind") != "rgbd":
             raise ValueError(f"{self.root}: not an RGB-D dataset (kind={self.manifest.get('kind')!r})")
+        size = list(self.manifest.get("image_size", []))
+        if resolution is not None and size != [int(resolution)] * 2:
+            name = self.manifest.get("name", self.root.name)
+            raise MissingResolutionError(
+                f"{self.root}: stores {'x'.join(map(str, size))} images, not {resolution}x{resolution}. "
+                f"Regenerate with `dlp3d-eval data {name} --image-size {resolution} --overwrite "
+                f"--root {self.root.parent}`"
+            )
         self.n_views = int(self.manifest["n_views"])
         self.split = split
         self.verify = verify

@@ -14,8 +14,9 @@ not on disk yet is added by re-voxelising the stored PLY files; False raises
 :class:`~dlp3d.core.data.readers.MissingResolutionError` saying how to add it), ``verify``. Voxel
 ``generate``: ``count``, ``seed``, ``resolution`` or ``resolutions``, ``overwrite``, ``progress``,
 ``workers``.
-RGB-D ``load``: ``views`` ("all", "each", an int or a list), ``verify``. RGB-D ``generate``: ``count``,
-``seed``, ``image_size``, ``n_views``, ``overwrite``, ``progress``, ``workers`` (processes).
+RGB-D ``load``: ``views`` ("all", "each", an int or a list), ``resolution`` (expected image side; a
+mismatch raises MissingResolutionError), ``verify``. RGB-D ``generate``: ``count``, ``seed``, ``image_size``
+(or its alias ``resolution``; default 64), ``n_views``, ``overwrite``, ``progress``, ``workers`` (processes).
 """
 
 from __future__ import annotations
@@ -97,12 +98,16 @@ def _generate_rgbd(kind: str):
         *,
         count: int = DEFAULT_COUNT,
         seed: int = 0,
-        image_size: int = 64,
+        image_size: int | None = None,
+        resolution: int | None = None,
         n_views: int = 1,
         overwrite: bool = False,
         progress: bool = True,
         workers: int = 1,
     ) -> Path:
+        if image_size is not None and resolution is not None and int(image_size) != int(resolution):
+            raise ValueError(f"image_size={image_size} and resolution={resolution} disagree; pass one")
+        image_size = int(image_size or resolution or 64)
         if kind == "generic":
             cfg = gsr.GenericShapesRGBDConfig(count=count, seed=seed)
             cfg.camera.image_size, cfg.camera.n_views = int(image_size), int(n_views)
@@ -119,8 +124,15 @@ def _generate_rgbd(kind: str):
 
 
 def _load_rgbd(sub: str):
-    def load(root: str | Path, split: str, *, views: Any = "all", verify: bool = True) -> RGBDDataset:
-        return RGBDDataset(Path(root) / sub, split, views=views, verify=verify)
+    def load(
+        root: str | Path,
+        split: str,
+        *,
+        views: Any = "all",
+        resolution: int | None = None,
+        verify: bool = True,
+    ) -> RGBDDataset:
+        return RGBDDataset(Path(root) / sub, split, views=views, resolution=resolution, verify=verify)
 
     return load
 

@@ -36,7 +36,9 @@ def add_common(parser: argparse.ArgumentParser, out_default: str) -> None:
         default=out_default,
         help=f"output root (default: {out_default}): results/, checkpoints/, recordings/, leaderboard/",
     )
-    parser.add_argument("--data-root", help="data root (default: $DLP3D_DATA or ./data)")
+    parser.add_argument(
+        "--data-root", help="data root (default: <out>/data for --preset smoke, else $DLP3D_DATA or ./data)"
+    )
     parser.add_argument(
         "--set",
         dest="overrides",

@@ -123,10 +123,11 @@ def plan_ablation(
     from dlp3d.core.data.registry import list_datasets
     from dlp3d.core.models.registry import UnknownModelError, get_model_entry
 
-    from .recon import GENERATE_DEFAULTS
+    from .recon import GENERATE_DEFAULTS, default_data_root
 
     import_plugins(plugins)
     plan = Plan()
+    data_root = default_data_root(preset, out, data_root)
     if "all" in names:
         names = list(ABLATIONS)
     gen = {**GENERATE_DEFAULTS.get(preset, {}), "progress": progress, **(generate_options or {})}

@@ -30,7 +30,19 @@ __all__ = [
 
 #: Options given to ``DatasetSpec.generate`` for a missing dataset, per preset (only those the generator
 #: accepts are passed; ``--generate-option`` overrides). ``smoke`` keeps generation to seconds.
-GENERATE_DEFAULTS: dict[str, dict[str, Any]] = {"smoke": {"count": 40}, "cpu": {}, "paper": {}}
+GENERATE_DEFAULTS: dict[str, dict[str, Any]] = {
+    "smoke": {"count": 40, "resolution": 16, "image_size": 32},
+    "cpu": {"resolution": 32, "image_size": 64},
+    "paper": {"resolution": 64, "image_size": 64},
+}
+
+
+def default_data_root(preset: str, out: str, data_root: str | None) -> str | None:
+    """``smoke`` runs keep their tiny generated datasets in ``<out>/data`` (so they never stand in for the
+    full-size data of a ``cpu``/``paper`` run); other presets: the given root, else $DLP3D_DATA or ./data."""
+    if data_root is None and preset == "smoke":
+        return str(Path(out, "data"))
+    return data_root
 
 
 def _accepted(fn, options: dict[str, Any]) -> dict[str, Any]:
@@ -135,6 +147,7 @@ def plan_recon(
 
     import_plugins(plugins)
     plan = Plan()
+    data_root = default_data_root(preset, out, data_root)
     gen = {**GENERATE_DEFAULTS.get(preset, {}), "progress": progress, **(generate_options or {})}
     for ds in resolve_datasets(datasets, data_root, generate=generate, generate_options=gen, plan=plan):
         spec = get_dataset_spec(ds)

@@ -3,8 +3,9 @@
     .venv/bin/python bench/bench_voxelize.py [--points 200000] [--repeats 7] [--labels]
 
 Prints, per resolution, the best and median wall time of ``dlp3d.core.geometry.voxelize`` (mode "rgbo",
-uint8 colours; with ``--labels`` also the per-voxel majority vote), the throughput in points/s and the ratio
-of the median to the 100 ms target (< 1 is faster than the target).
+uint8 colours; with ``--labels`` also the per-voxel majority vote), the best CPU time of this process (closer
+to the unloaded figure on a shared, oversubscribed machine), the throughput in points/s (from the median wall
+time) and the ratio of the median wall time to the 100 ms target (< 1 is faster than the target).
 """
 
 from __future__ import annotations
@@ -37,19 +38,22 @@ def main() -> None:
     cols = rng.integers(0, 256, size=(n, 3)).astype(np.uint8)
     labels = rng.integers(0, 8, size=n) if args.labels else None
     print(f"voxelize: {n} points, mode rgbo{' + labels' if args.labels else ''}, {args.repeats} repeats")
-    print(f"{'grid':>6} {'best ms':>9} {'median ms':>10} {'Mpoints/s':>10} {'median/100ms':>13}")
+    print(
+        f"{'grid':>6} {'best ms':>9} {'median ms':>10} {'cpu ms':>8} {'Mpoints/s':>10} {'median/100ms':>13}"
+    )
     for res in (32, 64, 128):
         kw = dict(pmin=[-0.41, -0.31, -0.01], pmax=[0.41, 0.31, 0.19], resolution=res, mode="rgbo")
         voxelize(pts, cols, labels, **kw)  # warm-up
-        times = []
+        times, cpu = [], []
         for _ in range(args.repeats):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             g = voxelize(pts, cols, labels, **kw)
             times.append(time.perf_counter() - t)
+            cpu.append(time.process_time() - c)
         best, med = min(times), float(np.median(times))
         print(
-            f"{res:>5}^3 {best * 1e3:9.1f} {med * 1e3:10.1f} {n / med / 1e6:10.2f} {med / TARGET_S:13.2f}"
-            f"   (occupied {g.n_occupied}, dropped {g.n_outside + g.n_nonfinite})"
+            f"{res:>5}^3 {best * 1e3:9.1f} {med * 1e3:10.1f} {min(cpu) * 1e3:8.1f} {n / med / 1e6:10.2f}"
+            f" {med / TARGET_S:13.2f}   (occupied {g.n_occupied}, dropped {g.n_outside + g.n_nonfinite})"
         )
 
 

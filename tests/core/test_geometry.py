@@ -323,14 +323,16 @@ def test_voxelize_200k_points_64_cubed_is_fast(rng):
     pts = rng.uniform(-0.5, 0.5, size=(200_000, 3))
     cols = rng.integers(0, 256, size=(200_000, 3)).astype(np.uint8)
     voxelize(pts, cols, pmin=[-0.5] * 3, pmax=[0.5] * 3, resolution=64)
-    times = []
+    wall, cpu = [], []
     for _ in range(5):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         voxelize(pts, cols, pmin=[-0.5] * 3, pmax=[0.5] * 3, resolution=64)
-        times.append(time.perf_counter() - t)
-    # target: well under 100 ms (about 40 ms on an idle 2-core machine; bench/bench_voxelize.py reports it);
-    # the bound here is a regression guard that survives a CPU shared by many test processes
-    assert min(times) < 0.25, times
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    # target: well under 100 ms (about 35 ms of CPU here; bench/bench_voxelize.py reports it). CPU time is what
+    # this process spent, robust to a machine shared by many processes; the wall-time bound is a loose guard.
+    assert min(cpu) < 0.1, cpu
+    assert min(wall) < 0.5, wall
 
 
 # ------------------------------------------------------------------------------------------ coordinates

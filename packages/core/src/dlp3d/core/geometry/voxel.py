@@ -55,21 +55,30 @@ def _linear_index(
     ``(inside [N] bool, lin [N] int64, n_nonfinite, n_outside)``.
     """
     D, H, W = shape
+    N = p.shape[0]
     pt = np.ascontiguousarray(p.T)  # [3, N]
-    inside = np.ones(p.shape[0], dtype=bool)
-    lin = np.zeros(p.shape[0], dtype=np.int64)
+    inside = np.ones(N, dtype=bool)
+    lin = np.zeros(N, dtype=np.int64)
+    # preallocated buffers: fresh multi-MB temporaries cost a page fault per page on every call
+    flag = np.empty(N, dtype=bool)
+    q = np.empty(N, dtype=np.float64)
+    idx = np.empty(N, dtype=np.int64)
     with np.errstate(invalid="ignore", over="ignore"):
         for axis, (n, stride) in enumerate(((W, 1), (H, W), (D, W * H))):
             x = pt[axis]
-            inside &= x >= lo[axis]
-            inside &= x < hi[axis]
-            q = (x - lo[axis]) * (n / (hi[axis] - lo[axis]))
+            np.greater_equal(x, lo[axis], out=flag)
+            inside &= flag
+            np.less(x, hi[axis], out=flag)
+            inside &= flag
+            np.subtract(x, lo[axis], out=q)
+            q *= n / (hi[axis] - lo[axis])
             # q >= 0 for kept points, so truncation is floor; rounding can give n for a point just below pmax:
             # it is inside the box, so it goes in the last voxel
-            i = np.minimum(q.astype(np.int64), n - 1)
+            np.copyto(idx, q, casting="unsafe")
+            np.minimum(idx, n - 1, out=idx)
             if stride != 1:
-                i *= stride
-            lin += i
+                idx *= stride
+            lin += idx
     n_in = int(np.count_nonzero(inside))
     lin[~inside] = D * H * W
     n_rejected = p.shape[0] - n_in

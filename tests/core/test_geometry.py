@@ -329,8 +329,8 @@ def test_voxelize_200k_points_64_cubed_is_fast(rng):
         voxelize(pts, cols, pmin=[-0.5] * 3, pmax=[0.5] * 3, resolution=64)
         wall.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
-    # target: well under 100 ms (about 35 ms of CPU here; bench/bench_voxelize.py reports it). CPU time is what
-    # this process spent, robust to a machine shared by many processes; the wall-time bound is a loose guard.
+    # target: well under 100 ms (about 35 ms of CPU here; bench/bench_voxelize.py reports it). CPU time is
+    # what this process spent, robust to a machine shared by many processes; the wall bound is a loose guard.
     assert min(cpu) < 0.1, cpu
     assert min(wall) < 0.5, wall
 

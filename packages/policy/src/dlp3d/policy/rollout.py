@@ -135,6 +135,36 @@ class RolloutRecorder:
         self.rec.flush()
 
 
+def _capture(env, resolution: int, images: bool):
+    """Live observation of a robosuite env (both cameras, fused and voxelised when ``resolution > 0``) or of
+    an env exposing ``capture_frame(resolution)`` (RLBench). Returns ``(grid [4, N, N, N] | None,
+    proprio [10], {camera: rgb [H, W, 3]}, recorder context)``."""
+    if hasattr(env, "capture_frame"):
+        from .rlbench import SCENE_BOUNDS
+
+        fr = env.capture_frame(max(resolution, 1))
+        ctx = {"pmin": np.asarray(SCENE_BOUNDS[0]), "pmax": np.asarray(SCENE_BOUNDS[1]), "images": fr.images}
+        if resolution > 0:
+            ctx["grid"] = fr.grid
+        return (fr.grid if resolution > 0 else None), fr.proprio, fr.images, ctx
+    from .envs import capture_cameras, proprio
+
+    spec = env.dlp3d_task
+    ctx: dict[str, Any] = {"pmin": np.asarray(spec.pmin), "pmax": np.asarray(spec.pmax)}
+    if resolution > 0:
+        from .frames.fuse import frame_from_env
+
+        fr = frame_from_env(env, resolutions=(resolution,), with_labels=False)
+        grid = fr.grids[resolution].grid  # RGBO [4, N, N, N]
+        ctx["grid"] = grid
+        imgs = {n: c.rgb for n, c in fr.cameras.items()}
+        return grid, fr.proprio, imgs, ctx
+    cams = capture_cameras(env)
+    imgs = {n: c.rgb for n, c in cams.items()}
+    ctx["images"] = imgs
+    return None, proprio(env), imgs, ctx
+
+
 class ParticleAgent:
     """EC-Diffuser on a frozen particle representation (3d-dlp, 2d-dlp, 2d-dlp-mv), optional language."""
 
@@ -145,26 +175,15 @@ class ParticleAgent:
         self.n_exe = policy.cfg.n_exe_steps
 
     def observe(self, env) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-        from .envs import capture_cameras, proprio
-
-        spec = env.dlp3d_task
-        ctx: dict[str, Any] = {"pmin": np.asarray(spec.pmin), "pmax": np.asarray(spec.pmax)}
+        res = self.rep.resolution if self.rep.method == "3d-dlp" else 0
+        grid, prop, images, ctx = _capture(env, res, self.rep.method != "3d-dlp")
         if self.rep.method == "3d-dlp":
-            from .frames.fuse import frame_from_env
-
-            fr = frame_from_env(env, resolutions=(self.rep.resolution,), with_labels=False)
-            grid = fr.grids[self.rep.resolution].grid  # RGBO [4, N, N, N]
-            ctx["grid"] = grid
             x = torch.from_numpy(grid[None, :3].copy())
             occ = torch.from_numpy(grid[None, 3:4].copy())
             tokens, bg = self.rep.encode(x, occ)
-            prop = fr.proprio
         else:
-            cams = capture_cameras(env)
-            rgb = np.stack([cams[c].rgb for c in self.rep.cameras])[None]
-            ctx["images"] = {c: cams[c].rgb for c in self.rep.cameras}
+            rgb = np.stack([images[c] for c in self.rep.cameras])[None]
             tokens, bg = self.rep.encode(self.rep.images_to_input(rgb))
-            prop = proprio(env)
         # streams the policy does not use (e.g. bg when bg_dim = 0) are ignored by plan()
         obs = {"particles": tokens, "bg": bg, "proprio": torch.as_tensor(prop, dtype=torch.float32)[None]}
         return obs, ctx
@@ -186,15 +205,10 @@ class VoxelAgent:
         self.rep = None
 
     def observe(self, env):
-        from .frames.fuse import frame_from_env
-
-        spec = env.dlp3d_task
-        fr = frame_from_env(env, resolutions=(self.resolution,), with_labels=False)
-        grid = fr.grids[self.resolution].grid
-        ctx = {"pmin": np.asarray(spec.pmin), "pmax": np.asarray(spec.pmax), "grid": grid}
+        grid, prop, _, ctx = _capture(env, self.resolution, False)
         return {
             "voxels": torch.from_numpy(grid[None, :3].copy()),
-            "proprio": torch.as_tensor(fr.proprio, dtype=torch.float32)[None],
+            "proprio": torch.as_tensor(prop, dtype=torch.float32)[None],
         }, ctx
 
     def act(self, obs, generator):

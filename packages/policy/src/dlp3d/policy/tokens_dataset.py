@@ -3,7 +3,7 @@
 Methods (the policy tables' rows; the representation is the only variable):
 
 - ``3d-dlp``    — 3D-DLP-VC on the fused RGB voxel grid (both cameras), 12-d voxel particle tokens;
-- ``2d-dlp``    — 2D-DLP on the ``agentview`` image (single view);
+- ``2d-dlp``    — 2D-DLP on the first camera's image (``agentview``; RLBench: ``front``) (single view);
 - ``2d-dlp-mv`` — 2D-DLP on ``agentview`` and ``sideview``, both views' tokens concatenated (each token also
   carries a one-hot of its camera, since positions are in that camera's image coordinates).
 
@@ -54,7 +54,6 @@ METHODS = ("3d-dlp", "2d-dlp", "2d-dlp-mv")
 #: registry name of the frozen representation each method uses
 REPRESENTATION_MODEL = {"3d-dlp": "3d-dlp-vc", "2d-dlp": "2d-dlp", "2d-dlp-mv": "2d-dlp"}
 TOKENS_FORMAT = 1
-SINGLE_VIEW_CAMERA = "agentview"
 
 
 def particle_tokens(p: Particles, view_ids: torch.Tensor | None = None, n_views: int = 0) -> torch.Tensor:
@@ -114,11 +113,9 @@ class Representation:
 
     @property
     def views(self) -> list[int]:
-        if self.method == "2d-dlp":
-            if SINGLE_VIEW_CAMERA not in self.cameras:
-                raise ValueError(f"2d-dlp uses the {SINGLE_VIEW_CAMERA!r} camera; have {list(self.cameras)}")
-            return [self.cameras.index(SINGLE_VIEW_CAMERA)]
-        return list(range(len(self.cameras)))
+        """Camera indices the representation sees: the first camera (``agentview`` / RLBench ``front``)
+        for the single-view method, all cameras otherwise."""
+        return [0] if self.method == "2d-dlp" else list(range(len(self.cameras)))
 
     @property
     def n_views(self) -> int:

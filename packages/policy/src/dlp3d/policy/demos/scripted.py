@@ -22,6 +22,9 @@ from ..envs.capture import quat_xyzw_to_matrix
 __all__ = ["PickPlaceStep", "ScriptedPolicy", "make_scripted_policy", "SCRIPTED_TASKS", "yaw_of"]
 
 POS_SCALE = 0.05  # metres per unit action
+# hand yaw offsets from the start yaw that keep the Panda's wrist (joint 7, range +-2.9 rad, 0.8 rad at the
+# start; yaw grows as joint 7 decreases) inside its range with a margin
+WRIST_YAW_RANGE = (-1.9, 3.4)
 ROT_SCALE = 0.5  # radians per unit action
 
 
@@ -64,10 +67,14 @@ class PickPlaceStep:
         grasp_yaw: callable ``env -> yaw`` (rad) the gripper should have at the grasp.
         yaw_period: symmetry period of the grasp yaw (pi/2 for cubes, pi for a handle, 2 pi for none).
         goal: callable ``env -> position [3]`` where the object's reference point must end up.
-        goal_yaw: optional callable ``env -> (object yaw error to remove, period)`` while carrying.
+        rotations: optional callable ``env -> [(final object yaw, cost), ...]``: the yaws the object may be
+            turned to while carrying (e.g. a nut aligned with its peg, handle towards the robot) and how much
+            each is preferred (lower is better); None keeps the object's yaw.
         release_height: the object reference point is released this far above ``goal``'s z.
         descend_offset: hover height above the grasp / goal.
         done: callable ``env -> bool``: this step's sub-goal is achieved (skip it if already true).
+        grasp_depth: the hand aims this far below the grasp point while descending.
+        place_tol: horizontal object-to-goal distance (m) at which carrying ends and lowering starts.
     """
 
     obj: object
@@ -75,11 +82,12 @@ class PickPlaceStep:
     grasp_yaw: object
     yaw_period: float
     goal: object
-    goal_yaw: object = None
+    rotations: object = None
     release_height: float = 0.01
     descend_offset: float = 0.10
     done: object = None
     grasp_depth: float = 0.0
+    place_tol: float = 0.006
 
 
 @dataclass
@@ -98,17 +106,57 @@ class ScriptedPolicy:
     seed: int = 0
     noise: float = 0.0  # std of Gaussian action noise (diversity of demos); 0: deterministic
     _i: int = 0
+    _hist: list = field(default_factory=list)
+    _hover_z: float = 0.0
+    _home: np.ndarray = field(default_factory=lambda: np.zeros(3))
     _phase: str = "hover"
     _t: int = 0
     _down: np.ndarray = field(default_factory=lambda: np.eye(3))
     _rng: np.random.Generator | None = None
+    _grasp_off: float = 0.0
+    _hold_off: float = 0.0
+    _phi: float | None = None
+    _unw: float = 0.0
+    _yaw_last: float = 0.0
 
     def reset(self, env) -> None:
         self._i, self._phase, self._t = 0, "hover", 0
         R = _eef_R(env)
         self._down = _rz(-yaw_of(R)) @ R  # the start orientation with its yaw removed (gripper pointing down)
         self._rng = np.random.default_rng(self.seed)
-        self._yaw_cmd = yaw_of(R)
+        self._yaw_cmd = self._yaw_home = yaw_of(R)
+        self._home = _eef_pos(env)
+        self._yaw_last, self._unw = self._yaw_home, 0.0
+
+    def _plan_yaw(self, env, st: PickPlaceStep) -> None:
+        """Chooses the grasp yaw (among the grasp's symmetric equivalents) and the object's final yaw so that
+        the wrist stays inside its range: hand yaw offsets from the start yaw must stay in
+        ``WRIST_YAW_RANGE`` at the grasp and after the carry rotation."""
+        lo, hi = WRIST_YAW_RANGE
+        base = st.grasp_yaw(env) - self._yaw_home
+        psi = yaw_of(st.obj(env)[1])
+        rots = [(None, 0.0)] if st.rotations is None else st.rotations(env)
+        best = None
+        n = int(round(2 * np.pi / st.yaw_period))
+        for k in range(-2 * n, 2 * n + 1):
+            o = base + k * st.yaw_period
+            if not lo <= o <= hi:
+                continue
+            for phi, cost in rots:
+                delta = 0.0 if phi is None else _wrap(phi - psi, 2 * np.pi)
+                if not lo <= o + delta <= hi:
+                    continue
+                score = cost + 0.3 * abs(delta) + 0.1 * abs(o)
+                if best is None or score < best[0]:
+                    best = (score, o, phi)
+        if best is None:  # nothing fits: nearest grasp, keep the object's yaw
+            best = (0.0, _wrap(base, st.yaw_period), None)
+        _, self._grasp_off, self._phi = best
+
+    def _yaw_step(self, target_off: float) -> float:
+        """Absolute yaw command moving the hand towards offset ``target_off`` (from the start yaw) along the
+        unwrapped path, at most 0.5 rad per step (so the shortest-rotation controller turns the right way)."""
+        return self._yaw_last + float(np.clip(target_off - self._unw, -0.5, 0.5))
 
     @property
     def finished(self) -> bool:
@@ -116,50 +164,73 @@ class ScriptedPolicy:
 
     def _next_phase(self, name: str) -> None:
         self._phase, self._t = name, 0
+        self._hist = []
+
+    def _stalled(self, eef: np.ndarray, window: int = 8, eps: float = 0.001) -> bool:
+        """The hand moved less than ``eps`` over the last ``window`` steps (blocked by contact or reach)."""
+        self._hist.append(eef.copy())
+        if len(self._hist) <= window:
+            return False
+        return bool(np.linalg.norm(self._hist[-1] - self._hist[-1 - window]) < eps)
 
     def act(self, env) -> np.ndarray:
         eef = _eef_pos(env)
         R = _eef_R(env)
         yaw_now = yaw_of(R)
+        self._unw += _wrap(yaw_now - self._yaw_last, 2 * np.pi)
+        self._yaw_last = yaw_now
         grip = -1.0
         if self.finished:
-            return self._command(eef, eef + np.array([0, 0, 0.02]), R, self._yaw_cmd, -1.0)
+            return self._command(eef, eef + np.array([0, 0, 0.02]), R, yaw_now, -1.0)
         st = self.steps[self._i]
         if self._phase == "hover" and st.done is not None and st.done(env):
             self._i += 1
             return self.act(env) if not self.finished else self._command(eef, eef, R, yaw_now, -1.0)
         self._t += 1
-        p_obj, _ = st.obj(env)
+        p_obj, p_rot = st.obj(env)
         if self._phase in ("hover", "descend", "close"):
             g = st.grasp(env)
-            yaw_t = yaw_now + _wrap(st.grasp_yaw(env) - yaw_now, st.yaw_period)
+            if self._phase == "hover" and self._t == 1:
+                self._plan_yaw(env, st)
+            # the planned grasp branch, following the object's current yaw
+            off = st.grasp_yaw(env) - self._yaw_home
+            off = self._grasp_off + _wrap(off - self._grasp_off, st.yaw_period)
+            yaw_t = self._yaw_step(off)
             self._yaw_cmd = yaw_t
+            self._hold_off = off
             if self._phase == "hover":
                 target = g + np.array([0, 0, st.descend_offset])
                 xy_err = np.linalg.norm((target - eef)[:2])
-                if (xy_err < 0.01 and abs(target[2] - eef[2]) < 0.02 and abs(yaw_t - yaw_now) < 0.05) or (
+                if (xy_err < 0.01 and abs(target[2] - eef[2]) < 0.02 and abs(off - self._unw) < 0.05) or (
                     self._t > self.max_phase_steps
                 ):
                     self._next_phase("descend")
-                # approach from above: do not go lower than the hover height before being above the object
-                target[2] = max(target[2], eef[2]) if xy_err > 0.03 else target[2]
+                # approach from above: keep the height the hand had when this phase began (if higher) until
+                # it is above the object (a fixed height: re-reading the hand's height would ratchet upwards)
+                if self._t == 1:
+                    self._hover_z = max(target[2], eef[2])
+                if xy_err > 0.03:
+                    target[2] = self._hover_z
                 return self._command(eef, target, R, yaw_t, -1.0)
             if self._phase == "descend":
                 target = g - np.array([0, 0, st.grasp_depth])
-                if np.linalg.norm(target - eef) < self.pos_tol or self._t > self.max_phase_steps:
+                stalled = self._stalled(eef) and np.linalg.norm((target - eef)[:2]) < 0.01
+                if np.linalg.norm(target - eef) < self.pos_tol or stalled or self._t > self.max_phase_steps:
                     self._next_phase("close")
                 return self._command(eef, target, R, yaw_t, -1.0)
             # close
             if self._t >= self.close_steps:
                 self._next_phase("lift")
-            return self._command(eef, eef, R, self._yaw_cmd, 1.0)
+            return self._command(eef, eef, R, self._yaw_step(self._hold_off), 1.0)
         grip = 1.0
         goal = st.goal(env)
         if self._phase in ("lift", "carry", "lower"):
-            yaw_t = self._yaw_cmd
-            if st.goal_yaw is not None and self._phase in ("carry", "lower"):
-                err, period = st.goal_yaw(env)
-                yaw_t = yaw_now - _wrap(err, period)
+            yaw_err = 0.0
+            if self._phi is not None:  # turn the object to its planned yaw (shortest way, as planned)
+                yaw_err = _wrap(self._phi - yaw_of(p_rot), 2 * np.pi)
+                yaw_t = self._yaw_step(self._unw + yaw_err)
+            else:
+                yaw_t = self._yaw_step(self._hold_off)
             if self._phase == "lift":
                 z_carry = goal[2] + self.lift_height
                 target = eef + np.array([0, 0, z_carry - p_obj[2]])
@@ -171,29 +242,36 @@ class ScriptedPolicy:
                 z_carry = goal[2] + self.lift_height
                 obj_target = np.array([goal[0], goal[1], z_carry])
                 target = eef + (obj_target - p_obj)
-                ok_yaw = st.goal_yaw is None or abs(_wrap(st.goal_yaw(env)[0], st.goal_yaw(env)[1])) < 0.05
-                if (
-                    np.linalg.norm((obj_target - p_obj)[:2]) < 0.006 and ok_yaw
-                ) or self._t > self.max_phase_steps:
+                ok_yaw = abs(yaw_err) < 0.05
+                near = np.linalg.norm((obj_target - p_obj)[:2]) < st.place_tol
+                if (near and ok_yaw) or self._t > self.max_phase_steps:
                     self._next_phase("lower")
                 return self._command(eef, target, R, yaw_t, grip)
             # lower
             obj_target = goal + np.array([0, 0, st.release_height])
             target = eef + (obj_target - p_obj)
-            if np.linalg.norm(obj_target - p_obj) < 0.006 or self._t > self.max_phase_steps:
+            arrived = np.linalg.norm(obj_target - p_obj) < 0.006 or self._stalled(eef)
+            if arrived or self._t > self.max_phase_steps:
                 self._next_phase("release")
             return self._command(eef, target, R, yaw_t, grip)
         if self._phase == "release":
             if self._t >= self.open_steps:
                 self._next_phase("retreat")
-            return self._command(eef, eef, R, self._yaw_cmd, -1.0)
-        # retreat
-        target = eef.copy()
-        target[2] = goal[2] + self.lift_height
-        if eef[2] > target[2] - 0.03 or self._t > 40:
+            return self._command(eef, eef, R, yaw_now, -1.0)
+        if self._phase == "retreat":  # straight up, out of the placed object
+            target = eef.copy()
+            target[2] = goal[2] + self.lift_height
+            if eef[2] > target[2] - 0.03 or self._t > 40:
+                self._next_phase("home" if self._i + 1 < len(self.steps) else "done")
+                if self._phase == "done":
+                    self._i += 1
+            return self._command(eef, target, R, yaw_now, -1.0)
+        # home: back to the start pose between pick-and-places (far placements stretch the arm; from there
+        # the next approach would run into the elbow's joint limit)
+        if (np.linalg.norm(self._home - eef) < 0.03 and abs(self._unw) < 0.1) or self._t > 80:
             self._i += 1
             self._next_phase("hover")
-        return self._command(eef, target, R, self._yaw_cmd, -1.0)
+        return self._command(eef, self._home, R, self._yaw_step(0.0), -1.0)
 
     def _command(self, eef, target, R, yaw_t, grip) -> np.ndarray:
         a = np.zeros(7)
@@ -276,8 +354,12 @@ def _nut_step(env, nut_index: int) -> PickPlaceStep:
         p = np.array(e.sim.data.body_xpos[e.sim.model.body_name2id(peg)])
         return np.array([p[0], p[1], e.table_offset[2] + 0.02])  # nut centre rests 2 cm above the table
 
-    def goal_yaw(e):
-        return (yaw_of(obj(e)[1]), np.pi / 2 if square else 2 * np.pi)
+    def rotations(e):
+        """Final nut yaws: aligned with the peg (square: a multiple of 90 degrees), preferring the handle
+        (nut +x) towards the robot (yaw pi): the hand then stays well inside the arm's reach over the peg."""
+        if not square:
+            return [(np.pi, 0.0)]
+        return [(k * np.pi / 2, 2.0 * np.cos(k * np.pi / 2)) for k in range(4)]
 
     return PickPlaceStep(
         obj=obj,
@@ -285,7 +367,7 @@ def _nut_step(env, nut_index: int) -> PickPlaceStep:
         grasp_yaw=lambda e: yaw_of(obj(e)[1]) + np.pi / 2,
         yaw_period=np.pi,
         goal=goal,
-        goal_yaw=goal_yaw if square else None,
+        rotations=rotations,
         release_height=0.06,
         done=lambda e, _i=nut_index: bool(e.on_peg(obj(e)[0], _i)),
         grasp_depth=0.0,
@@ -298,6 +380,16 @@ def _square(env, seed: int, noise: float) -> ScriptedPolicy:
 
 def _nut_assembly(env, seed: int, noise: float) -> ScriptedPolicy:
     return ScriptedPolicy([_nut_step(env, 0), _nut_step(env, 1)], seed=seed, noise=noise, lift_height=0.15)
+
+
+def _bin_goal(env, obj_i: int) -> np.ndarray:
+    """Drop point in the object's compartment of the goal bin: the compartment centre moved 0.04 m towards
+    the robot in x and y (the far corner is at the Panda's reach limit; success needs only the compartment).
+    """
+    p = np.array(env.target_bin_placements[obj_i], dtype=np.float64)
+    p[0] -= 0.04
+    p[1] -= 0.04 * np.sign(p[1])
+    return p + np.array([0, 0, 0.05])
 
 
 def _pick_place(env, seed: int, noise: float) -> ScriptedPolicy:
@@ -314,8 +406,9 @@ def _pick_place(env, seed: int, noise: float) -> ScriptedPolicy:
                 grasp=lambda e: pose(e)[0],
                 grasp_yaw=lambda e: 0.0,
                 yaw_period=np.pi / 2,
-                goal=lambda e: np.array(e.target_bin_placements[obj_i]) + np.array([0, 0, 0.05]),
+                goal=lambda e: _bin_goal(e, obj_i),
                 release_height=0.03,
+                place_tol=0.02,
             )
         ],
         seed=seed,

@@ -1,0 +1,42 @@
+"""Measures each scripted demonstrator's success rate over seeded episodes (no cameras, nothing recorded).
+
+    nice -n 10 python -m dlp3d.policy.demos.measure --tasks stack square --n 50 --seed 1000 --out rates.json
+
+Episode ``i`` of task ``T`` starts from episode seed ``seed + i``; prints one JSON line per task and writes
+all of them to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+from dlp3d.core.io import atomic_write_json
+
+from .collect import measure_success
+from .scripted import SCRIPTED_TASKS
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--tasks", nargs="+", default=list(SCRIPTED_TASKS), choices=list(SCRIPTED_TASKS))
+    p.add_argument("--n", type=int, default=50, help="episodes per task (default 50)")
+    p.add_argument("--seed", type=int, default=1000, help="first episode seed (default 1000)")
+    p.add_argument("--out", default=None, help="JSON file for the results")
+    a = p.parse_args(argv)
+    results = {}
+    if a.out and os.path.exists(a.out):
+        with open(a.out) as f:
+            results = json.load(f)
+    for task in a.tasks:
+        r = measure_success(task, a.n, seed=a.seed)
+        results[task] = r
+        print(json.dumps(r), flush=True)
+        if a.out:
+            atomic_write_json(a.out, results)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -64,6 +64,7 @@ __all__ = [
     "dataset_info_of",
     "resolve_device",
     "evaluate",
+    "to_device",
 ]
 
 # Train-config fields that may change between a run and its resumption without changing its trajectory.
@@ -201,13 +202,14 @@ class StepBatchSampler(Sampler[list[int]]):
             yield ddp.shard(perm[pos * self.b : (pos + 1) * self.b].tolist(), self.dist)
 
 
-def _to_device(obj: Any, device: torch.device) -> Any:
+def to_device(obj: Any, device: torch.device) -> Any:
+    """Moves every tensor in a (nested) batch dict/list to ``device``."""
     if torch.is_tensor(obj):
         return obj.to(device, non_blocking=True)
     if isinstance(obj, dict):
-        return {k: _to_device(v, device) for k, v in obj.items()}
+        return {k: to_device(v, device) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return type(obj)(_to_device(v, device) for v in obj)
+        return type(obj)(to_device(v, device) for v in obj)
     return obj
 
 
@@ -322,7 +324,7 @@ def evaluate(
         for i, batch in enumerate(loader):
             if max_batches and i >= max_batches:
                 break
-            batch = _to_device(batch, device)
+            batch = to_device(batch, device)
             with _autocast(device, bf16):
                 terms = _loss_terms(model.loss(batch, model(batch)), model)
             n = int(torch.as_tensor(batch["x"]).shape[0])
@@ -342,6 +344,9 @@ def _grad_norm(params: list[nn.Parameter], clip: float) -> torch.Tensor:
     if clip > 0:
         return torch.nn.utils.clip_grad_norm_(params, clip, error_if_nonfinite=False)
     return torch.nn.utils.get_total_norm(grads)
+
+
+_to_device = to_device  # kept for callers that imported the private name
 
 
 # ----------------------------------------------------------------------------------------------- train
@@ -561,7 +566,7 @@ def _train(
     try:
         step = start
         for batch in loader:
-            batch = _to_device(batch, device)
+            batch = to_device(batch, device)
             with _autocast(device, tc.bf16):
                 out_d = net(batch)
                 terms = _loss_terms(model.loss(batch, out_d), model)

@@ -47,7 +47,7 @@ class GenericShapesRGBDConfig(Config):
         SceneConfig, "scene layout (the point-sampling fields are unused here)", factory=True
     )
     camera: CameraConfig = doc(CameraConfig, "cameras, image size, depth normalisation planes", factory=True)
-    min_visible_pixels: int = doc(4, "redraw a scene if an object covers fewer pixels than this (all views)")
+    min_visible_pixels: int = doc(1, "redraw a scene if an object covers fewer pixels than this (all views)")
     max_redraws: int = doc(50, "give up (error) after this many redraws of one scene")
 
     def generator_block(self) -> dict[str, Any]:

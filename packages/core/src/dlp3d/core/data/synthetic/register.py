@@ -16,7 +16,7 @@ not on disk yet is added by re-voxelising the stored PLY files; False raises
 ``workers``.
 RGB-D ``load``: ``views`` ("all", "each", an int or a list), ``resolution`` (expected image side; a
 mismatch raises MissingResolutionError), ``verify``. RGB-D ``generate``: ``count``, ``seed``, ``image_size``
-(or its alias ``resolution``; default 64), ``n_views``, ``overwrite``, ``progress``, ``workers`` (processes).
+(default: ``resolution`` if given, else 64), ``n_views``, ``overwrite``, ``progress``, ``workers``.
 """
 
 from __future__ import annotations
@@ -105,9 +105,7 @@ def _generate_rgbd(kind: str):
         progress: bool = True,
         workers: int = 1,
     ) -> Path:
-        if image_size is not None and resolution is not None and int(image_size) != int(resolution):
-            raise ValueError(f"image_size={image_size} and resolution={resolution} disagree; pass one")
-        image_size = int(image_size or resolution or 64)
+        image_size = int(image_size or resolution or 64)  # image_size wins: protocols pass both keys
         if kind == "generic":
             cfg = gsr.GenericShapesRGBDConfig(count=count, seed=seed)
             cfg.camera.image_size, cfg.camera.n_views = int(image_size), int(n_views)

@@ -53,7 +53,7 @@ class Shapes2DConfig(Config):
     camera: CameraConfig = doc(
         _default_camera, "cameras, image size, depth normalisation planes", factory=True
     )
-    min_visible_pixels: int = doc(4, "redraw a scene if a shape covers fewer pixels than this (all views)")
+    min_visible_pixels: int = doc(1, "redraw a scene if a shape covers fewer pixels than this (all views)")
     max_redraws: int = doc(50, "give up (error) after this many redraws of one scene")
 
     def validate(self) -> None:

@@ -31,6 +31,9 @@ from .paper import TABLES, paper_rows, table_info
 __all__ = ["build_leaderboard", "aggregate"]
 
 PRESET_ORDER = {"smoke": 0, "cpu": 1, "paper": 2}
+#: A table also shows the rows of these tables whose paper method it lists (3D-DLP-D's RGB-D reconstruction
+#: results appear in the slot-comparison table too).
+ALSO_FROM = {"slot_comparison_rgbd": ("recon_rgbd",)}
 DECIMALS = {"masked_psnr": 2, "psnr": 2, "psnr_depth": 2, "success_rate_pct": 1}
 METRIC_LABEL = {
     "masked_psnr": "Masked PSNR ↑",
@@ -121,7 +124,12 @@ def _render(
     table: str, agg: dict[tuple, dict[str, Any]], order, values, paper_metrics, n_files: int
 ) -> tuple[str, str]:
     info = table_info(table)
-    ours = {k: v for k, v in agg.items() if k[0] == table}
+    methods_here = {m for (_, m, _) in order.get(table, [])}
+    ours = {
+        k: v
+        for k, v in agg.items()
+        if k[0] == table or (k[0] in ALSO_FROM.get(table, ()) and k[2] in methods_here)
+    }
     pm = list(paper_metrics.get(table, []))
     extra = sorted({m for v in ours.values() for m in v["metrics"]} - set(pm))
     has_setting = any(k[2] for k in order.get(table, [])) or any(k[3] for k in ours)

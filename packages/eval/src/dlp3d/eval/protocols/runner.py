@@ -248,6 +248,24 @@ def _run(job: Job, t0: float) -> JobOutcome:
     return JobOutcome(job, "done", str(job.result_file()), msg, time.time() - t0)
 
 
+def _log_failure(o: JobOutcome) -> None:
+    """Prints the failure's first line; the full traceback goes to ``<out>/failures/<job>.txt``."""
+    from dlp3d.core.io import atomic_write_text
+
+    p = Path(
+        o.job.out,
+        "failures",
+        o.job.protocol.replace("/", "_"),
+        o.job.preset,
+        o.job.label.replace("/", "__") + ".txt",
+    )
+    atomic_write_text(p, o.message + "\n")
+    print(
+        f"FAILED {o.job.label}: {o.message.splitlines()[0] if o.message else ''} (details: {p})",
+        file=sys.stderr,
+    )
+
+
 def run_jobs(
     jobs: list[Job],
     launcher: str = "local",
@@ -278,7 +296,7 @@ def run_jobs(
             o = run_job(j)
             outs.append(o)
             if o.status == "failed":
-                print(f"FAILED {j.label}: {o.message}", file=sys.stderr)
+                _log_failure(o)
         return outs
     if launcher != "submitit":
         raise ValueError(f"unknown launcher {launcher!r} (expected 'local' or 'submitit')")
@@ -305,5 +323,5 @@ def run_jobs(
             except Exception as e:
                 outs_by_job[i] = JobOutcome(j, "failed", None, f"submitit job {f.job_id}: {e}")
             if outs_by_job[i].status == "failed":
-                print(f"FAILED {j.label}: {outs_by_job[i].message}", file=sys.stderr)
+                _log_failure(outs_by_job[i])
     return [outs_by_job[i] for i in range(len(jobs))]

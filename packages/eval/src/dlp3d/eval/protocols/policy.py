@@ -1,0 +1,404 @@
+"""The imitation-learning protocol: representation -> token trajectories -> policy -> seeded live rollouts.
+
+For every (task, method) of a suite:
+
+1. **demonstrations and frames** (``mimicgen12``): ``<data_root>/mimicgen/<task>/demos-<n>.hdf5`` (scripted,
+   :func:`dlp3d.policy.demos.collect_demos`) and ``frames-<n>/`` (fused voxel + RGB-D frames,
+   :func:`dlp3d.policy.frames.extract.extract_frames`) — generated when missing (tasks that exist only in the
+   ``mimicgen`` package need it installed, or its official HDF5 file passed with ``--demos``);
+2. **representation** (particle methods): a checkpoint given with ``--representation METHOD=PATH``, else
+   trained with the suite trainer on the registered frames dataset (:data:`REPRESENTATION_DATASET`) at the
+   preset, in ``<out>/checkpoints/<task>/<model>/<config hash>/`` (reused by hash, resumed if interrupted);
+3. **token trajectories** of every demo with the frozen representation (cached);
+4. **policy**: EC-Diffuser (particle methods) or EquiDiff (``equidiff``) at the preset, in
+   ``<out>/checkpoints/<task>/policy-<method>/<config hash>/`` (reused / resumed);
+5. **rollouts**: seeds {42, 123, 456} x N live closed-loop episodes (500 steps max, success from the env, no
+   scripted help); one result file per seed (``dlp3d.eval.results`` schema, table ``policy_mimicgen12``,
+   metric ``success_rate_pct`` per rollout, so the file's mean is the seed's rate); seeds with a valid result
+   file are skipped, so a killed run resumes;
+6. the leaderboard is regenerated (published PerAct numbers appear there as paper rows only).
+
+``rlbench10`` needs RLBench + CoppeliaSim for its rollouts; without them the protocol stops before doing any
+work, with the install instructions (:data:`dlp3d.policy.rlbench.INSTALL`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from dlp3d.core.config import Config, ConfigError, doc
+
+__all__ = [
+    "SUITES",
+    "METHODS",
+    "PAPER_METHOD",
+    "PolicySuitePreset",
+    "get_suite_preset",
+    "run_policy_protocol",
+    "REPRESENTATION_DATASET",
+    "TEXT_ENCODER_NONE",
+]
+
+SUITES = {
+    "mimicgen12": (
+        "policy_mimicgen12",
+        [
+            "stack",
+            "stack_three",
+            "nut_assembly",
+            "coffee",
+            "pick_place",
+            "coffee_preparation",
+            "hammer_cleanup",
+            "mug_cleanup",
+            "kitchen",
+            "three_piece_assembly",
+            "threading",
+            "square",
+        ],
+    ),
+    "rlbench10": (
+        "policy_rlbench10",
+        [
+            "close_jar",
+            "open_drawer",
+            "sweep_to_dustpan_of_size",
+            "meat_off_grill",
+            "turn_tap",
+            "slide_block_to_color_target",
+            "put_item_in_drawer",
+            "reach_and_drag",
+            "push_buttons",
+            "stack_blocks",
+        ],
+    ),
+}
+METHODS = ("3d-dlp", "2d-dlp", "2d-dlp-mv", "equidiff")
+PAPER_METHOD = {
+    "3d-dlp": "3D-DLP",
+    "2d-dlp": "2D-DLP single-view",
+    "2d-dlp-mv": "2D-DLP multi-view",
+    "equidiff": "EquiDiff (voxel only)",
+}
+#: registered frames datasets the representations are trained on (kind voxels / rgbd), task passed as option
+REPRESENTATION_DATASET = {"3d-dlp-vc": "mimicgen", "2d-dlp": "mimicgen-rgbd"}
+TEXT_ENCODER_NONE = "none (task-specific policy, not language conditioned)"
+
+
+@dataclass
+class PolicySuitePreset(Config):
+    """Sizes of one preset of the protocol (per task)."""
+
+    n_demos: int = doc(200, "demonstrations per task for the policy (paper: 200 MimicGen D0 demos)")
+    resolution: int = doc(64, "voxel grid side (3d-dlp, equidiff)")
+    image_size: int = doc(128, "camera image side of the capture (2d methods resize to their model's size)")
+    n_rollouts: int = doc(50, "rollouts per seed (paper: 50)")
+    seeds: list[int] = doc(lambda: [42, 123, 456], "evaluation seeds", factory=True)
+    max_steps: int = doc(500, "environment steps per rollout at most")
+
+
+def get_suite_preset(preset: str) -> PolicySuitePreset:
+    if preset == "smoke":
+        return PolicySuitePreset(n_demos=3, resolution=16, image_size=64, n_rollouts=1, max_steps=16)
+    if preset == "cpu":
+        return PolicySuitePreset(n_demos=20, resolution=32, image_size=128, n_rollouts=10, max_steps=500)
+    if preset == "paper":
+        return PolicySuitePreset()
+    raise ConfigError(f"unknown preset {preset!r}; choose smoke, cpu or paper")
+
+
+def _log(msg: str) -> None:
+    print(f"[policy] {msg}", flush=True)
+
+
+def _ensure_frames(task: str, sp: PolicySuitePreset, data_root: Path, demos: str | None, progress: bool):
+    from dlp3d.policy.demos import collect_demos
+    from dlp3d.policy.frames.extract import extract_frames
+    from dlp3d.policy.frames.store import FrameStore
+
+    base = data_root / "mimicgen" / task
+    src = Path(demos) if demos else base / f"demos-{sp.n_demos}.hdf5"
+    if not src.exists():
+        if demos:
+            raise FileNotFoundError(f"--demos {demos}: no such file")
+        _log(f"{task}: collecting {sp.n_demos} scripted demonstrations -> {src}")
+        collect_demos(task, sp.n_demos, src, seed=0, progress=progress)
+    out = base / f"frames-{sp.n_demos}-r{sp.resolution}-i{sp.image_size}"
+    if not (out / "manifest.json").exists() or not FrameStore(out).manifest.get("complete", False):
+        _log(f"{task}: extracting frames -> {out}")
+        extract_frames(
+            src,
+            out,
+            resolutions=(sp.resolution,),
+            image_size=sp.image_size,
+            max_demos=sp.n_demos,
+            with_labels=False,
+            progress=progress,
+        )
+    return FrameStore(out)
+
+
+def _representation(
+    method: str,
+    task: str,
+    preset: str,
+    sp: PolicySuitePreset,
+    store,
+    out: Path,
+    given: dict[str, str],
+    overrides: list[str],
+    data_root: Path,
+    progress: bool,
+):
+    from dlp3d.core.presets import get_run_config
+    from dlp3d.core.train import load_trained, train
+    from dlp3d.policy.tokens_dataset import REPRESENTATION_MODEL, Representation
+
+    model_name = REPRESENTATION_MODEL[method]
+    if method in given:
+        ckpt = Path(given[method])
+    else:
+        dataset = REPRESENTATION_DATASET[model_name]
+        opts = [
+            f"data.options.task={task}",
+            f"data.options.frames_dir={store.root}",
+            f"data.root={data_root}",
+        ]
+        if model_name == "3d-dlp-vc":
+            opts.append(f"data.resolution={sp.resolution}")
+        cfg = get_run_config(model_name, dataset, preset, opts + list(overrides))
+        ckpt = out / "checkpoints" / task / model_name / cfg.hash()
+        _log(f"{task}/{method}: representation {model_name} -> {ckpt}")
+        train(cfg, ckpt, resume=True, progress=progress)
+    model, run_cfg = load_trained(ckpt, device="cuda" if torch.cuda.is_available() else "cpu")
+    image_size = int(getattr(run_cfg.model, "image_size", 0) or 0)
+    return Representation(
+        method,
+        model,
+        resolution=sp.resolution,
+        image_size=image_size,
+        cameras=tuple(store.cameras),
+        checkpoint=str(ckpt),
+    ), str(ckpt)
+
+
+def _result_meta(task, method, seed, preset, suite_table):
+    return dict(
+        protocol="policy",
+        table=suite_table,
+        dataset=task,
+        paper_dataset=task,
+        method=method,
+        paper_method=PAPER_METHOD[method],
+        setting="",
+        seed=seed,
+        preset=preset,
+    )
+
+
+def run_task_method(
+    task: str,
+    method: str,
+    preset: str,
+    *,
+    out: Path,
+    data_root: Path,
+    suite: str = "mimicgen12",
+    representation: dict[str, str] | None = None,
+    overrides: list[str] | None = None,
+    record: bool = False,
+    demos: str | None = None,
+    progress: bool = True,
+    suite_preset: PolicySuitePreset | None = None,
+) -> list[Path]:
+    """One (task, method) of the protocol; returns the result files (one per seed)."""
+    from dlp3d.eval.results import make_result, read_result, result_path, write_result
+    from dlp3d.policy.envs import make_env
+    from dlp3d.policy.rollout import ParticleAgent, RolloutConfig, RolloutRecorder, VoxelAgent, evaluate_seeds
+
+    table = SUITES[suite][0]
+    sp = suite_preset or get_suite_preset(preset)
+    files = {s: result_path(out, "policy", task, method, "", s, preset) for s in sp.seeds}
+    done = []
+    for s, f in files.items():
+        if f.exists():
+            read_result(f)  # verifies; a corrupt file raises with the remedy
+            done.append(s)
+    if len(done) == len(files):
+        _log(f"{task}/{method}: all seeds done")
+        return list(files.values())
+    t0 = time.time()
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    store = _ensure_frames(task, sp, data_root, demos, progress)
+    h, exe = _horizon(task)
+    meta: dict[str, Any] = {"task": task, "method": method, "frames": str(store.root), "preset": preset}
+    if method == "equidiff":
+        from dlp3d.baselines.equidiff import EquiDiffPolicy, VoxelWindows, get_equidiff_preset, train_equidiff
+        from dlp3d.policy.tokens_dataset import voxel_episodes
+
+        mcfg, tcfg = get_equidiff_preset(preset, h, exe)
+        center = [(a + b) / 2 for a, b in zip(store.pmin[:2], store.pmax[:2])]
+        mcfg = mcfg.replace(rotation_center_xy=center)
+        eps = voxel_episodes(store, sp.resolution, progress=progress)
+        pol = EquiDiffPolicy(mcfg)
+        pdir = out / "checkpoints" / task / "policy-equidiff" / f"{mcfg.hash()}-{tcfg.hash()}"
+        _log(f"{task}/equidiff: policy -> {pdir}")
+        res = train_equidiff(
+            pol, VoxelWindows(eps, mcfg.horizon), tcfg, pdir, meta=meta, progress=progress, device=device
+        )
+        agent, rep_ckpt, rep = VoxelAgent(pol, sp.resolution), None, None
+    else:
+        from dlp3d.policy.ec_diffuser import ECDiffuserPolicy, WindowSampler, get_policy_preset, train_policy
+        from dlp3d.policy.tokens_dataset import build_token_episodes
+
+        rep, rep_ckpt = _representation(
+            method, task, preset, sp, store, out, representation or {}, overrides or [], data_root, progress
+        )
+        eps = build_token_episodes(rep, store, cache_dir=out / "cache" / "tokens", progress=progress)
+        mcfg, tcfg = get_policy_preset(preset, task)
+        mcfg = mcfg.replace(
+            particle_dim=int(eps[0]["particles"].shape[-1]),
+            bg_dim=int(eps[0]["bg"].shape[-1]),
+            action_dim=int(eps[0]["action"].shape[-1]),
+            proprio_dim=int(eps[0]["proprio"].shape[-1]),
+        )
+        meta.update(representation=rep_ckpt, text_encoder=TEXT_ENCODER_NONE)
+        pol = ECDiffuserPolicy(mcfg)
+        pdir = out / "checkpoints" / task / f"policy-{method}" / f"{mcfg.hash()}-{tcfg.hash()}"
+        _log(f"{task}/{method}: policy -> {pdir}")
+        res = train_policy(
+            pol, WindowSampler(eps, mcfg.horizon), tcfg, pdir, meta=meta, progress=progress, device=device
+        )
+        agent = ParticleAgent(rep, pol)
+    t_train = time.time() - t0
+    rcfg = RolloutConfig(
+        seeds=list(sp.seeds), n_rollouts=sp.n_rollouts, max_steps=sp.max_steps, image_size=sp.image_size
+    )
+    rec_path = out / "recordings" / "policy" / preset / task / f"{method}.rrd"
+    recorder = RolloutRecorder(rec_path) if record else None
+    env = make_env(task, seed=0, image_size=sp.image_size)
+    written: list[Path] = [files[s] for s in done]
+    cfg_dict = {"suite_preset": sp.to_dict(), "policy": mcfg.to_dict(), "train": tcfg.to_dict()}
+
+    def on_seed(r) -> None:
+        rec = make_result(
+            **_result_meta(task, method, r.seed, preset, table),
+            per_sample={"success_rate_pct": [100.0 * s for s in r.successes], "episode_steps": r.steps},
+            higher_is_better={"success_rate_pct": True, "episode_steps": False},
+            split="rollouts",
+            num_samples=len(r.successes),
+            config=cfg_dict,
+            config_hash=f"{mcfg.hash()}-{tcfg.hash()}",
+            checkpoint=str(res.checkpoint),
+            wall_time_s={"train": t_train, "eval": r.seconds, "total": t_train + r.seconds},
+            extra={
+                "representation_checkpoint": rep_ckpt,
+                "text_encoder": TEXT_ENCODER_NONE,
+                "n_rollouts": rcfg.n_rollouts,
+                "max_steps": rcfg.max_steps,
+                "episode_seeds": [r.seed * 10_000 + i for i in range(len(r.successes))],
+                "recording": str(rec_path) if record else None,
+                "scripted_help": False,
+            },
+        )
+        written.append(write_result(files[r.seed], rec))
+        n_ok, n = sum(r.successes), len(r.successes)
+        _log(f"{task}/{method} seed {r.seed}: success {r.rate_pct:.1f}% ({n_ok}/{n})")
+
+    try:
+        evaluate_seeds(
+            env, agent, rcfg, recorder=recorder, progress=progress, on_seed_done=on_seed, skip_seeds=done
+        )
+    finally:
+        env.close()
+        if recorder is not None:
+            recorder.close()
+    return written
+
+
+def _horizon(task: str) -> tuple[int, int]:
+    from dlp3d.policy.ec_diffuser import horizon_for_task
+
+    return horizon_for_task(task)
+
+
+def run_policy_protocol(
+    suite: str,
+    tasks: list[str] | None,
+    methods: list[str] | None,
+    preset: str,
+    *,
+    out: str | Path,
+    data_root: str | Path | None = None,
+    record: bool = False,
+    representation: dict[str, str] | None = None,
+    overrides: list[str] | None = None,
+    demos: str | None = None,
+    leaderboard: str | Path | None = None,
+    progress: bool = True,
+) -> int:
+    """Runs the protocol; returns an exit status (0 ok, 1 some (task, method) failed, 2 unusable input)."""
+    from dlp3d.core.data.registry import data_root as _data_root
+
+    if suite not in SUITES:
+        raise ConfigError(f"unknown suite {suite!r}; choose one of {sorted(SUITES)}")
+    table, all_tasks = SUITES[suite]
+    tasks = tasks or all_tasks
+    bad = [t for t in tasks if t not in all_tasks]
+    if bad:
+        raise ConfigError(f"tasks {bad} are not in suite {suite}; its tasks are {all_tasks}")
+    methods = methods or (list(METHODS) if suite == "mimicgen12" else ["3d-dlp", "2d-dlp", "2d-dlp-mv"])
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        raise ConfigError(f"unknown methods {bad}; choose from {list(METHODS)}")
+    get_suite_preset(preset)
+    if suite == "rlbench10":
+        from dlp3d.policy.rlbench import RLBenchUnavailableError, require_rlbench
+
+        try:
+            require_rlbench()
+        except RLBenchUnavailableError as e:
+            print(f"dlp3d-eval policy --suite rlbench10: cannot run the RLBench rollouts: {e}", flush=True)
+            return 2
+        raise NotImplementedError(
+            "RLBench is importable, but training from RLBench demonstration folders goes through the "
+            "registered `rlbench` dataset, which this checkout does not provide yet"
+        )
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    out = Path(out)
+    root = _data_root(data_root)
+    status = 0
+    for task in tasks:
+        for method in methods:
+            try:
+                run_task_method(
+                    task,
+                    method,
+                    preset,
+                    out=out,
+                    data_root=root,
+                    suite=suite,
+                    representation=representation,
+                    overrides=overrides,
+                    record=record,
+                    demos=demos,
+                    progress=progress,
+                )
+            except Exception as e:  # report and go on with the next (task, method)
+                import traceback
+
+                traceback.print_exc()
+                _log(f"{task}/{method}: FAILED ({type(e).__name__}: {e})")
+                status = 1
+    from dlp3d.eval.leaderboard import build_leaderboard
+
+    results = out / "results"
+    if results.exists():
+        paths = build_leaderboard(results, leaderboard or out / "leaderboard", strict=False)
+        _log(f"leaderboard: {len(paths)} files in {leaderboard or out / 'leaderboard'}")
+    return status

@@ -1,0 +1,99 @@
+"""``dlp3d-eval policy``: the imitation-learning protocol (see :mod:`dlp3d.eval.protocols.policy`)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = "imitation-learning protocol: representation + EC-Diffuser/EquiDiff, seeded rollouts"
+
+DESCRIPTION = """Imitation-learning protocol (the paper's policy tables).
+
+For every task of the suite and every method: demonstrations and fused frames (generated when missing), the
+frozen representation (trained, or reused by config hash, or given with --representation), token trajectories,
+the policy (EC-Diffuser on particle tokens, or EquiDiff on voxels), then seeds {42, 123, 456} x N live
+closed-loop rollouts (both cameras -> fuse -> voxelise -> encode -> plan -> execute -> replan; 500 steps at
+most; success from the environment; no scripted help). One result file per seed (success_rate_pct per
+rollout); interrupted runs resume. Finally the leaderboard is regenerated next to the paper's numbers (PerAct:
+published numbers only).
+
+methods:  3d-dlp (3D-DLP-VC tokens), 2d-dlp (2D-DLP, agentview), 2d-dlp-mv (2D-DLP, both cameras),
+          equidiff (C4-equivariant diffusion policy on the RGB voxel grid)
+presets:  smoke (seconds-minutes: 3 demos, 16^3, 1 rollout/seed), cpu (20 demos, 32^3, 10 rollouts/seed),
+          paper (200 demos, 64^3, 50 rollouts/seed, the paper's policy table)
+rlbench10 needs RLBench + PyRep + CoppeliaSim; without them it stops at once with the install steps.
+
+examples:
+  dlp3d-eval policy --suite mimicgen12 --tasks stack --methods 3d-dlp,2d-dlp --preset cpu
+  dlp3d-eval policy --suite mimicgen12 --tasks stack --methods equidiff --preset smoke --record
+  dlp3d-eval policy --suite mimicgen12 --tasks stack --representation 3d-dlp=runs/vc/checkpoints"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--suite", required=True, choices=["mimicgen12", "rlbench10"], help="task suite")
+    parser.add_argument("--tasks", action="append", help="task names, comma separated (default: the suite's)")
+    parser.add_argument(
+        "--methods", action="append", help="methods, comma separated: 3d-dlp,2d-dlp,2d-dlp-mv,equidiff"
+    )
+    parser.add_argument(
+        "--preset", default="smoke", choices=["smoke", "cpu", "paper"], help="(default smoke)"
+    )
+    parser.add_argument("--out", default="runs/policy", help="output root (default runs/policy)")
+    parser.add_argument("--data-root", help="data root (default: $DLP3D_DATA or ./data)")
+    parser.add_argument(
+        "--record", action="store_true", help="rerun recording of executed frames + imagined plans"
+    )
+    parser.add_argument(
+        "--representation",
+        action="append",
+        default=[],
+        metavar="METHOD=PATH",
+        help="use this trained representation checkpoint (run folder) for METHOD instead of training one",
+    )
+    parser.add_argument("--demos", help="demonstrations HDF5 to use (e.g. an official MimicGen file)")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override of the representation's run config, e.g. train.steps=50 (repeatable)",
+    )
+    parser.add_argument("--leaderboard", help="leaderboard output directory (default: <out>/leaderboard)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _names(values):
+    return [n for v in values for n in v.split(",") if n] if values else None
+
+
+def run(args: argparse.Namespace) -> int:
+    from dlp3d.core.config import ConfigError
+
+    from ..protocols.policy import run_policy_protocol
+
+    reps = {}
+    for item in args.representation:
+        k, sep, v = item.partition("=")
+        if not sep:
+            print(f"dlp3d-eval policy: --representation {item!r}: expected METHOD=PATH", file=sys.stderr)
+            return 2
+        reps[k] = v
+    try:
+        return run_policy_protocol(
+            args.suite,
+            _names(args.tasks),
+            _names(args.methods),
+            args.preset,
+            out=args.out,
+            data_root=args.data_root,
+            record=args.record,
+            representation=reps,
+            overrides=args.overrides,
+            demos=args.demos,
+            leaderboard=args.leaderboard,
+            progress=not args.no_progress,
+        )
+    except ConfigError as e:
+        print(f"dlp3d-eval policy: {e}", file=sys.stderr)
+        return 2

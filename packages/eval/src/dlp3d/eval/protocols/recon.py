@@ -29,9 +29,10 @@ __all__ = [
 ]
 
 #: Options given to ``DatasetSpec.generate`` for a missing dataset, per preset (only those the generator
-#: accepts are passed; ``--generate-option`` overrides). ``smoke`` keeps generation to seconds.
+#: accepts are passed; ``resolution`` becomes ``resolutions=[r]`` for generators that take a list;
+#: ``--generate-option`` overrides). ``smoke`` keeps generation short: 40 synthetic scenes, 2 robot demos.
 GENERATE_DEFAULTS: dict[str, dict[str, Any]] = {
-    "smoke": {"count": 40, "resolution": 16, "image_size": 32},
+    "smoke": {"count": 40, "n": 2, "resolution": 16, "image_size": 32},
     "cpu": {"resolution": 32, "image_size": 64},
     "paper": {"resolution": 64, "image_size": 64},
 }
@@ -54,6 +55,9 @@ def _accepted(fn, options: dict[str, Any]) -> dict[str, Any]:
         return options
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
         return options
+    options = dict(options)
+    if "resolution" in options and "resolution" not in params and "resolutions" in params:
+        options.setdefault("resolutions", [options.pop("resolution")])
     return {k: v for k, v in options.items() if k in params}
 
 

@@ -43,7 +43,9 @@ def run_episode(env, task: str, seed: int, *, record: bool, noise: float = 0.0, 
     max_steps = int(max_steps or MAX_STEPS[task])
     states, actions, rewards, obs_log = [], [], [], []
     success, extra = False, 0
-    for _ in range(max_steps):
+    n_steps = 0
+    for _step in range(max_steps):
+        n_steps += 1
         a = pol.act(env)
         if record:
             states.append(np.array(env.sim.get_state().flatten()))
@@ -58,7 +60,7 @@ def run_episode(env, task: str, seed: int, *, record: bool, noise: float = 0.0, 
                 break
         elif env._check_success():
             success = True
-    steps = len(actions) if record else _ + 1
+    steps = n_steps
     demo = None
     if record and success:
         T = len(actions)

@@ -1,0 +1,1 @@
+"""Datasets: on-disk format, readers, generators and the registry."""

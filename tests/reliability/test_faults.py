@@ -40,52 +40,72 @@ def _params(run_dir: Path) -> dict[str, torch.Tensor]:
     return tf.state_of(load_trained(run_dir)[0])
 
 
-def test_sigkill_mid_run_then_resume_is_bitwise_identical(tmp_path):
+def test_sigkill_or_sigterm_mid_run_then_resume_is_bitwise_identical(tmp_path):
+    """Two training subprocesses run side by side; one gets SIGKILL, the other SIGTERM (graceful: it
+    checkpoints the step it is in and exits 143). Both resume to the parameters of an uninterrupted run."""
     steps = 12
     sets = ["train.ckpt_every=2", "train.eval_every=4", "model.step_delay=0.15", "train.threads=1"]
     overrides = sum((["--set", s] for s in sets), [])
-    killed = tmp_path / "killed"
     code = (
         f"import sys; sys.path.insert(0, {str(FIXTURES)!r}); import torch; torch.set_num_threads(1); "
         "import trainer_fixture; from dlp3d.eval.cli import main; sys.exit(main(sys.argv[1:]))"
     )
-    argv = [
-        sys.executable,
-        "-c",
-        code,
-        "train",
-        *BASE,
-        "--steps",
-        str(steps),
-        "--out",
-        str(killed),
-        *overrides,
-    ]
-    proc = subprocess.Popen(
-        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "CUDA_VISIBLE_DEVICES": ""}
-    )
+    runs = {signal.SIGKILL: tmp_path / "killed", signal.SIGTERM: tmp_path / "terminated"}
+    procs = {
+        sig: subprocess.Popen(
+            [
+                sys.executable,
+                "-c",
+                code,
+                "train",
+                *BASE,
+                "--steps",
+                str(steps),
+                "--out",
+                str(out),
+                *overrides,
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            env={**os.environ, "CUDA_VISIBLE_DEVICES": ""},
+        )
+        for sig, out in runs.items()
+    }
     try:
-        deadline = time.time() + 240
-        while not (killed / "checkpoints" / "step_00000004").exists():
-            assert proc.poll() is None, proc.communicate()[1].decode()[-2000:]
-            assert time.time() < deadline, "the training subprocess made no progress"
-            time.sleep(0.02)
-        time.sleep(0.2)  # land somewhere inside step 5-6 (or the step-6 checkpoint write)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=30)
+        for sig, proc in procs.items():
+            deadline = time.time() + 240
+            while not (runs[sig] / "checkpoints" / "step_00000004").exists():
+                assert proc.poll() is None, proc.communicate()[1].decode()[-2000:]
+                assert time.time() < deadline, "the training subprocess made no progress"
+                time.sleep(0.02)
+            time.sleep(0.2)  # land somewhere inside step 5-6 (or the step-6 checkpoint write)
+            proc.send_signal(sig)
+        for proc in procs.values():
+            proc.wait(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == -signal.SIGKILL
-    done = [int(p.name[5:]) for p in list_checkpoints(killed / "checkpoints")]
-    assert done and max(done) < steps  # really interrupted mid-run
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+    assert procs[signal.SIGKILL].returncode == -signal.SIGKILL
+    term = procs[signal.SIGTERM]
+    assert term.returncode == 143, term.stderr.read().decode()[-2000:]
+    assert "interrupted by SIGTERM" in term.stderr.read().decode()
+    for sig, out in runs.items():
+        done = [int(p.name[5:]) for p in list_checkpoints(out / "checkpoints")]
+        assert done and max(done) < steps, sig  # really interrupted mid-run
+        if (
+            sig == signal.SIGTERM
+        ):  # the graceful stop checkpointed the step it was in (not only multiples of 2)
+            assert json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])["step"] == max(done)
 
-    assert cli(["train", *BASE, "--steps", str(steps), "--out", str(killed), *overrides]) == 0
     full = tmp_path / "full"
     assert cli(["train", *BASE, "--steps", str(steps), "--out", str(full), *overrides]) == 0
-    a, b = _params(killed), _params(full)
-    assert all(torch.equal(a[k], b[k]) for k in a)  # bitwise
-    assert _rows(killed) == _rows(full)  # the same loss curve, train and val, no duplicated or lost rows
+    b = _params(full)
+    for out in runs.values():
+        assert cli(["train", *BASE, "--steps", str(steps), "--out", str(out), *overrides]) == 0
+        a = _params(out)
+        assert all(torch.equal(a[k], b[k]) for k in a)  # bitwise
+        assert _rows(out) == _rows(full)  # the same loss curve, train and val, no duplicated or lost rows
 
 
 def test_truncated_or_corrupted_checkpoints_are_detected(tmp_path, capsys):

@@ -27,7 +27,9 @@ import json
 import math
 import os
 import shutil
+import signal
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -130,6 +132,7 @@ class TrainResult:
     val_losses:     mean of every loss term on the val split at the last validation, or None
     resumed_from:   the checkpoint the run resumed from, or None for a fresh start
     seconds:        wall time of this call
+    interrupted:    True if SIGTERM stopped the run early (after checkpointing the last completed step)
     """
 
     out_dir: Path
@@ -139,6 +142,7 @@ class TrainResult:
     val_losses: dict[str, float] | None = None
     resumed_from: Path | None = None
     seconds: float = 0.0
+    interrupted: bool = False
 
 
 # ----------------------------------------------------------------------------------------------- helpers
@@ -563,6 +567,13 @@ def _train(
         ddp.barrier(dist)
         return path
 
+    # SIGTERM (what schedulers send before killing a job): finish the current step, checkpoint, return.
+    stop: dict[str, Any] = {"signal": None}
+    prev_handler = None
+    if threading.current_thread() is threading.main_thread():
+        prev_handler = signal.signal(signal.SIGTERM, lambda signum, frame: stop.__setitem__("signal", signum))
+    interrupted = False
+
     try:
         step = start
         for batch in loader:
@@ -573,11 +584,15 @@ def _train(
             optimizer.zero_grad(set_to_none=True)
             terms["loss"].backward()
             names = sorted(terms)
-            stats = ddp.all_mean(torch.stack([terms[k].detach().float().reshape(()) for k in names]), dist)
+            local = [terms[k].detach().float().reshape(1) for k in names]
+            if dist.enabled:  # the stop request travels with the loss all-reduce: no extra collective
+                local.append(torch.tensor([float(stop["signal"] is not None)], device=local[0].device))
+            stats = ddp.all_mean(torch.cat(local), dist)
             gnorm = _grad_norm(params, tc.grad_clip).to(stats.device).reshape(1)
             values = torch.cat([stats, gnorm]).tolist()  # the one host sync of the step
-            train_terms = dict(zip(names, values[:-1]))
+            train_terms = dict(zip(names, values[: len(names)]))
             grad_norm = values[-1]
+            stop_now = values[len(names)] > 0 if dist.enabled else stop["signal"] is not None
             step += 1
             if not all(math.isfinite(v) for v in values):
                 report = None
@@ -626,9 +641,19 @@ def _train(
                     bar.write(f"step {step} val: " + ", ".join(f"{k}={v:.4g}" for k, v in last_val.items()))
                 last_val = ddp.broadcast_object(last_val, dist)
 
-            if (tc.ckpt_every and step % tc.ckpt_every == 0) or step == tc.steps:
+            saved_now = (tc.ckpt_every and step % tc.ckpt_every == 0) or step == tc.steps
+            if saved_now or stop_now:
                 last_ckpt = checkpoint(step) or last_ckpt
+            if stop_now and step < tc.steps:
+                interrupted = True
+                say(
+                    f"SIGTERM: stopped after step {step} and checkpointed it; "
+                    "run the same command again to resume"
+                )
+                break
     finally:
+        if prev_handler is not None:
+            signal.signal(signal.SIGTERM, prev_handler)
         bar.close()
         if metrics_file is not None:
             metrics_file.close()
@@ -637,7 +662,9 @@ def _train(
     if main and final is None:
         existing = list_checkpoints(ckpt_root)
         final = existing[-1] if existing else None
-    return TrainResult(out, max(step, start), final, train_terms, last_val, resumed_from, time.time() - t0)
+    return TrainResult(
+        out, max(step, start), final, train_terms, last_val, resumed_from, time.time() - t0, interrupted
+    )
 
 
 # ----------------------------------------------------------------------------------------------- loading

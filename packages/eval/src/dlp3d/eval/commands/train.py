@@ -143,6 +143,11 @@ def run(args: argparse.Namespace) -> int:
     except (ConfigError, DatasetUnavailableError, CorruptFileError, NonFiniteError) as e:
         print(f"dlp3d-eval train: {e}", file=sys.stderr)
         return 1
+    if result.interrupted:
+        print(
+            f"interrupted by SIGTERM at step {result.step}; checkpoint: {result.checkpoint}", file=sys.stderr
+        )
+        return 143  # 128 + SIGTERM, what schedulers expect from a job that stopped on request
     if result.checkpoint is not None:
         terms = ", ".join(f"{k}={v:.5g}" for k, v in result.train_losses.items())
         print(f"done: step {result.step}, {terms}")

@@ -9,9 +9,10 @@
   32³ grids (8× fewer voxels than 64³: glimpse 8³, patch 8³), base 16 channels (≈ 4× fewer conv FLOPs),
   K = 27 proposals (a cube, so the SSM ablations run with the same K) and M = 12 particles (GenericShapes has
   3–7 objects plus the table), background CNN 16·(1, 1, 2, 4) (four levels take 32³ to 2³), hidden width
-  128, N_keep 2000 / n_samp 1024 (a 32³ scene has ≈ 8× fewer occupied voxels), batch 8, 2500 steps, and
+  128, N_keep 2000 / n_samp 1024 (a 32³ scene has ≈ 8× fewer occupied voxels), batch 4, 3000 steps
+  (≈ 0.37 s of CPU per step here, measured single-threaded: ≈ 20 min on an otherwise idle 2-core machine), and
   Adam lr 3e-4 (the run is ~100× shorter than the paper's, so it needs larger steps; 8e-5 barely moves in
-  2500 steps). β and prior values are the paper's.
+  3000 steps). β and prior values are the paper's.
 * ``smoke`` — seconds: 16³, K = 8, M = 4, 4 base channels, 4 steps (tests and CI).
 """
 
@@ -104,8 +105,8 @@ def presets(preset: str, dataset: str, variant: str):
             hidden_dim=128,
         )
         train = TrainConfig(
-            steps=2500,
-            batch_size=8,
+            steps=3000,
+            batch_size=4,
             lr=3e-4,
             adam_eps=1e-6,
             eval_every=500,

@@ -276,7 +276,10 @@ def kmeans_prior_rgb(
         score = torch.where(cand, Y, torch.full_like(Y, -1.0))
         nk = min(n_keep, N)
         top, idx = torch.topk(score, nk, dim=1)  # [B, nk]
-        valid = top >= 0
+        # canonical (raster) order of the kept set, so that the sampling does not depend on how topk orders
+        # ties (a translated scene then gives translated proposals)
+        idx, order = torch.sort(idx, dim=1)
+        valid = torch.gather(top, 1, order) >= 0
         col = torch.gather(rgb, 2, idx.unsqueeze(1).expand(B, 3, nk)).transpose(1, 2)  # [B, nk, 3]
         lab = rgb_to_lab(col)
         pos = voxel_positions(idx, (D, H, W))
@@ -319,7 +322,8 @@ def kmeans_prior_occ(
         rnd = torch.rand(B, N, device=x.device, generator=generator)
         nk = min(n_keep, N)
         top, idx = torch.topk(occ.float() * 2.0 + rnd, nk, dim=1)  # occupied first, random among them
-        valid = top >= 2.0
+        idx, order = torch.sort(idx, dim=1)
+        valid = torch.gather(top, 1, order) >= 2.0
         pos = voxel_positions(idx, (D, H, W))
         return kmeans_proposals(
             pos,

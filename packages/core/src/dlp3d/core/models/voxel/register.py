@@ -22,7 +22,8 @@ def _build(variant: str):
             )
         if info["channels"] != cfg.in_channels:
             raise ValueError(
-                f"dataset {info['name']!r} has {info['channels']} input channels but the {variant} voxel model "
+                f"dataset {info['name']!r} has {info['channels']} input channels but the {variant} voxel "
+                "model "
                 f"expects {cfg.in_channels} ({'RGB' if variant == 'rgb' else 'occupancy'} voxels)"
             )
         return DLP3DVoxel(cfg, tuple(info["spatial_shape"]))

@@ -1,0 +1,56 @@
+"""3D-DLP-VC smoke preset through the trainer on generated GenericShapes-RGB, and exact resume."""
+
+import json
+import shutil
+
+import pytest
+import torch
+
+pytest.importorskip("dlp3d.core.train")
+
+
+@pytest.fixture(scope="module")
+def data_root(tmp_path_factory):
+    from dlp3d.core.data.registry import get_dataset_spec
+
+    root = tmp_path_factory.mktemp("data")
+    get_dataset_spec("generic-shapes-rgb").generate(root, count=12, seed=0, resolution=16, progress=False)
+    return root
+
+
+def _rows(path):
+    return [json.loads(line) for line in path.read_text().splitlines() if '"train"' in line]
+
+
+def test_smoke_training_and_resume_is_exact(data_root, tmp_path):
+    from dlp3d.core.presets import get_run_config
+    from dlp3d.core.train import load_trained, train
+
+    cfg = get_run_config(
+        "3d-dlp-vc",
+        "generic-shapes-rgb",
+        "smoke",
+        [f"data.root={json.dumps(str(data_root))}", "train.eval_every=0"],
+    )
+    run_a = tmp_path / "a"
+    res = train(cfg, run_a, resume=False, progress=False)
+    assert res.step == cfg.train.steps
+    rows_a = _rows(run_a / "metrics.jsonl")
+    assert len(rows_a) == cfg.train.steps and all(torch.isfinite(torch.tensor(r["loss"])) for r in rows_a)
+    # interrupted after step 2: drop the later checkpoint, resume, compare the loss curve bit for bit
+    run_b = tmp_path / "b"
+    shutil.copytree(run_a, run_b)
+    for d in (run_b / "checkpoints").iterdir():
+        if d.name != "step_00000002":
+            shutil.rmtree(d) if d.is_dir() else d.unlink()
+    train(cfg, run_b, resume=True, progress=False)
+    rows_b = _rows(run_b / "metrics.jsonl")
+    assert [r["loss"] for r in rows_b] == [r["loss"] for r in rows_a]
+    model, cfg2 = load_trained(run_a)
+    assert cfg2.model_name == "3d-dlp-vc" and not model.training
+    from dlp3d.core.data.registry import load_dataset
+
+    ds = load_dataset("generic-shapes-rgb", "test", root=data_root, resolution=16)
+    item = ds[0]
+    out = model.reconstruct({"x": item["x"][None], "occ": item["occ"][None]})
+    assert out.recon.shape == (1, 3, 16, 16, 16) and out.entity_masks.shape[1] == cfg.model.num_particles

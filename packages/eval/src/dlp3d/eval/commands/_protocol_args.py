@@ -73,6 +73,11 @@ def add_common(parser: argparse.ArgumentParser, out_default: str) -> None:
         help="do not generate missing local datasets (skip them instead)",
     )
     parser.add_argument(
+        "--generate-all",
+        action="store_true",
+        help="also generate slow local datasets (robot demos in simulation) that --preset smoke skips",
+    )
+    parser.add_argument(
         "--generate-option",
         action="append",
         default=[],
@@ -94,10 +99,11 @@ def add_common(parser: argparse.ArgumentParser, out_default: str) -> None:
 def common_kwargs(args: argparse.Namespace) -> dict:
     return dict(
         data_root=args.data_root,
-        generate=not args.no_generate,
+        generate=not (args.no_generate or args.dry_run),
         generate_options=_kv(args.generate_option, "--generate-option"),
         record=not args.no_record,
         progress=not args.no_progress,
+        generate_all=args.generate_all,
         plugins=tuple(args.plugin),
     )
 

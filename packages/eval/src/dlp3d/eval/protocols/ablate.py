@@ -20,8 +20,9 @@ The paper runs them on MimicGen (stack) / ShapeNetScenes; here the default datas
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+from .naming import paper_dataset
 from .recon import Plan, Skip, resolve_datasets
 from .runner import Job, import_plugins, run_config_for
 
@@ -36,9 +37,10 @@ class Ablation:
     settings: tuple[tuple[str, tuple[str, ...]], ...]  # (paper setting name, overrides)
     datasets: tuple[str, ...]  # default dataset candidates, in order of preference
     summary: str
+    paper_names: dict = field(default_factory=dict)  # our paper-dataset name -> the name in this table
 
 
-_RGB = ("mimicgen-stack-rgb", "mimicgen-rgb", "generic-shapes-rgb")
+_RGB = ("mimicgen", "generic-shapes-rgb")
 ABLATIONS: dict[str, Ablation] = {
     a.name: a
     for a in [
@@ -53,6 +55,7 @@ ABLATIONS: dict[str, Ablation] = {
             ),
             _RGB,
             "keypoint proposals: K-means vs spatial softmax on learned heatmaps / on raw voxels",
+            {"MimicGen": "MimicGen-stack"},
         ),
         Ablation(
             "chroma",
@@ -61,6 +64,7 @@ ABLATIONS: dict[str, Ablation] = {
             (("full", ("model.chroma=true",)), ("no_chroma", ("model.chroma=false",))),
             _RGB,
             "chroma loss on/off (gray collapse without it)",
+            {"MimicGen": "MimicGen-stack"},
         ),
         Ablation(
             "glimpse",
@@ -73,6 +77,7 @@ ABLATIONS: dict[str, Ablation] = {
             ),
             _RGB,
             "glimpse ratio anchor_s 0.25 / 0.125 / 0.0625",
+            {"MimicGen": "MimicGen-stack"},
         ),
         Ablation(
             "particles",
@@ -87,7 +92,7 @@ ABLATIONS: dict[str, Ablation] = {
             "3d-dlp-v",
             "ablation_occupancy_loss",
             (("bce_dice", ("model.occ_loss=bce_dice",)), ("mse", ("model.occ_loss=mse",))),
-            ("shapenet-scenes-occ", "generic-shapes-occ"),
+            ("shapenet-scenes-occ", "mimicgen-occ", "generic-shapes-occ"),
             "occupancy loss BCE+Dice vs MSE",
         ),
         Ablation(
@@ -95,11 +100,40 @@ ABLATIONS: dict[str, Ablation] = {
             "3d-dlp-d",
             "ablation_rgbd_encoding",
             (("split", ("model.encoding=split",)), ("unified", ("model.encoding=unified",))),
-            ("mimicgen-stack-rgbd", "generic-shapes-rgbd"),
+            ("mimicgen-rgbd", "generic-shapes-rgbd"),
             "RGB-D appearance encoding split vs unified",
+            {"MimicGen": "MimicGen-stack"},
         ),
     ]
 }
+
+
+def _fit_proposals(ab: Ablation, ds: str, preset: str, ov: tuple[str, ...], overrides, data_root):
+    """Particles ablation: M must not exceed the K proposals; raise K to M where the preset's K is smaller."""
+    if ab.name != "particles":
+        return ov
+    from dlp3d.core.presets import get_run_config
+
+    m = int(ov[0].split("=", 1)[1])
+    base = get_run_config(ab.method, ds, preset, list(overrides))
+    k = getattr(base.model, "num_proposals", m)
+    return ov if k >= m else (*ov, f"model.num_proposals={m}")
+
+
+def _default_dataset(ab: Ablation, registered: set[str], data_root, skip_tags) -> list[str]:
+    """The first of the ablation's candidates that is present; else the first that may be generated."""
+    from dlp3d.core.data.registry import data_root as _root
+    from dlp3d.core.data.registry import get_dataset_spec
+
+    cands = [d for d in ab.datasets if d in registered]
+    for d in cands:
+        if get_dataset_spec(d).is_available(_root(data_root)):
+            return [d]
+    for d in cands:
+        spec = get_dataset_spec(d)
+        if spec.generate is not None and not set(spec.tags) & set(skip_tags):
+            return [d]
+    return cands[:1]
 
 
 def plan_ablation(
@@ -117,13 +151,14 @@ def plan_ablation(
     progress: bool = True,
     plugins: tuple[str, ...] = (),
     seed_offset: int = 0,
+    generate_all: bool = False,
 ) -> Plan:
     """Jobs of the named ablations (``["all"]`` = every one) × settings × seeds."""
     from dlp3d.core.config import ConfigError
-    from dlp3d.core.data.registry import list_datasets
+    from dlp3d.core.data.registry import get_dataset_spec, list_datasets
     from dlp3d.core.models.registry import UnknownModelError, get_model_entry
 
-    from .recon import GENERATE_DEFAULTS, default_data_root
+    from .recon import GENERATE_DEFAULTS, NO_AUTO_GENERATE, default_data_root
 
     import_plugins(plugins)
     plan = Plan()
@@ -132,6 +167,7 @@ def plan_ablation(
         names = list(ABLATIONS)
     gen = {**GENERATE_DEFAULTS.get(preset, {}), "progress": progress, **(generate_options or {})}
     registered = set(list_datasets())
+    skip_tags = set() if generate_all else NO_AUTO_GENERATE.get(preset, set())
     for name in names:
         if name not in ABLATIONS:
             plan.skipped.append(
@@ -149,16 +185,23 @@ def plan_ablation(
         if datasets:
             cands = datasets
         else:
-            cands = [d for d in ab.datasets if d in registered][:1]
+            cands = _default_dataset(ab, registered, data_root, skip_tags)
             if not cands:
                 plan.skipped.append(
                     Skip("ablation", name, f"none of its datasets {list(ab.datasets)} is registered")
                 )
                 continue
         for ds in resolve_datasets(
-            list(cands), data_root, generate=generate, generate_options=gen, plan=plan
+            list(cands),
+            data_root,
+            generate=generate,
+            generate_options=gen,
+            plan=plan,
+            no_generate_tags=skip_tags,
         ):
             for setting, ov in ab.settings:
+                ov = _fit_proposals(ab, ds, preset, ov, overrides, data_root)
+                pd = paper_dataset(ds, tuple(get_dataset_spec(ds).tags))
                 jobs = [
                     Job(
                         f"ablate/{name}",
@@ -174,6 +217,7 @@ def plan_ablation(
                         record=record and s == 0,
                         progress=progress,
                         plugins=tuple(plugins),
+                        paper_dataset=ab.paper_names.get(pd, pd),
                     )
                     for s in range(seeds)
                 ]

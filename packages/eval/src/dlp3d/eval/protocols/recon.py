@@ -30,12 +30,18 @@ __all__ = [
 
 #: Options given to ``DatasetSpec.generate`` for a missing dataset, per preset (only those the generator
 #: accepts are passed; ``resolution`` becomes ``resolutions=[r]`` for generators that take a list;
-#: ``--generate-option`` overrides). ``smoke`` keeps generation short: 40 synthetic scenes, 2 robot demos.
+#: ``--generate-option`` overrides). ``smoke`` keeps generation short: 40 synthetic scenes, 10 robot demos.
 GENERATE_DEFAULTS: dict[str, dict[str, Any]] = {
-    "smoke": {"count": 40, "n": 2, "resolution": 16, "image_size": 32},
+    "smoke": {"count": 40, "n": 10, "resolution": 16, "image_size": 32},
     "cpu": {"resolution": 32, "image_size": 64},
     "paper": {"resolution": 64, "image_size": 64},
 }
+
+
+#: Per preset, datasets with these tags are not generated automatically (they are used when present): robot
+#: data needs simulated demonstrations (minutes), too slow for the ``smoke`` quickstart. ``--generate-all``
+#: lifts this.
+NO_AUTO_GENERATE: dict[str, set[str]] = {"smoke": {"robot"}}
 
 
 def default_data_root(preset: str, out: str, data_root: str | None) -> str | None:
@@ -82,6 +88,7 @@ def resolve_datasets(
     generate: bool = True,
     generate_options: dict[str, Any] | None = None,
     plan: Plan | None = None,
+    no_generate_tags: set[str] | frozenset[str] = frozenset(),
 ) -> list[str]:
     """The usable datasets among ``names`` (``["all"]`` = every registered one); records skips in ``plan``."""
     from dlp3d.core.data.registry import data_root as _root
@@ -105,7 +112,18 @@ def resolve_datasets(
             plan.skipped.append(Skip("dataset", name, f"needs external files: {spec.instructions}"))
             continue
         if not generate:
-            plan.skipped.append(Skip("dataset", name, f"not generated yet: run `dlp3d-eval data {name}`"))
+            plan.skipped.append(Skip("dataset", name, f"not generated yet: {spec.instructions}"))
+            continue
+        slow = set(spec.tags) & set(no_generate_tags)
+        if slow:
+            plan.skipped.append(
+                Skip(
+                    "dataset",
+                    name,
+                    f"not generated automatically ({', '.join(sorted(slow))} data "
+                    f"is slow to generate; pass --generate-all, or): {spec.instructions}",
+                )
+            )
             continue
         t = time.time()
         print(f"generating dataset {name} under {root} ...", file=sys.stderr)
@@ -143,6 +161,7 @@ def plan_recon(
     progress: bool = True,
     plugins: tuple[str, ...] = (),
     seed_offset: int = 0,
+    generate_all: bool = False,
 ) -> Plan:
     """Jobs of the reconstruction protocol (datasets × methods × seeds)."""
     from dlp3d.core.config import ConfigError
@@ -153,7 +172,10 @@ def plan_recon(
     plan = Plan()
     data_root = default_data_root(preset, out, data_root)
     gen = {**GENERATE_DEFAULTS.get(preset, {}), "progress": progress, **(generate_options or {})}
-    for ds in resolve_datasets(datasets, data_root, generate=generate, generate_options=gen, plan=plan):
+    skip_tags = set() if generate_all else NO_AUTO_GENERATE.get(preset, set())
+    for ds in resolve_datasets(
+        datasets, data_root, generate=generate, generate_options=gen, plan=plan, no_generate_tags=skip_tags
+    ):
         spec = get_dataset_spec(ds)
         for m in methods or default_methods(spec.kind, spec.channels):
             try:

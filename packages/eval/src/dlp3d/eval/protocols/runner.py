@@ -22,6 +22,7 @@ import importlib
 import sys
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,6 +52,7 @@ class Job:
     plugins: tuple[str, ...] = ()  # modules imported first (they register extra models/datasets)
     eval_batch_size: int = 0  # 0 = the run config's train.batch_size
     tags: tuple[str, ...] = field(default_factory=tuple)
+    paper_dataset: str = ""  # the paper's dataset name for the leaderboard; "" = derived from `dataset`
 
     @property
     def label(self) -> str:
@@ -78,7 +80,7 @@ class Job:
 
 @dataclass
 class JobOutcome:
-    job: Job
+    job: Any  # a Job (or another protocol's job object)
     status: str  # "done" | "skipped" | "failed"
     result_file: str | None = None
     message: str = ""
@@ -196,7 +198,7 @@ def _run(job: Job, t0: float) -> JobOutcome:
         protocol=job.protocol,
         table=job.table,
         dataset=job.dataset,
-        paper_dataset=_paper_dataset(job.dataset, tuple(spec.tags)),
+        paper_dataset=job.paper_dataset or _paper_dataset(job.dataset, tuple(spec.tags)),
         method=job.method,
         paper_method=_paper_method(job.method),
         setting=job.setting,
@@ -273,12 +275,17 @@ def run_jobs(
     folder: str | None = None,
     cluster: str | None = None,
     slurm: dict[str, Any] | None = None,
+    fn: Callable[[Any], JobOutcome] | None = None,
 ) -> list[JobOutcome]:
     """Runs ``jobs`` in-process (``local``) or as one submitit job each (``submitit``); same result files.
 
     ``cluster``: submitit's AutoExecutor cluster (``None`` = auto-detect SLURM, ``"local"``, ``"debug"``);
     ``slurm``: executor parameters (e.g. ``{"timeout_min": 60, "slurm_partition": "gpu"}``).
+    ``fn``: the job function (default :func:`run_job`). Other protocols (``dlp3d-eval policy``) reuse this
+    launcher with their own picklable job objects — anything with ``result_file()``, ``label``, ``out``,
+    ``protocol``, ``preset`` and ``progress`` — and a module-level ``fn(job) -> JobOutcome``.
     """
+    fn = fn or run_job
     if launcher == "local":
         from tqdm.auto import tqdm
 
@@ -293,7 +300,7 @@ def run_jobs(
         )
         for j in bar:
             bar.set_postfix_str(j.label)
-            o = run_job(j)
+            o = fn(j)
             outs.append(o)
             if o.status == "failed":
                 _log_failure(o)
@@ -316,7 +323,7 @@ def run_jobs(
         ex = submitit.AutoExecutor(folder=folder, cluster=cluster)
         ex.update_parameters(**({"timeout_min": 24 * 60} | (slurm or {})))
         with ex.batch():
-            futures = [(i, j, ex.submit(run_job, j)) for i, j in todo]
+            futures = [(i, j, ex.submit(fn, j)) for i, j in todo]
         for i, j, f in futures:
             try:
                 outs_by_job[i] = f.result()

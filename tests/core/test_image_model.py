@@ -202,3 +202,20 @@ def test_multiview_concatenates_the_views_particles():
     model.train()
     batch = {"x": x, "valid": torch.ones(2, 3, 1, 32, 32, dtype=torch.bool)}
     assert torch.isfinite(model.loss(batch, model(batch))["loss"])
+
+
+def test_presets_follow_the_paper_table():
+    from dlp3d.core.models.registry import get_model_entry
+    from dlp3d.core.presets import get_run_config
+
+    assert get_model_entry("3d-dlp-d").kinds == ("rgbd",) and get_model_entry("2d-dlp").kinds == ("rgbd",)
+    gs = get_run_config("3d-dlp-d", "generic-shapes-rgbd", "paper").model
+    assert (gs.n_particles, gs.n_proposals, gs.beta_kl, gs.beta_f, gs.beta_obj) == (30, 64, 0.08, 0.005, 0.08)
+    assert gs.fg_ch_mult == (1, 4, 8) and gs.bg_ch_mult == (1, 1, 1, 2, 4) and gs.base_channels == 32
+    assert gs.encoding == "split" and gs.glimpse_size == 16
+    mg = get_run_config("3d-dlp-d", "mimicgen-stack", "paper").model
+    assert (mg.n_particles, mg.beta_kl, mg.beta_obj, mg.fg_ch_mult) == (16, 0.02, 0.01, (1, 2, 4))
+    uw = get_run_config("3d-dlp-d", "uw-rgbd-scenes", "paper").model
+    assert (uw.n_particles, uw.n_proposals, uw.glimpse_ratio, uw.offset_prior_std) == (64, 256, 0.125, 0.1)
+    cpu = get_run_config("2d-dlp", "generic-shapes-rgbd", "cpu", ["model.n_particles=8"])
+    assert cpu.model.n_particles == 8 and cpu.model_name == "2d-dlp"

@@ -1,0 +1,65 @@
+"""Named ablations are config overrides on the reconstruction protocol (real 3D-DLP-VC/-V/-D configs)."""
+
+import eval_fixture  # noqa: F401
+import pytest
+
+from dlp3d.eval.protocols.ablate import ABLATIONS, plan_ablation
+from dlp3d.eval.protocols.recon import plan_recon
+from dlp3d.eval.protocols.runner import run_config_for, run_jobs
+from dlp3d.eval.results import read_result
+
+
+def _entry_or_skip(name):
+    from dlp3d.core.models.registry import UnknownModelError, get_model_entry
+
+    try:
+        get_model_entry(name)
+    except UnknownModelError:
+        pytest.skip(f"{name} not in this checkout")
+
+
+def test_ablation_settings_are_overrides_and_share_the_default_checkpoint(tmp_path):
+    _entry_or_skip("3d-dlp-vc")
+    kw = dict(data_root=str(tmp_path / "data"), progress=False, plugins=("eval_fixture",))
+    plan = plan_ablation(
+        ["prior", "chroma", "glimpse", "particles"], ["test-eval-blobs"], 1, "smoke", str(tmp_path), **kw
+    )
+    assert not [s for s in plan.skipped if s.what != "dataset"], plan.skipped
+    by = {(j.protocol, j.setting): run_config_for(j) for j in plan.jobs}
+    assert by[("ablate/prior", "ssm")].model.prior == "ssm"
+    assert by[("ablate/prior", "ssm_raw")].model.prior == "ssm-raw"
+    assert by[("ablate/chroma", "no_chroma")].model.chroma is False
+    assert by[("ablate/glimpse", "glimpse_0.0625")].model.anchor_s == 0.0625
+    for m in (8, 16, 24, 40):
+        cfg = by[("ablate/particles", f"M={m}")]
+        assert cfg.model.num_particles == m and cfg.model.num_proposals >= m
+    assert {j.table for j in plan.jobs} == {"ablation_rgb_voxels", "ablation_num_particles"}
+    # the default setting has the plain reconstruction run's config hash: one checkpoint serves both
+    recon = plan_recon(["test-eval-blobs"], ["3d-dlp-vc"], 1, "smoke", str(tmp_path), **kw)
+    h = run_config_for(recon.jobs[0]).hash()
+    assert by[("ablate/prior", "full")].hash() == h and by[("ablate/chroma", "full")].hash() == h
+    assert by[("ablate/chroma", "no_chroma")].hash() != h
+    assert set(ABLATIONS) == {"prior", "chroma", "glimpse", "particles", "occ-loss", "rgbd-encoding"}
+
+
+def test_ablation_runs_end_to_end(tmp_path):
+    _entry_or_skip("3d-dlp-v")
+    plan = plan_ablation(
+        ["occ-loss"],
+        ["test-eval-occ"],
+        1,
+        "smoke",
+        str(tmp_path),
+        data_root=str(tmp_path),
+        progress=False,
+        record=False,
+        plugins=("eval_fixture",),
+    )
+    assert [j.setting for j in plan.jobs] == ["bce_dice", "mse"]
+    outs = run_jobs(plan.jobs)
+    assert [o.status for o in outs] == ["done", "done"], [o.message for o in outs]
+    recs = [read_result(o.result_file) for o in outs]
+    assert [r["setting"] for r in recs] == ["bce_dice", "mse"]
+    assert {r["table"] for r in recs} == {"ablation_occupancy_loss"}
+    assert [r["config"]["model"]["occ_loss"] for r in recs] == ["bce_dice", "mse"]
+    assert all(0.0 <= r["metrics"]["iou"]["mean"] <= 1.0 for r in recs)

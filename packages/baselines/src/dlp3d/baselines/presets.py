@@ -5,8 +5,9 @@ Choices (see docs/BASELINES.md for the measured costs):
 * ``smoke`` — seconds: 16³ grids, 8-channel networks, 4 steps (tests, CI).
 * ``cpu``   — 15–30 min on 2 CPU cores: 32³ grids (the 3D-DLP cpu preset's resolution), the dataset's native
   RGB-D size, networks about a quarter of the paper width.
-* ``paper`` — 64³ grids / 64×64 images, widths comparable to the 3D-DLP paper models (base CNN channels 32),
-  a GPU budget matching the paper's epochs (GenericShapes: 18 epochs; MimicGen RGB-D: 20).
+* ``paper`` — 64³ grids / 64×64 images, widths comparable to the 3D-DLP paper models (base CNN channels 32).
+
+Step counts and batch sizes are those of the 3D-DLP model of the same modality at the same preset.
 
 Optimiser settings match the 3D-DLP models (Adam, lr 8e-5 at ``paper``) for AE/VAE; SAVi and SLATE use the
 learning rates of their papers (2e-4, 1e-4; the trainer has no per-module rates, so SLATE's dVAE shares the
@@ -32,13 +33,21 @@ def _check(preset: str) -> None:
         raise ConfigError(f"unknown preset {preset!r}; available: {', '.join(VOXEL_RESOLUTION)}")
 
 
-def _train(
-    preset: str, *, cpu_steps: int, paper_steps: int, batch: dict[str, int], lr: dict[str, float]
-) -> TrainConfig:
+# Training budgets: identical to the 3D-DLP model of the same modality at the same preset (fair comparison):
+# voxels = 3D-DLP-VC/-V (cpu: 2500 steps, batch 8; paper: 18000 steps, batch 32, lr 8e-5), RGB-D = 3D-DLP-D
+# (cpu: 1500 steps, batch 8; paper: 20000 steps, batch 32). The cpu preset uses bf16 autocast (AMX) for speed.
+_BUDGET = {
+    "voxels": {"smoke": (4, 2), "cpu": (2500, 8), "paper": (18000, 32)},
+    "rgbd": {"smoke": (4, 2), "cpu": (1500, 8), "paper": (20000, 32)},
+}
+
+
+def _train(preset: str, kind: str, lr: dict[str, float]) -> TrainConfig:
+    steps, batch = _BUDGET[kind][preset]
     if preset == "smoke":
         return TrainConfig(
-            steps=4,
-            batch_size=batch["smoke"],
+            steps=steps,
+            batch_size=batch,
             lr=lr["smoke"],
             eval_every=2,
             val_batches=1,
@@ -48,26 +57,25 @@ def _train(
         )
     if preset == "cpu":
         return TrainConfig(
-            steps=cpu_steps,
-            batch_size=batch["cpu"],
+            steps=steps,
+            batch_size=batch,
             lr=lr["cpu"],
-            eval_every=250,
+            eval_every=500,
             val_batches=8,
             ckpt_every=250,
             log_every=10,
             keep_last=2,
+            bf16=True,
         )
     return TrainConfig(
-        steps=paper_steps,
-        batch_size=batch["paper"],
+        steps=steps,
+        batch_size=batch,
         lr=lr["paper"],
         eval_every=2000,
         val_batches=50,
         ckpt_every=2000,
         log_every=50,
         keep_last=3,
-        bf16=True,
-        grad_clip=0.0,
     )
 
 
@@ -84,21 +92,30 @@ def _is_voxel_dataset(dataset: str) -> bool:
         return not ("rgbd" in dataset or dataset.startswith("2d-"))
 
 
+# Widths chosen so the parameter counts match the 3D-DLP model of the same modality and preset
+# (table in docs/BASELINES.md, `python -m dlp3d.baselines.param_counts`). 2D convs have 1/3 of the weights
+# of 3D ones, so the RGB-D AE is twice as wide to stay comparable to 3D-DLP-D.
 _AE_NETS = {
-    "smoke": dict(base_channels=8, ch_mult=(1, 2), blocks=1, latent_channels=4),
-    "cpu": dict(base_channels=16, ch_mult=(1, 2, 4), blocks=1, latent_channels=8),
-    "paper": dict(base_channels=32, ch_mult=(1, 2, 4, 4), blocks=1, latent_channels=8),
+    "voxels": {
+        "smoke": dict(base_channels=8, ch_mult=(1, 2), blocks=1, latent_channels=4),
+        "cpu": dict(base_channels=16, ch_mult=(1, 2, 4), blocks=1, latent_channels=8),
+        "paper": dict(base_channels=32, ch_mult=(1, 2, 4, 4), blocks=1, latent_channels=8),
+    },
+    "rgbd": {
+        "smoke": dict(base_channels=8, ch_mult=(1, 2), blocks=1, latent_channels=4),
+        "cpu": dict(base_channels=32, ch_mult=(1, 2, 4), blocks=1, latent_channels=8),
+        "paper": dict(base_channels=64, ch_mult=(1, 2, 4, 4), blocks=1, latent_channels=8),
+    },
 }
-_AE_BATCH = {"smoke": 2, "cpu": 8, "paper": 16}
-_AE_LR = {"smoke": 1e-3, "cpu": 5e-4, "paper": 8e-5}
+_AE_LR = {"smoke": 1e-3, "cpu": 3e-4, "paper": 8e-5}
 
 
 def ae_presets(preset: str, dataset: str) -> RunConfig:
     _check(preset)
     vox = _is_voxel_dataset(dataset)
     return RunConfig(
-        model=AEConfig(**_AE_NETS[preset]),
-        train=_train(preset, cpu_steps=1500, paper_steps=40000, batch=_AE_BATCH, lr=_AE_LR),
+        model=AEConfig(**_AE_NETS["voxels" if vox else "rgbd"][preset]),
+        train=_train(preset, "voxels" if vox else "rgbd", _AE_LR),
         data=_data(preset, dataset, vox),
         model_name="ae",
         preset=preset,
@@ -120,8 +137,8 @@ def vae_presets(preset: str, dataset: str) -> RunConfig:
     except (KeyError, ValueError):
         beta = VAEConfig.beta
     return RunConfig(
-        model=VAEConfig(**_AE_NETS[preset], beta=beta),
-        train=_train(preset, cpu_steps=1500, paper_steps=40000, batch=_AE_BATCH, lr=_AE_LR),
+        model=VAEConfig(**_AE_NETS["voxels" if vox else "rgbd"][preset], beta=beta),
+        train=_train(preset, "voxels" if vox else "rgbd", _AE_LR),
         data=_data(preset, dataset, vox),
         model_name="vae",
         preset=preset,
@@ -141,13 +158,7 @@ def savi_presets(preset: str, dataset: str) -> RunConfig:
     _check(preset)
     return RunConfig(
         model=SAViConfig(**_SAVI_NETS[preset]),
-        train=_train(
-            preset,
-            cpu_steps=1500,
-            paper_steps=90000,
-            batch={"smoke": 2, "cpu": 8, "paper": 32},
-            lr={"smoke": 1e-3, "cpu": 4e-4, "paper": 2e-4},
-        ),
+        train=_train(preset, "rgbd", {"smoke": 1e-3, "cpu": 4e-4, "paper": 2e-4}),
         data=_data(preset, dataset, False),
         model_name="savi",
         preset=preset,
@@ -175,9 +186,9 @@ _SLATE_NETS = {
         mlp_hidden=128,
         tf_layers=2,
         tf_heads=4,
-        tau_steps=1000,
+        tau_steps=750,
     ),
-    "paper": dict(),
+    "paper": dict(tau_steps=10000),  # anneal over half of the 20000 steps
 }
 
 
@@ -185,13 +196,7 @@ def slate_presets(preset: str, dataset: str) -> RunConfig:
     _check(preset)
     return RunConfig(
         model=SLATEConfig(**_SLATE_NETS[preset]),
-        train=_train(
-            preset,
-            cpu_steps=1500,
-            paper_steps=90000,
-            batch={"smoke": 2, "cpu": 8, "paper": 32},
-            lr={"smoke": 1e-3, "cpu": 3e-4, "paper": 1e-4},
-        ),
+        train=_train(preset, "rgbd", {"smoke": 1e-3, "cpu": 3e-4, "paper": 1e-4}),
         data=_data(preset, dataset, False),
         model_name="slate",
         preset=preset,

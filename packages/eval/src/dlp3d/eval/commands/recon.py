@@ -26,8 +26,7 @@ training resumes from its last checkpoint.
 examples:
   dlp3d-eval recon --dataset all --preset smoke --out runs/quickstart
   dlp3d-eval recon --dataset generic-shapes-rgb --methods 3d-dlp-vc,ae --seeds 3 --preset cpu --out runs/cpu
-  dlp3d-eval recon --dataset all --preset paper --launcher submitit \
-      --slurm gpus_per_node=1 --slurm timeout_min=720"""
+  dlp3d-eval recon --dataset all --preset paper --launcher submitit --slurm gpus_per_node=1"""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

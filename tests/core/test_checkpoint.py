@@ -189,3 +189,14 @@ def test_trained_run_checkpoint_verifies_and_records_dataset_info(tmp_path):
     assert meta["model_name"] == "test-tiny-ae"
     st = json.loads((res.checkpoint / "trainer_state.json").read_text())
     assert st["step"] == 2 and st["data_order"]["next_step"] == 2 and len(st["rng"]) == 1
+
+
+def test_tied_and_view_tensors_are_saved(tmp_path):
+    model, opt = _model_and_optim()
+    tied = torch.nn.Linear(4, 4)
+    state = {**model.state_dict(), "tied.a": tied.weight, "tied.b": tied.weight, "view": tied.weight[1:3]}
+    path = save_checkpoint(tmp_path, 1, state, opt.state_dict(), {}, {})
+    got = load_checkpoint(path).model_state
+    for k in ("tied.a", "tied.b", "view"):
+        assert torch.equal(got[k], state[k]), k
+    assert got["view"].shape == (2, 4)

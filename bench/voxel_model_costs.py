@@ -45,14 +45,19 @@ def scene(B: int, n: int, seed: int = 0) -> dict:
     return {"x": x, "occ": occ}
 
 
-def timeit(fn, reps: int) -> float:
+def timeit(fn, reps: int) -> tuple[float, float]:
+    """(median wall seconds, median process-CPU seconds) of ``fn`` over ``reps`` runs after one warm-up.
+
+    On a shared machine the CPU time is the figure to compare: with T threads on an idle machine the wall
+    time is about CPU / T (less for ops that do not parallelise)."""
     fn()
-    ts = []
+    ws, cs = [], []
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+        ws.append(time.perf_counter() - t0)
+        cs.append(time.process_time() - c0)
+    return statistics.median(ws), statistics.median(cs)
 
 
 def main() -> None:
@@ -77,8 +82,8 @@ def main() -> None:
     )
     if "prior" in what:
         b4 = scene(4, n)
-        t = timeit(lambda: kmeans_prior_rgb(b4["x"], b4["occ"], 64), a.steps)
-        print(f"kmeans prior {n}^3 batch 4: {t * 1e3:.1f} ms")
+        t, c = timeit(lambda: kmeans_prior_rgb(b4["x"], b4["occ"], 64), a.steps)
+        print(f"kmeans prior {n}^3 batch 4: wall {t * 1e3:.1f} ms, CPU {c * 1e3:.1f} ms")
     batch = scene(a.batch, n)
     opt = torch.optim.Adam(model.parameters(), lr=8e-5, eps=1e-6)
 
@@ -92,19 +97,19 @@ def main() -> None:
 
     model.train()
     if "step" in what:
-        t = timeit(lambda: step(False), a.steps)
-        print(f"train step fp32: {t:.2f} s")
+        t, c = timeit(lambda: step(False), a.steps)
+        print(f"train step fp32: wall {t:.2f} s, CPU {c:.2f} s")
     if "bf16" in what:
-        t = timeit(lambda: step(True), a.steps)
-        print(f"train step bf16 autocast: {t:.2f} s")
+        t, c = timeit(lambda: step(True), a.steps)
+        print(f"train step bf16 autocast: wall {t:.2f} s, CPU {c:.2f} s")
     if "encode" in what:
         model.eval()
         x1 = batch["x"][:1]
-        t = timeit(lambda: model.encode(x1), max(a.steps, 5))
-        print(f"encode one frame fp32 (eval): {t * 1e3:.1f} ms")
+        t, c = timeit(lambda: model.encode(x1), max(a.steps, 5))
+        print(f"encode one frame fp32 (eval): wall {t * 1e3:.1f} ms, CPU {c * 1e3:.1f} ms")
         with torch.autocast("cpu", dtype=torch.bfloat16):
-            t = timeit(lambda: model.encode(x1), max(a.steps, 5))
-        print(f"encode one frame bf16 (eval): {t * 1e3:.1f} ms")
+            t, c = timeit(lambda: model.encode(x1), max(a.steps, 5))
+        print(f"encode one frame bf16 (eval): wall {t * 1e3:.1f} ms, CPU {c * 1e3:.1f} ms")
     print(f"peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
 
 

@@ -54,3 +54,56 @@ def test_smoke_training_and_resume_is_exact(data_root, tmp_path):
     item = ds[0]
     out = model.reconstruct({"x": item["x"][None], "occ": item["occ"][None]})
     assert out.recon.shape == (1, 3, 16, 16, 16) and out.entity_masks.shape[1] == cfg.model.num_particles
+
+
+def test_edit_command_writes_before_after(data_root, tmp_path):
+    import argparse
+
+    import numpy as np
+
+    from dlp3d.core.presets import get_run_config
+    from dlp3d.core.train import train
+
+    edit_cmd = pytest.importorskip("dlp3d.eval.commands.edit")
+    cfg = get_run_config(
+        "3d-dlp-vc",
+        "generic-shapes-rgb",
+        "smoke",
+        [f"data.root={json.dumps(str(data_root))}", "train.eval_every=0", "train.steps=1"],
+    )
+    run = tmp_path / "run"
+    train(cfg, run, resume=False, progress=False)
+    p = argparse.ArgumentParser()
+    edit_cmd.add_arguments(p)
+    out = tmp_path / "edit"
+    args = p.parse_args(
+        [
+            "--checkpoint",
+            str(run),
+            "--split",
+            "train",
+            "--sample",
+            "1",
+            "--particle",
+            "0",
+            "--move",
+            "0.25",
+            "0",
+            "0",
+            "--out",
+            str(out),
+            "--no-rerun",
+        ]
+    )
+    assert edit_cmd.run(args) == 0
+    z = np.load(out / "edit.npz")
+    assert np.allclose(z["z_p_after"][0] - z["z_p_before"][0], [0.25, 0.0, 0.0], atol=1e-6)
+    assert np.array_equal(z["z_p_after"][1:], z["z_p_before"][1:])
+    assert z["recon_before"].shape == (3, 16, 16, 16) and z["masks_after"].shape[0] == cfg.model.num_particles
+    assert (out / "before.ply").exists() and (out / "after.ply").exists()
+    info = json.loads((out / "edit.json").read_text())
+    assert info["particle"] == 0 and info["edit"].startswith("move")
+    bad = p.parse_args(
+        ["--checkpoint", str(run), "--particle", "99", "--remove", "--out", str(out), "--no-rerun"]
+    )
+    assert edit_cmd.run(bad) == 2

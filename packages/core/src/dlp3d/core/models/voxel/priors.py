@@ -77,6 +77,17 @@ def srgb_to_linear(c: torch.Tensor) -> torch.Tensor:
     return torch.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
+def _luminance(rgb: torch.Tensor) -> torch.Tensor:
+    """CIE Y of sRGB ``[B, 3, N]`` → ``[B, N]`` (the same values as ``srgb_to_linear`` + the XYZ Y row,
+    computed
+    with fewer full-size temporaries: this runs over every voxel of the grid)."""
+    t = rgb.clamp(0.0, 1.0)
+    hi = (t + 0.055).mul_(1.0 / 1.055).pow_(2.4)
+    lin = torch.where(t <= 0.04045, t * (1.0 / 12.92), hi)
+    w = torch.tensor(_RGB2XYZ[1], dtype=lin.dtype, device=lin.device)
+    return torch.einsum("c,bcn->bn", w, lin)
+
+
 def _lab_f(t: torch.Tensor) -> torch.Tensor:
     d = 6.0 / 29.0
     return torch.where(t > d**3, t.clamp_min(1e-12) ** (1.0 / 3.0), t / (3 * d * d) + 4.0 / 29.0)
@@ -143,15 +154,21 @@ def weighted_kmeans(
     idx = torch.multinomial(w, n_samp, replacement=True, generator=generator)  # [B, n]
     S = torch.gather(feats, 1, idx.unsqueeze(-1).expand(B, n_samp, F))  # [B, n, F]
     bidx = torch.arange(B, device=dev)
-    # k-means++ seeding: first centre uniform, then ∝ squared distance to the nearest chosen centre.
+    # k-means++ seeding: first centre uniform, then ∝ squared distance to the nearest chosen centre
+    # (inverse-CDF sampling with uniforms drawn up front; distances to the new centre via one batched matmul).
     C = torch.empty(B, K, F, device=dev, dtype=S.dtype)
     first = torch.randint(0, n_samp, (B,), device=dev, generator=generator)
     C[:, 0] = S[bidx, first]
+    s_sq = S.pow(2).sum(-1, keepdim=True)  # [B, n, 1]
     d2 = (S - C[:, :1]).pow(2).sum(-1)  # [B, n]
+    u = torch.rand(K, B, 1, device=dev, generator=generator, dtype=S.dtype)
     for k in range(1, K):
-        j = torch.multinomial(d2 + 1e-12, 1, generator=generator).squeeze(1)
-        C[:, k] = S[bidx, j]
-        d2 = torch.minimum(d2, (S - C[:, k : k + 1]).pow(2).sum(-1))
+        cdf = (d2 + 1e-12).cumsum(-1)
+        j = torch.searchsorted(cdf, u[k] * cdf[:, -1:]).clamp_(max=n_samp - 1).squeeze(1)
+        c = S[bidx, j]  # [B, F]
+        C[:, k] = c
+        dn = torch.baddbmm(s_sq, S, c.unsqueeze(-1), alpha=-2.0).squeeze(-1) + c.pow(2).sum(-1, keepdim=True)
+        torch.minimum(d2, dn.clamp_min(0), out=d2)
     # Lloyd iterations, vectorised over clusters and samples (scatter-add of one-hot assignments).
     ones = torch.ones(B, n_samp, device=dev, dtype=S.dtype)
     for _ in range(iters):
@@ -270,8 +287,7 @@ def kmeans_prior_rgb(
         B, _, D, H, W = x.shape
         N = D * H * W
         rgb = x.float().reshape(B, 3, N)
-        lin = srgb_to_linear(rgb)
-        Y = 0.2126729 * lin[:, 0] + 0.7151522 * lin[:, 1] + 0.0721750 * lin[:, 2]  # L* is monotone in Y
+        Y = _luminance(rgb)  # [B, N]; L* is monotone in Y, so the top voxels by Y are the top by L*
         cand = occ.reshape(B, N) > 0.5 if occ is not None else torch.ones_like(Y, dtype=torch.bool)
         score = torch.where(cand, Y, torch.full_like(Y, -1.0))
         nk = min(n_keep, N)

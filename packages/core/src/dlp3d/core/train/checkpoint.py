@@ -134,24 +134,28 @@ def _unb64(s: str) -> torch.Tensor:
 
 
 def capture_rng_state() -> dict[str, Any]:
-    """torch (CPU and every CUDA device), numpy and python ``random`` global states, JSON-serialisable."""
+    """torch CPU, the current CUDA device (if CUDA is in use), numpy and python ``random`` global states,
+    JSON-serialisable. Only the current device is read, so a DDP process never touches other GPUs."""
     np_state = np.random.get_state()
     py_state = random.getstate()
+    cuda = None
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        dev = torch.cuda.current_device()
+        cuda = {"device": dev, "state": _b64(torch.cuda.get_rng_state(dev))}
     return {
         "torch": _b64(torch.get_rng_state()),
-        "cuda": [_b64(s) for s in torch.cuda.get_rng_state_all()] if torch.cuda.is_available() else [],
+        "cuda": cuda,
         "numpy": [np_state[0], np_state[1].tolist(), int(np_state[2]), int(np_state[3]), float(np_state[4])],
         "python": [py_state[0], list(py_state[1]), py_state[2]],
     }
 
 
 def restore_rng_state(state: dict[str, Any]) -> None:
-    """Inverse of :func:`capture_rng_state`."""
+    """Inverse of :func:`capture_rng_state` (the CUDA state goes to the current device)."""
     torch.set_rng_state(_unb64(state["torch"]))
-    if state.get("cuda") and torch.cuda.is_available():
-        cuda_states = [_unb64(s) for s in state["cuda"]]
-        if len(cuda_states) == torch.cuda.device_count():
-            torch.cuda.set_rng_state_all(cuda_states)
+    cuda = state.get("cuda")
+    if cuda and torch.cuda.is_available():
+        torch.cuda.set_rng_state(_unb64(cuda["state"]), torch.cuda.current_device())
     name, keys, pos, has_gauss, cached = state["numpy"]
     np.random.set_state((name, np.asarray(keys, dtype=np.uint32), pos, has_gauss, cached))
     version, internal, gauss_next = state["python"]

@@ -108,7 +108,12 @@ def capture_cameras(
     for cam in cameras:
         rgb, depth = env.sim.render(camera_name=cam, width=int(w), height=int(h), depth=True)
         rgb = np.ascontiguousarray(rgb[::-1])
-        depth = np.ascontiguousarray(get_real_depth_map(env.sim, depth[::-1])).astype(np.float32)
+        raw = np.asarray(depth[::-1])
+        with np.errstate(invalid="ignore"):
+            bad_raw = ~np.isfinite(raw) | (raw < 0) | (raw > 1)
+        if bad_raw.any():  # MuJoCo's normalised depth must be in [0, 1]; garbage buffers give NaN / 1e36
+            check_depth(np.where(bad_raw, np.nan, 1.0), f"camera {cam!r} (raw normalised depth)")
+        depth = np.ascontiguousarray(get_real_depth_map(env.sim, raw)).astype(np.float32)
         if depth.ndim == 3:
             depth = depth[..., 0]
         check_depth(depth, f"camera {cam!r}")

@@ -45,6 +45,10 @@ class TaskUnavailableError(RuntimeError):
 
 def _import_robosuite():
     os.environ.setdefault("MUJOCO_GL", "egl")
+    # robosuite's EGL context parses CUDA_VISIBLE_DEVICES as the EGL device list and crashes on an empty value
+    # (the usual way to hide GPUs from torch); pick EGL device 0 then, unless the user chose one.
+    if os.environ.get("CUDA_VISIBLE_DEVICES", None) == "" and "MUJOCO_EGL_DEVICE_ID" not in os.environ:
+        os.environ["MUJOCO_EGL_DEVICE_ID"] = "0"
     import robosuite
 
     from . import pick_place, stack_three  # noqa: F401  (register StackThree, PickPlaceCanTwoView)

@@ -18,7 +18,7 @@ seeds, regenerates the leaderboard and writes a rerun recording + PNG figures pe
 --dataset all = every registered dataset present or generatable locally (missing local ones are generated);
 datasets that need external files are listed as skipped with the instructions to get them.
 Default methods: RGB voxels: 3d-dlp-vc ae vae; occupancy voxels: 3d-dlp-v ae vae; RGB-D: 3d-dlp-d ae vae savi
-slate 2d-dlp. Models missing from this checkout are reported and skipped.
+slate (2d-dlp on request: --methods). Models missing from this checkout are reported and skipped.
 
 Interrupt it at any time and run the same command again: finished result files are kept, the interrupted
 training resumes from its last checkpoint.

@@ -40,7 +40,7 @@ _PAPER_DATASET = [
 DEFAULT_METHODS = {
     "rgb_voxels": ["3d-dlp-vc", "ae", "vae"],
     "occupancy_voxels": ["3d-dlp-v", "ae", "vae"],
-    "rgbd": ["3d-dlp-d", "ae", "vae", "savi", "slate", "2d-dlp"],
+    "rgbd": ["3d-dlp-d", "ae", "vae", "savi", "slate"],
 }
 
 

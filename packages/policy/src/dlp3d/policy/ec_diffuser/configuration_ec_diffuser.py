@@ -139,7 +139,8 @@ def get_policy_preset(preset: str, task: str = "stack") -> tuple[ECDiffuserConfi
     """Model + training config of a named preset for one task (horizon/exe from :data:`TASK_HORIZONS`).
 
     - ``smoke``: 2 tiny layers, a few dozen steps: seconds, for tests and CI.
-    - ``cpu``: 4 layers of width 128, batch 32, 6k steps: about 20 min on 2 CPU cores for one task.
+    - ``cpu``: 3 layers of width 128 (MLP ratio 2), batch 16, 2000 steps: sized at ~30 GFLOP per step
+      (M = 24, H = 16), i.e. about 20 min on 2 uncontended CPU cores for one task.
     - ``paper``: 6 layers / 8 heads / width 256, batch 512, lr 1e-4, T = 5, EMA 0.995.
     """
     h, exe = horizon_for_task(task)
@@ -152,9 +153,11 @@ def get_policy_preset(preset: str, task: str = "stack") -> tuple[ECDiffuserConfi
         )
     if preset == "cpu":
         return (
-            ECDiffuserConfig(horizon=h, n_exe_steps=exe, hidden_dim=128, n_layers=4, n_heads=4),
+            ECDiffuserConfig(
+                horizon=h, n_exe_steps=exe, hidden_dim=128, n_layers=3, n_heads=4, mlp_ratio=2.0
+            ),
             PolicyTrainConfig(
-                batch_size=32, lr=3e-4, steps=6000, ema_start=500, log_every=50, ckpt_every=1000
+                batch_size=16, lr=3e-4, steps=2000, ema_start=200, log_every=50, ckpt_every=250
             ),
         )
     if preset == "paper":

@@ -103,8 +103,19 @@ class AdaLNZeroBlock(nn.Module):
         )
         return self.proj(y.transpose(1, 2).reshape(b, n, d))
 
-    def forward(self, x: torch.Tensor, c: torch.Tensor, key_mask: torch.Tensor | None = None) -> torch.Tensor:
-        sh1, sc1, g1, sh2, sc2, g2 = self.ada(c).chunk(6, dim=-1)
+    def forward(
+        self,
+        x: torch.Tensor,
+        c: torch.Tensor,
+        key_mask: torch.Tensor | None = None,
+        index: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """``c`` is ``[B, N, D]`` (one vector per token) or, with ``index [N]``, ``[B, U, D]`` distinct
+        conditioning vectors and the unit of each token (the modulation is computed once per unit)."""
+        mod = self.ada(c)
+        if index is not None:
+            mod = mod[:, index]
+        sh1, sc1, g1, sh2, sc2, g2 = mod.chunk(6, dim=-1)
         x = x + g1 * self.attention(_modulate(self.norm1(x), sh1, sc1), key_mask)
         return x + g2 * self.mlp(_modulate(self.norm2(x), sh2, sc2))
 
@@ -172,10 +183,11 @@ class PINTDenoiser(nn.Module):
         seq = torch.cat(tokens, dim=2)  # [B, H, S, D]
         s = seq.shape[2]
         seq = seq + self.temporal_emb[:h][None, :, None] + temb[:, None, None]
-        # conditioning: the timestep's action-token embedding + the diffusion-time embedding
-        cond = (self.proj["action"](x["action"]) + temb[:, None])[:, :, None].expand(b, h, s, -1)
+        # conditioning: the timestep's action-token embedding + the diffusion-time embedding, shared by all S
+        # tokens of the timestep -> computed per timestep ("unit") and indexed per token
+        cond = self.proj["action"](x["action"]) + temb[:, None]  # [B, H, D]
+        index = torch.arange(h, device=seq.device).repeat_interleave(s)  # [H * S]
         seq = seq.reshape(b, h * s, -1)
-        cond = cond.reshape(b, h * s, -1)
         key_mask = None
         n_lang = 0
         if cfg.language_dim:
@@ -190,15 +202,16 @@ class PINTDenoiser(nn.Module):
                 lang_mask = torch.ones(b, n_lang, dtype=torch.bool, device=lang.device)
             ltok = self.lang_proj(lang) + self.lang_type_emb + temb[:, None]
             seq = torch.cat([ltok, seq], dim=1)
-            cond = torch.cat([temb[:, None].expand(b, n_lang, -1), cond], dim=1)
+            cond = torch.cat([temb[:, None], cond], dim=1)  # unit 0: language tokens (time embedding only)
+            index = torch.cat([torch.zeros(n_lang, dtype=torch.long, device=seq.device), index + 1])
             key_mask = torch.cat(
                 [lang_mask.bool(), torch.ones(b, h * s, dtype=torch.bool, device=seq.device)], 1
             )
         elif lang is not None:
             raise ValueError("PINTDenoiser: got language tokens but the policy has language_dim=0")
         for blk in self.blocks:
-            seq = blk(seq, cond, key_mask)
-        shift, scale = self.final_ada(cond).chunk(2, dim=-1)
+            seq = blk(seq, cond, key_mask, index)
+        shift, scale = self.final_ada(cond)[:, index].chunk(2, dim=-1)
         out = _modulate(self.final_norm(seq), shift, scale)[:, n_lang:].reshape(b, h, s, -1)
         res = {k: self.heads[k](out[:, :, i]) for i, k in enumerate(self.streams)}
         res["particles"] = self.heads["particles"](out[:, :, len(self.streams) :])

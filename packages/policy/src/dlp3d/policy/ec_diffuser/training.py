@@ -182,4 +182,3 @@ def train_policy(
         last = history[-1]["loss"]
     ckpt_path = find_resume_checkpoint(out / "checkpoints")
     return PolicyTrainResult(out, ckpt_path, step, last, time.time() - t0, history)
-

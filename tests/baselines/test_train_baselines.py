@@ -119,3 +119,25 @@ def get_dataset(name):
     from dlp3d.core.data.registry import load_dataset
 
     return load_dataset(name, "val", root="/nonexistent", resolution=16)
+
+
+def test_sweep_scores_hand_computed():
+    from dlp3d.baselines.sweep import score_reconstructions
+
+    class Fixed(torch.nn.Module):
+        def __init__(self, recon):
+            super().__init__()
+            self.recon = recon
+
+        def reconstruct(self, batch):
+            return ReconOutput(recon=self.recon)
+
+    occ = torch.zeros(1, 1, 2, 2, 2)
+    occ[0, 0, 0, 0, :] = 1.0  # two occupied voxels
+    x = torch.zeros(1, 3, 2, 2, 2)
+    recon = torch.zeros(1, 3, 2, 2, 2)
+    recon[0, :, 0, 0, 0] = 0.1  # error 0.01 on 3 of the 6 occupied entries → MSE 0.005; norm 0.17 > 0.1
+    recon[0, :, 1, 1, 1] = 0.5  # an error on an empty voxel: not in the masked PSNR, a false positive for IoU
+    s = score_reconstructions(Fixed(recon), [{"x": x, "occ": occ}])
+    assert s["masked_psnr"] == pytest.approx(-10 * torch.log10(torch.tensor(0.005)).item(), rel=1e-5)
+    assert s["iou"] == pytest.approx(1 / 3)  # predicted {v000, v111} vs ground truth {v000, v001}

@@ -41,8 +41,9 @@ def _params(run_dir: Path) -> dict[str, torch.Tensor]:
 
 
 def test_sigkill_or_sigterm_mid_run_then_resume_is_bitwise_identical(tmp_path):
-    """Two training subprocesses run side by side; one gets SIGKILL, the other SIGTERM (graceful: it
-    checkpoints the step it is in and exits 143). Both resume to the parameters of an uninterrupted run."""
+    """Two training subprocesses run side by side; one gets SIGKILL, the other SIGTERM (deferred: it
+    checkpoints the step it is in, then ends by the signal). Both resume to the parameters of an uninterrupted
+    run."""
     steps = 12
     sets = ["train.ckpt_every=2", "train.eval_every=4", "model.step_delay=0.15", "train.threads=1"]
     overrides = sum((["--set", s] for s in sets), [])
@@ -88,8 +89,8 @@ def test_sigkill_or_sigterm_mid_run_then_resume_is_bitwise_identical(tmp_path):
                 proc.kill()
     assert procs[signal.SIGKILL].returncode == -signal.SIGKILL
     term = procs[signal.SIGTERM]
-    assert term.returncode == 143, term.stderr.read().decode()[-2000:]
-    assert "interrupted by SIGTERM" in term.stderr.read().decode()
+    assert term.returncode == -signal.SIGTERM, term.stderr.read().decode()[-2000:]  # ends as SIGTERM would
+    assert "SIGTERM: stopped after step" in term.stderr.read().decode()
     for sig, out in runs.items():
         done = [int(p.name[5:]) for p in list_checkpoints(out / "checkpoints")]
         assert done and max(done) < steps, sig  # really interrupted mid-run

@@ -132,7 +132,9 @@ class TrainResult:
     val_losses:     mean of every loss term on the val split at the last validation, or None
     resumed_from:   the checkpoint the run resumed from, or None for a fresh start
     seconds:        wall time of this call
-    interrupted:    True if SIGTERM stopped the run early (after checkpointing the last completed step)
+    interrupted:    True if a SIGTERM stopped the run early after checkpointing the last completed step, and
+                    the process survived the re-raised signal (it was ignored/handled by the caller, or it
+                    reached another DDP process)
     """
 
     out_dir: Path
@@ -567,7 +569,8 @@ def _train(
         ddp.barrier(dist)
         return path
 
-    # SIGTERM (what schedulers send before killing a job): finish the current step, checkpoint, return.
+    # SIGTERM (what schedulers send before killing a job) is deferred: the current step finishes and is
+    # checkpointed, then the signal is re-raised with the previous handler (by default ending the process).
     stop: dict[str, Any] = {"signal": None}
     prev_handler = None
     if threading.current_thread() is threading.main_thread():
@@ -657,6 +660,9 @@ def _train(
         bar.close()
         if metrics_file is not None:
             metrics_file.close()
+    if stop["signal"] is not None and prev_handler is not None:
+        # The deferred SIGTERM now takes its normal course (default: the process ends), after the checkpoint.
+        signal.raise_signal(signal.SIGTERM)
 
     final = last_ckpt
     if main and final is None:

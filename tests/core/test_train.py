@@ -179,6 +179,9 @@ def test_load_trained_returns_eval_model_and_config(tmp_path):
 
 
 def test_run_config_json_round_trip_and_strict_fields():
+    from dlp3d.core.data.registry import DatasetSpec, register_dataset
+
+    register_dataset(DatasetSpec("test-pixels", "rgbd", 4, lambda root, split: None, lambda root: True))
     cfg = get_run_config(
         "test-tiny-ae", "test-blobs", "cpu", ["train.steps=11", "model.hidden=5", "data.options.resolution=4"]
     )
@@ -196,6 +199,12 @@ def test_run_config_json_round_trip_and_strict_fields():
         get_run_config("nope", "test-blobs", "smoke")
     with pytest.raises(ConfigError, match=r"TrainConfig\.batch_size: must be >= 1"):
         get_run_config("test-tiny-ae", "test-blobs", "smoke", ["train.batch_size=0"])
+    with pytest.raises(
+        ConfigError, match="'test-tiny-ae' trains on voxels datasets; 'test-pixels' is 'rgbd'"
+    ):
+        get_run_config("test-tiny-ae", "test-pixels", "smoke")
+    with pytest.raises(ConfigError, match="unknown dataset 'nope'"):
+        get_run_config("test-tiny-ae", "nope", "smoke")
     assert list_presets() == ["smoke", "cpu", "paper"]
 
 

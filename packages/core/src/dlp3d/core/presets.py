@@ -44,6 +44,17 @@ def get_run_config(
         entry = get_model_entry(model_name)
     except UnknownModelError as e:
         raise ConfigError(str(e)) from None
+    from dlp3d.core.data.registry import get_dataset_spec
+
+    try:
+        spec = get_dataset_spec(dataset)
+    except KeyError as e:
+        raise ConfigError(str(e.args[0])) from None
+    if spec.kind not in entry.kinds:
+        raise ConfigError(
+            f"model {model_name!r} trains on {' or '.join(entry.kinds)} datasets; "
+            f"{dataset!r} is {spec.kind!r}"
+        )
     cfg = entry.presets(preset, dataset)
     if not isinstance(cfg, RunConfig):
         raise TypeError(

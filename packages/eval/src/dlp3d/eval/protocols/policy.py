@@ -85,7 +85,8 @@ PAPER_METHOD = {
     "2d-dlp-mv": "2D-DLP multi-view",
     "equidiff": "EquiDiff (voxel only)",
 }
-#: registered frames datasets the representations are trained on (kind voxels / rgbd), task passed as option
+#: registered frames datasets (dlp3d.policy.data) the representations are trained on; the task, the frames
+#: directory and (2D) the camera choice are passed as dataset options
 REPRESENTATION_DATASET = {"3d-dlp-vc": "mimicgen", "2d-dlp": "mimicgen-rgbd"}
 TEXT_ENCODER_NONE = "none (task-specific policy, not language conditioned)"
 
@@ -171,6 +172,8 @@ def _representation(
         ]
         if model_name == "3d-dlp-vc":
             opts.append(f"data.resolution={sp.resolution}")
+        else:  # single view: the agentview images; multi-view: one shared model on both cameras' images
+            opts.append(f"data.options.camera={'agentview' if method == '2d-dlp' else 'each'}")
         cfg = get_run_config(model_name, dataset, preset, opts + list(overrides))
         ckpt = out / "checkpoints" / task / model_name / cfg.hash()
         _log(f"{task}/{method}: representation {model_name} -> {ckpt}")

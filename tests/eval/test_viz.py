@@ -111,3 +111,14 @@ def test_view_command_on_checkpoint(tmp_path):
     assert "/world/particles/boxes" in verify_recording(rrd)
     assert (tmp_path / "v_decomposition.png").exists()
     assert main(["view", "--checkpoint", str(res.checkpoint), "--sample", "99", "--out", str(rrd)]) == 2
+
+
+def test_mean_saturation_hand_computed():
+    import numpy as np
+
+    from dlp3d.eval.viz.figures import mean_saturation
+
+    img = np.ones((1, 3, 3), np.float32)  # white background pixel ignored
+    img[0, 0] = (1.0, 0.0, 0.0)  # saturation 1
+    img[0, 1] = (0.5, 0.5, 0.5)  # gray: 0
+    assert mean_saturation(img) == 0.5

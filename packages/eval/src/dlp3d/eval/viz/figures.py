@@ -4,8 +4,8 @@
   per-particle masks, keypoints; voxels drawn as a top view) and its projections ``<prefix>.npz`` (input and
   reconstruction images) for the comparison grids;
 - :func:`comparison_grid` — reconstruction comparison across methods (or ablation settings) of one dataset:
-  input next to each method's reconstruction, from the ``.npz`` files of a folder. The chroma ablation's grid
-  (``chroma on`` / ``chroma off``) is the chroma-loss colour figure.
+  input next to each method's reconstruction, from the ``.npz`` files of a folder, each titled with its mean
+  colour saturation. The chroma ablation's grid (``@full`` / ``@no_chroma``) is the chroma-loss colour figure.
 """
 
 from __future__ import annotations
@@ -107,6 +107,17 @@ def save_figures(
     return [p, prefix.with_suffix(".npz")]
 
 
+def mean_saturation(img: np.ndarray) -> float:
+    """Mean HSV saturation ``(max − min) / max`` of the non-background (non-white) pixels of ``[H, W, 3]``:
+    the number that shows the chroma ablation's gray collapse (gray → 0)."""
+    fg = (img < 0.999).any(-1)
+    if not fg.any():
+        return 0.0
+    px = img[fg]
+    mx = px.max(-1)
+    return float(np.where(mx > 0, (mx - px.min(-1)) / np.maximum(mx, 1e-8), 0.0).mean())
+
+
 def comparison_grid(folder: str | os.PathLike, out_png: str | os.PathLike, title: str = "") -> Path | None:
     """Input + each ``<name>.npz``'s reconstruction in ``folder`` side by side (sorted by name)."""
     files = sorted(Path(folder).glob("*.npz"))
@@ -118,10 +129,10 @@ def comparison_grid(folder: str | os.PathLike, out_png: str | os.PathLike, title
     fig, axes = plt.subplots(1, n, figsize=(2.2 * n, 2.6))
     axes = np.atleast_1d(axes)
     axes[0].imshow(data[0][1]["input"], interpolation="nearest")
-    axes[0].set_title("input", fontsize=8)
+    axes[0].set_title(f"input\nsaturation {mean_saturation(data[0][1]['input']):.2f}", fontsize=8)
     for ax, (name, d) in zip(axes[1:], data):
         ax.imshow(d["recon"], interpolation="nearest")
-        ax.set_title(name, fontsize=8)
+        ax.set_title(f"{name}\nsaturation {mean_saturation(d['recon']):.2f}", fontsize=8)
     for ax in axes:
         ax.axis("off")
     fig.suptitle(title or "reconstruction comparison", fontsize=9)

@@ -151,6 +151,9 @@ def test_bad_inputs():
         model({"x": torch.rand(1, 1, 8, 8, 8), "occ": torch.ones(1, 1, 8, 8, 8)})
     with pytest.raises(KeyError, match="occ"):
         model({"x": torch.rand(1, 3, 8, 8, 8)})
+    model.eval()
+    assert model.reconstruct({"x": torch.rand(1, 3, 8, 8, 8)}).recon.shape == (1, 3, 8, 8, 8)  # no occ needed
+    model.train()
     bad = voxel_batch("rgb_voxels")
     bad["x"][0, 0, 0, 0, 0] = float("nan")
     with pytest.raises(ValueError, match="NaN"):

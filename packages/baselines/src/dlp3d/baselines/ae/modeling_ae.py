@@ -51,8 +51,9 @@ class AEModel(nn.Module):
             nn.init.constant_(self.decoder.net[-1].bias, float(torch.logit(torch.tensor(0.05))))
 
     # -------------------------------------------------------------------------------------------- pieces
-    def _input(self, batch: dict[str, Any]) -> tuple[torch.Tensor, int | None]:
-        x = check_input(batch, self.modality, need_occ=self.modality == "rgb_voxels")
+    def _input(self, batch: dict[str, Any], *, training: bool = True) -> tuple[torch.Tensor, int | None]:
+        # the RGB-voxel loss needs the ground-truth occupancy; reconstruction does not
+        x = check_input(batch, self.modality, need_occ=training and self.modality == "rgb_voxels")
         x, views = fold_views(x, self.dims)
         f = self.encoder.downsampling
         if any(s % f for s in x.shape[2:]):
@@ -86,7 +87,7 @@ class AEModel(nn.Module):
 
     @torch.no_grad()
     def reconstruct(self, batch: dict[str, Any]) -> ReconOutput:
-        x, views = self._input(batch)
+        x, views = self._input(batch, training=False)
         z = self.bottleneck(self.encoder(x))
         z = z.get("mu", z["z"])  # the VAE reconstructs from its posterior mean
         recon = self.decode(z)["recon"].float()

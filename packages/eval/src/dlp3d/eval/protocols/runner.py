@@ -250,17 +250,17 @@ def _run(job: Job, t0: float) -> JobOutcome:
     return JobOutcome(job, "done", str(job.result_file()), msg, time.time() - t0)
 
 
+def _failure_file(job) -> Path:
+    return Path(
+        job.out, "failures", job.protocol.replace("/", "_"), job.preset, job.label.replace("/", "__") + ".txt"
+    )
+
+
 def _log_failure(o: JobOutcome) -> None:
     """Prints the failure's first line; the full traceback goes to ``<out>/failures/<job>.txt``."""
     from dlp3d.core.io import atomic_write_text
 
-    p = Path(
-        o.job.out,
-        "failures",
-        o.job.protocol.replace("/", "_"),
-        o.job.preset,
-        o.job.label.replace("/", "__") + ".txt",
-    )
+    p = _failure_file(o.job)
     atomic_write_text(p, o.message + "\n")
     print(
         f"FAILED {o.job.label}: {o.message.splitlines()[0] if o.message else ''} (details: {p})",
@@ -304,6 +304,8 @@ def run_jobs(
             outs.append(o)
             if o.status == "failed":
                 _log_failure(o)
+            else:  # a job that now succeeded leaves no stale failure report
+                _failure_file(j).unlink(missing_ok=True)
         return outs
     if launcher != "submitit":
         raise ValueError(f"unknown launcher {launcher!r} (expected 'local' or 'submitit')")
@@ -331,4 +333,6 @@ def run_jobs(
                 outs_by_job[i] = JobOutcome(j, "failed", None, f"submitit job {f.job_id}: {e}")
             if outs_by_job[i].status == "failed":
                 _log_failure(outs_by_job[i])
+            else:
+                _failure_file(j).unlink(missing_ok=True)
     return [outs_by_job[i] for i in range(len(jobs))]

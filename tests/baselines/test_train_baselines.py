@@ -141,3 +141,12 @@ def test_sweep_scores_hand_computed():
     s = score_reconstructions(Fixed(recon), [{"x": x, "occ": occ}])
     assert s["masked_psnr"] == pytest.approx(-10 * torch.log10(torch.tensor(0.005)).item(), rel=1e-5)
     assert s["iou"] == pytest.approx(1 / 3)  # predicted {v000, v111} vs ground truth {v000, v001}
+
+
+def test_dlp2d_is_core_model_reexported():
+    from dlp3d.baselines import dlp2d
+    from dlp3d.core.models.image.model import DLP2D
+
+    assert dlp2d.DLP2D is DLP2D
+    entry = get_model_entry(dlp2d.REGISTRY_NAME)
+    assert entry.build is dlp2d.build_2d_dlp and entry.config_cls is dlp2d.DLP2DConfig

@@ -55,6 +55,12 @@ def _fmt(x: float | None, metric: str) -> str:
     return f"{x:.{DECIMALS.get(metric, 3)}f}"
 
 
+def _short_rev(rev: str | None) -> str:
+    if not rev:
+        return "unknown"
+    return rev[:10] + ("-dirty" if rev.endswith("-dirty") else "")
+
+
 def _hw(h: dict[str, Any]) -> str:
     dev = h.get("gpu") or h.get("cpu", "?")
     return f"{dev}, {h.get('torch_threads', '?')} threads, torch {h.get('torch', '?')}"
@@ -96,7 +102,7 @@ def aggregate(results: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:
             "metrics": metrics,
             "hardware": sorted({_hw(r.get("hardware", {})) for r in recs}),
             "dates": sorted({r.get("date", "?") for r in recs}),
-            "git": sorted({(r.get("git_revision") or "unknown")[:12] for r in recs}),
+            "git": sorted({_short_rev(r.get("git_revision")) for r in recs}),
             "higher_is_better": {
                 m: r.get("higher_is_better", {}).get(m, True) for r in recs for m in r["metrics"]
             },

@@ -24,6 +24,7 @@ work, with the install instructions (:data:`dlp3d.policy.rlbench.INSTALL`).
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -297,7 +298,7 @@ def run_task_method(
             num_samples=len(r.successes),
             config=cfg_dict,
             config_hash=f"{mcfg.hash()}-{tcfg.hash()}",
-            checkpoint=str(res.checkpoint),
+            checkpoint=os.path.relpath(res.checkpoint, out),
             wall_time_s={"train": t_train, "eval": r.seconds, "total": t_train + r.seconds},
             extra={
                 "representation_checkpoint": rep_ckpt,

@@ -247,3 +247,24 @@ def test_cli_trains_resumes_and_prints_config(tmp_path, capsys):
     assert "lr = 0.01  # Adam learning rate" in shown and "hidden = 8" in shown
     assert main(["train", "--model", "test-tiny-ae", "--dataset", "nope", "--out", str(tmp_path)]) == 2
     assert "unknown dataset 'nope'" in capsys.readouterr().err
+
+
+def test_dataloader_workers_give_the_same_run(tmp_path):
+    cfg = tf.run_config(steps=3, eval_every=0, ckpt_every=0)
+    train(cfg, tmp_path / "w0", progress=False)
+    train(cfg.replace(train={**cfg.train.to_dict(), "num_workers": 2}), tmp_path / "w2", progress=False)
+    _assert_bitwise(_params(tmp_path / "w0"), _params(tmp_path / "w2"))
+
+
+def test_grad_clip_bounds_the_update(tmp_path):
+    cfg = tf.run_config(steps=1, eval_every=0, ckpt_every=0)
+    init = tf.state_of(tf.TinyAE(cfg.model, tf.DatasetInfo("test-blobs", "voxels", 3, (4, 4, 4))))
+    torch.manual_seed(0)
+    train(cfg, tmp_path / "free", progress=False)
+    train(cfg.replace(train={**cfg.train.to_dict(), "grad_clip": 1e-9}), tmp_path / "clip", progress=False)
+    free, clip = _params(tmp_path / "free"), _params(tmp_path / "clip")
+    step = lambda p: max((p[k] - init[k]).abs().max().item() for k in p)  # noqa: E731
+    # Adam's first step is lr * g / (|g| + eps): clipping |g| far below eps shrinks it by orders of magnitude
+    assert step(free) > 0.5 * cfg.train.lr and step(clip) < 0.01 * cfg.train.lr
+    logged = [json.loads(x) for x in (tmp_path / "clip" / "metrics.jsonl").read_text().splitlines()]
+    assert logged[0]["grad_norm"] > 1e-6  # the logged norm is the one before clipping

@@ -42,7 +42,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, Sampler, default_collate
 
 from dlp3d.core.config import ConfigError, to_dict
-from dlp3d.core.io import atomic_write_json, atomic_write_text
+from dlp3d.core.io import CorruptFileError, atomic_write_json, atomic_write_text
 from dlp3d.core.train import ddp
 from dlp3d.core.train.checkpoint import (
     capture_rng_state,
@@ -461,15 +461,24 @@ def _train(
 
     # ---- resume or fresh start
     start, history, resumed_from, last_ckpt, last_val = 0, [], None, None, None
+    found, error = None, None
     if main:
         if not resume and (ckpt_root.exists() or metrics_path.exists()):
             say(f"--no-resume: removing previous checkpoints and metrics in {out}")
             shutil.rmtree(ckpt_root, ignore_errors=True)
             metrics_path.unlink(missing_ok=True)
-        found = find_resume_checkpoint(ckpt_root, log=say) if resume else None
-    else:
-        found = None
-    found = ddp.broadcast_object(str(found) if found else None, dist)
+        try:
+            found = find_resume_checkpoint(ckpt_root, log=say) if resume else None
+        except CorruptFileError as e:
+            error = e
+    # every process learns the outcome (so none waits forever for a rank 0 that stopped)
+    found, message = ddp.broadcast_object(
+        (str(found) if found else None, str(error) if error else None), dist
+    )
+    if error is not None:
+        raise error
+    if message is not None:
+        raise RuntimeError(f"rank 0 could not resume: {message}")
     if found is not None:
         ck = load_checkpoint(found)
         _check_resumable(ck.meta["run_config"], run_dict, ck.path)

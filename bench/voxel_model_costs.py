@@ -18,8 +18,8 @@ import time
 
 import torch
 
-from dlp3d.core.models.voxel.config import DLP3DVoxelConfig
 from dlp3d.core.models.voxel.model import DLP3DVoxel
+from dlp3d.core.models.voxel.presets import paper_model_config
 from dlp3d.core.models.voxel.priors import kmeans_prior_rgb
 
 
@@ -73,7 +73,9 @@ def main() -> None:
     torch.manual_seed(0)
     n = a.res
     what = set(a.what.split(","))
-    cfg = DLP3DVoxelConfig(num_particles=a.particles, patch_size=16 if n >= 64 else 8)
+    cfg = paper_model_config("generic-shapes-rgb", "rgb")[0].replace(
+        num_particles=a.particles, patch_size=16 if n >= 64 else 8
+    )
     model = DLP3DVoxel(cfg, (n, n, n))
     nparam = sum(p.numel() for p in model.parameters())
     print(

@@ -168,3 +168,21 @@ def test_occupancy_bias_init_takes_effect():
     assert not torch.allclose(
         rgb.bg_dec.out_conv.bias, torch.full_like(rgb.bg_dec.out_conv.bias, logit(0.05))
     )
+
+
+def test_rgb_patches_start_nearly_transparent():
+    cfg = DLP3DVoxelConfig(
+        num_proposals=8,
+        num_particles=4,
+        base_channels=4,
+        fg_mults=(1, 2),
+        bg_mults=(1, 2),
+        patch_size=4,
+        hidden_dim=16,
+    )
+    rgb = DLP3DVoxel(cfg, (16, 16, 16))
+    b = rgb.particle_dec.out_conv.bias  # sub-voxel conv: channels 0..7 are the alpha channel
+    assert torch.allclose(b[:8], torch.full((8,), logit(0.05))) and b[8:].abs().max() < 1.0
+    with torch.no_grad():
+        alpha = torch.sigmoid(rgb.particle_dec(torch.randn(16, cfg.d_obj))[:, 0])
+    assert 0.02 < alpha.mean().item() < 0.1

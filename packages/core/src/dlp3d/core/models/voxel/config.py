@@ -70,6 +70,11 @@ class DLP3DVoxelConfig(Config):
     bg_mults: tuple[int, ...] = doc(
         (1, 1, 1, 2, 4), "background CNN channel multipliers per level (each level halves)"
     )
+    glimpse_stem_stride: Literal[1, 2] = doc(
+        1,
+        "stride of the first glimpse-CNN level: 1 = full glimpse resolution; 2 = halve it first "
+        "(≈ 3× cheaper attribute/appearance encoders; the cpu and paper presets use 2)",
+    )
     hidden_dim: int = doc(256, "MLP hidden width and interaction-transformer width")
     d_obj: int = doc(4, "d_obj: particle appearance latent z_f dimension")
     d_bg: int = doc(4, "d_bg: background latent z_bg dimension")
@@ -77,6 +82,12 @@ class DLP3DVoxelConfig(Config):
     interaction_heads: int = doc(1, "interaction-encoder attention heads (authors: 1)")
     bg_mask_threshold: float = doc(
         0.2, "particles with z_t above this mask their box out of the background encoder's input"
+    )
+    alpha_bias_init: float = doc(
+        0.05,
+        "rgb: the particle decoder's alpha-logit bias starts at logit(this), so untrained patches are nearly "
+        "transparent (at 0.5 they paint grey over the empty voxels of their boxes and the optimiser switches "
+        "the particles off before they learn the objects)",
     )
     occ_bias_init: float = doc(0.05, "p0: the final occupancy-logit biases start at logit(p0) (paper: 0.05)")
     # --- losses ------------------------------------------------------------------------------------------
@@ -142,8 +153,9 @@ class DLP3DVoxelConfig(Config):
             err("anchor_s", "must be in (0, 1)")
         if not self.anchor_s <= self.max_scale <= 1.0:
             err("max_scale", f"must be in [anchor_s={self.anchor_s}, 1]")
-        if not 0.0 < self.occ_bias_init < 1.0:
-            err("occ_bias_init", "must be in (0, 1)")
+        for name in ("occ_bias_init", "alpha_bias_init"):
+            if not 0.0 < getattr(self, name) < 1.0:
+                err(name, "must be in (0, 1)")
         if self.patch_size % (2 ** len(self.fg_mults)) != 0:
             err("patch_size", f"must be divisible by 2^len(fg_mults) = {2 ** len(self.fg_mults)}")
         if not self.fg_mults or not self.bg_mults:

@@ -59,6 +59,7 @@ class ParticleDecoder(nn.Module):
         mults: tuple[int, ...],
         hidden: int,
         occ_bias_init: float | None = None,
+        alpha_bias_init: float | None = None,
     ):
         super().__init__()
         L = len(mults)
@@ -71,10 +72,15 @@ class ParticleDecoder(nn.Module):
         self.up = _UpStack(chans, out_ch)
         if occ_bias_init is not None:
             nn.init.constant_(self.up.out.bias, logit(occ_bias_init))
+        if alpha_bias_init is not None:  # channel 0 (alpha) = the first 8 sub-voxel channels of the out conv
+            with torch.no_grad():
+                self.up.out.bias[:8] = logit(alpha_bias_init)
 
     @property
     def out_conv(self) -> nn.Conv3d:
-        """The final conv (its bias is the logit(p0) initialisation for occupancy)."""
+        """The final conv (occupancy: every bias starts at logit(p0); RGB: the alpha biases at logit(α0)).
+
+        It is a sub-voxel conv: output channel ``c·8 + i`` becomes sub-voxel ``i`` of patch channel ``c``."""
         return self.up.out
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:

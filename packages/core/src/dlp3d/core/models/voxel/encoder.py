@@ -30,17 +30,21 @@ def conv_out_size(n: int, levels: int) -> int:
 
 
 class GlimpseCNN(nn.Module):
-    """``[N, C, g, g, g]`` → ``[N, out_dim]``. Level i has ``base·mults[i]`` channels; level 0 keeps g, every
-    further level halves the size; the final map is flattened into a linear layer + GELU."""
+    """``[N, C, g, g, g]`` → ``[N, out_dim]``. Level i has ``base·mults[i]`` channels; level 0 uses stride
+    ``stem_stride`` (1 keeps g; 2 halves it: a 3-input-channel conv at full glimpse resolution is the least
+    efficient convolution on CPUs), every further level halves the size; the final map is flattened into a
+    linear layer + GELU."""
 
-    def __init__(self, in_ch: int, g: int, base: int, mults: tuple[int, ...], out_dim: int):
+    def __init__(
+        self, in_ch: int, g: int, base: int, mults: tuple[int, ...], out_dim: int, stem_stride: int = 1
+    ):
         super().__init__()
         chans = [base * m for m in mults]
-        layers: list[nn.Module] = [ConvBlock(in_ch, chans[0])]
+        layers: list[nn.Module] = [ConvBlock(in_ch, chans[0], stride=stem_stride)]
         for i in range(1, len(chans)):
             layers.append(ConvBlock(chans[i - 1], chans[i], stride=2))
         self.conv = nn.Sequential(*layers)
-        s = conv_out_size(g, len(chans) - 1)
+        s = conv_out_size(g, len(chans) - 1 + (1 if stem_stride == 2 else 0))
         self.fc = nn.Sequential(nn.Flatten(), nn.Linear(chans[-1] * s**3, out_dim), nn.GELU())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -65,16 +65,19 @@ class DLP3DVoxel(nn.Module):
             self.ssm = SSMPrior(C, cfg.num_proposals, raw=True, ridge=cfg.kmeans_ridge)
         else:
             self.ssm = None
-        self.attr_cnn = GlimpseCNN(C, self.g, b, cfg.fg_mults, h)
+        self.attr_cnn = GlimpseCNN(C, self.g, b, cfg.fg_mults, h, cfg.glimpse_stem_stride)
         self.attr_head = AttributeHead(h, h, cfg.anchor_s)
-        self.app_cnn = GlimpseCNN(C, self.g, b, cfg.fg_mults, h)
+        self.app_cnn = GlimpseCNN(C, self.g, b, cfg.fg_mults, h, cfg.glimpse_stem_stride)
         self.app_head = nn.Linear(h, cfg.d_obj)
         self.bg_enc = VolumeCNN(C, self.spatial_shape, b, cfg.bg_mults, h, cfg.d_bg)
         self.interaction = InteractionEncoder(
             cfg.d_obj, cfg.d_bg, h, cfg.interaction_layers, cfg.interaction_heads
         )
         patch_ch = 4 if cfg.variant == "rgb" else 1
-        self.particle_dec = ParticleDecoder(cfg.d_obj, patch_ch, cfg.patch_size, b, cfg.fg_mults, h, occ_init)
+        alpha_init = cfg.alpha_bias_init if cfg.variant == "rgb" else None
+        self.particle_dec = ParticleDecoder(
+            cfg.d_obj, patch_ch, cfg.patch_size, b, cfg.fg_mults, h, occ_init, alpha_init
+        )
         self.bg_dec = BackgroundDecoder(cfg.d_bg, C, self.spatial_shape, b, cfg.bg_mults, h, occ_init)
 
     # ------------------------------------------------------------------ input checks

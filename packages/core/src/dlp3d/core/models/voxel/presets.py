@@ -2,14 +2,17 @@
 
 * ``paper`` — the paper's voxel hyperparameter table for the dataset (64³, K = 64, 5 K-means iterations,
   N_keep 4000, n_samp 2048, base 32 channels, Adam 8e-5 / eps 1e-6, batch 32) with the prior table of its
-  glimpse ratio. Steps = epochs × ceil(0.8 · N / 32) with the paper's dataset sizes N (GenericShapes and
+  glimpse ratio; placement windows for scales up to 2 × the glimpse ratio; glimpse-CNN stem stride 2.
+  Steps = epochs × ceil(0.8 · N / 32) with the paper's dataset sizes N (GenericShapes and
   ShapeNetScenes ≈ 40 000 scenes, MimicGen ≈ 180 000 frames, RGB-D-SD-v2 14 scenes × 5 augmentations).
   Meant for a GPU.
 * ``cpu`` — a scaled-down model for 2 CPU cores (15–30 minutes), chosen from measured step costs here:
   32³ grids (8× fewer voxels than 64³: glimpse 8³, patch 8³), base 16 channels (≈ 4× fewer conv FLOPs),
   K = 27 proposals (a cube, so the SSM ablations run with the same K) and M = 12 particles (GenericShapes has
   3–7 objects plus the table), background CNN 16·(1, 1, 2, 4) (four levels take 32³ to 2³), hidden width
-  128, N_keep 2000 / n_samp 1024 (a 32³ scene has ≈ 8× fewer occupied voxels), batch 4, 3000 steps
+  128, glimpse-CNN stem stride 2 (as in ``paper``: the full-resolution 3-channel first conv is the least
+  efficient layer on CPUs), N_keep 2000 / n_samp 1024 (a 32³ scene has ≈ 8× fewer occupied voxels), batch
+  4, 3000 steps
   (≈ 0.37 s of CPU per step here, measured single-threaded: ≈ 20 min on an otherwise idle 2-core machine), and
   Adam lr 3e-4 (the run is ~100× shorter than the paper's, so it needs larger steps; 8e-5 barely moves in
   3000 steps). β and prior values are the paper's.
@@ -98,6 +101,7 @@ def presets(preset: str, dataset: str, variant: str):
             kmeans_samples=1024,
             anchor_s=0.25,
             max_scale=0.5,
+            glimpse_stem_stride=2,
             patch_size=8,
             base_channels=16,
             fg_mults=(1, 2, 4),

@@ -51,7 +51,7 @@ def extract_glimpses(
 ) -> torch.Tensor:
     """Trilinear glimpses ``[B, K, C, g, g, g]`` of ``volume [B, C, D, H, W]`` around
     ``centers [B, K, 3]`` with
-    half-extents ``scales [B, K, 3]`` (or ``[B, K, 1]``/a float); zero outside the volume."""
+    half-extents ``scales [B, K, 3]`` (or a float); zero outside the volume."""
     B, C = volume.shape[:2]
     K = centers.shape[1]
     if not torch.is_tensor(scales):
@@ -174,13 +174,26 @@ def box_mask(
     max_scale: float,
 ) -> torch.Tensor:
     """``[B, 1, D, H, W]`` float mask, 1 where a voxel centre lies inside the box ``p ± s`` of an
-    ``active [B, M]``
-    particle (no gradient; windows only)."""
+    ``active [B, M]`` particle (no gradient; each particle's window only, tested per axis)."""
     with torch.no_grad():
         B, M = centers.shape[:2]
-        grid, index, win = _window_grid(centers, scales, spatial_shape, max_scale, 1_000_000)
-        inside = (grid.abs() <= 1.0).all(-1).reshape(B, M, 1, -1) & active.reshape(B, M, 1, 1)
-        hits = scatter_windows(inside.float(), index, spatial_shape)
+        D, H, W = spatial_shape
+        win = window_size(spatial_shape, max_scale, 1_000_000)
+        origin = _window_origin(centers, scales, spatial_shape, win, 1_000_000)  # [B, M, 3] (d, h, w)
+        s = scales.clamp_min(1e-4)
+        inside = []
+        for axis, (n, w) in enumerate(zip((D, H, W), win)):
+            a = origin[..., axis, None] + torch.arange(w, device=centers.device)  # [B, M, w]
+            q = (2 * a.to(centers.dtype) + 1) / n - 1.0
+            k = 2 - axis  # (d, h, w) ↔ (z, y, x)
+            inside.append((q - centers[..., k : k + 1]).abs() <= s[..., k : k + 1])
+        m = inside[0][..., :, None, None] & inside[1][..., None, :, None] & inside[2][..., None, None, :]
+        m = m & active[..., None, None, None]
+        a_d = origin[..., 0, None] + torch.arange(win[0], device=centers.device)
+        a_h = origin[..., 1, None] + torch.arange(win[1], device=centers.device)
+        a_w = origin[..., 2, None] + torch.arange(win[2], device=centers.device)
+        index = a_d[..., :, None, None] * (H * W) + a_h[..., None, :, None] * W + a_w[..., None, None, :]
+        hits = scatter_windows(m.reshape(B, M, 1, -1).float(), index.reshape(B, M, -1), spatial_shape)
         return (hits > 0).float()
 
 

@@ -2,8 +2,8 @@
 
 For every (task, method) of a suite:
 
-1. **demonstrations and frames** (``mimicgen12``): ``<data_root>/mimicgen/<task>/demos-<n>.hdf5`` (scripted,
-   :func:`dlp3d.policy.demos.collect_demos`) and ``frames-<n>/`` (fused voxel + RGB-D frames,
+1. **demonstrations and frames** (``mimicgen12``): ``<data_root>/policy-<preset>/mimicgen/<task>/demos.hdf5``
+   (scripted, :func:`dlp3d.policy.demos.collect_demos`) and ``frames/`` (fused voxel + RGB-D frames,
    :func:`dlp3d.policy.frames.extract.extract_frames`) — generated when missing (tasks that exist only in the
    ``mimicgen`` package need it installed, or its official HDF5 file passed with ``--demos``);
 2. **representation** (particle methods): a checkpoint given with ``--representation METHOD=PATH``, else
@@ -43,6 +43,7 @@ __all__ = [
     "run_policy_protocol",
     "REPRESENTATION_DATASET",
     "TEXT_ENCODER_NONE",
+    "preset_data_root",
 ]
 
 SUITES = {
@@ -118,19 +119,24 @@ def _log(msg: str) -> None:
     print(f"[policy] {msg}", flush=True)
 
 
-def _ensure_frames(task: str, sp: PolicySuitePreset, data_root: Path, demos: str | None, progress: bool):
+def preset_data_root(data_root: Path, preset: str) -> Path:
+    """Data root of one preset's demos and frames (the ``mimicgen`` datasets' layout under it)."""
+    return data_root / f"policy-{preset}"
+
+
+def _ensure_frames(task: str, sp: PolicySuitePreset, root: Path, demos: str | None, progress: bool):
     from dlp3d.policy.demos import collect_demos
     from dlp3d.policy.frames.extract import extract_frames
     from dlp3d.policy.frames.store import FrameStore
 
-    base = data_root / "mimicgen" / task
-    src = Path(demos) if demos else base / f"demos-{sp.n_demos}.hdf5"
+    base = root / "mimicgen" / task
+    src = Path(demos) if demos else base / "demos.hdf5"
     if not src.exists():
         if demos:
             raise FileNotFoundError(f"--demos {demos}: no such file")
         _log(f"{task}: collecting {sp.n_demos} scripted demonstrations -> {src}")
         collect_demos(task, sp.n_demos, src, seed=0, progress=progress)
-    out = base / f"frames-{sp.n_demos}-r{sp.resolution}-i{sp.image_size}"
+    out = base / "frames"
     if not (out / "manifest.json").exists() or not FrameStore(out).manifest.get("complete", False):
         _log(f"{task}: extracting frames -> {out}")
         extract_frames(
@@ -238,6 +244,7 @@ def run_task_method(
         return list(files.values())
     t0 = time.time()
     device = "cuda" if torch.cuda.is_available() else "cpu"
+    data_root = preset_data_root(data_root, preset)
     store = _ensure_frames(task, sp, data_root, demos, progress)
     h, exe = _horizon(task)
     meta: dict[str, Any] = {"task": task, "method": method, "frames": str(store.root), "preset": preset}

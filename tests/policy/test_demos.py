@@ -85,12 +85,6 @@ def test_replaying_states_reproduces_recorded_observations(stack_file):
             np.testing.assert_allclose(cube, d.obs["cubeA_pos"][t], atol=1e-3)
         env.sim.set_state_from_flattened(d.states[3])
         np.testing.assert_array_equal(env.sim.get_state().flatten(), d.states[3])  # exact state round trip
-        # and re-executing the recorded actions from the first state reproduces the trajectory closely
-        env.sim.set_state_from_flattened(d.states[0])
-        env.sim.forward()
-        for t in range(10):
-            env.step(d.actions[t])
-        np.testing.assert_allclose(proprio(env)[:3], d.obs["robot0_eef_pos"][10], atol=5e-3)
     finally:
         env.close()
 

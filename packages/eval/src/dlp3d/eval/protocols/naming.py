@@ -33,7 +33,6 @@ _PAPER_DATASET = [
     ("uw-rgbd", "RGB-D-SD-v2"),
     ("mimicgen-stack", "MimicGen"),
     ("mimicgen", "MimicGen"),
-    ("robosuite", "MimicGen"),
 ]
 
 #: Default methods per dataset kind (models absent from this checkout are reported and skipped).

@@ -112,7 +112,13 @@ def resolve_datasets(
             plan.skipped.append(Skip("dataset", name, f"needs external files: {spec.instructions}"))
             continue
         if not generate:
-            plan.skipped.append(Skip("dataset", name, f"not generated yet: {spec.instructions}"))
+            plan.skipped.append(
+                Skip(
+                    "dataset",
+                    name,
+                    f"not generated (a run without --no-generate/--dry-run does it): {spec.instructions}",
+                )
+            )
             continue
         slow = set(spec.tags) & set(no_generate_tags)
         if slow:

@@ -15,7 +15,8 @@ Per scene (paper, appendix "Real-world"):
    object instances. Only components standing on the table are kept (centroid inside the table's UV bounds, 5
    cm margin; lowest point within 10 cm of the table top).
 3. **Plane and canonical frame.** RANSAC (200 iterations of 3-point samples, 1 cm inlier threshold, vectorised
-   and seeded) on the table points gives ``n^T x = d``; ``n`` is flipped towards the objects (mean signed
+   and seeded; ranked on 50 000 random table points when there are more) on the table points gives
+   ``n^T x = d``; ``n`` is flipped towards the objects (mean signed
    distance of their centroids) and ``d`` shifted so the 98th percentile of the table's signed distances lies
    on the plane (its top). The canonical table frame has ``x = u``, ``y = v`` (the paper's basis), ``z = n``,
    turned in the plane onto the table's principal axes (so the UV box is tight), its origin at the centre
@@ -169,18 +170,25 @@ def read_uw_scene(ply: str | os.PathLike, label: str | os.PathLike) -> PointClou
 
 # ----------------------------------------------------------------------------------------------- geometry
 def fit_plane_ransac(
-    points: np.ndarray, rng: np.random.Generator, n_iter: int = 200, threshold: float = 0.01, chunk: int = 25
+    points: np.ndarray,
+    rng: np.random.Generator,
+    n_iter: int = 200,
+    threshold: float = 0.01,
+    chunk: int = 25,
+    score_points: int = 50_000,
 ) -> tuple[np.ndarray, float, int]:
-    """RANSAC plane ``n^T x = d`` of ``points [N, 3]``: ``(n [3] unit, d, inliers)``; all candidate planes
-    drawn at once, scored in chunks (``[N, chunk]`` distance blocks)."""
+    """RANSAC plane ``n^T x = d`` of ``points [N, 3]``: ``(n [3] unit, d, inliers)``.
+
+    All candidate planes are drawn at once and scored in ``[n, chunk]`` distance blocks; with more than
+    ``score_points`` points the candidates are ranked on a random subset of that size (the inlier fraction
+    is then known to about 0.2 %) and the winner's inliers are counted on all points."""
     N = points.shape[0]
     if N < 3:
         raise ValueError(f"fit_plane_ransac: need at least 3 points, got {N}")
-    idx = (
-        np.stack([rng.choice(N, 3, replace=False) for _ in range(n_iter)])
-        if N < 64
-        else rng.integers(0, N, size=(n_iter, 3))
-    )
+    if N < 64:
+        idx = np.stack([rng.choice(N, 3, replace=False) for _ in range(n_iter)])
+    else:
+        idx = rng.integers(0, N, size=(n_iter, 3))
     p1, p2, p3 = points[idx[:, 0]], points[idx[:, 1]], points[idx[:, 2]]
     nrm = np.cross(p2 - p1, p3 - p1)
     ln = np.linalg.norm(nrm, axis=1)
@@ -189,14 +197,16 @@ def fit_plane_ransac(
     d = np.einsum("ij,ij->i", nrm, p1[ok])
     if nrm.shape[0] == 0:
         raise ValueError("fit_plane_ransac: all samples degenerate (collinear points)")
+    sub = points if N <= score_points else points[rng.choice(N, score_points, replace=False)]
     counts = np.concatenate(
         [
-            (np.abs(points @ nrm[s : s + chunk].T - d[s : s + chunk]) < threshold).sum(0)
+            (np.abs(sub @ nrm[s : s + chunk].T - d[s : s + chunk]) < threshold).sum(0)
             for s in range(0, nrm.shape[0], chunk)
         ]
     )
     b = int(np.argmax(counts))  # first best, like a sequential loop with '>'
-    return nrm[b], float(d[b]), int(counts[b])
+    inliers = int(np.count_nonzero(np.abs(points @ nrm[b] - d[b]) < threshold))
+    return nrm[b], float(d[b]), inliers
 
 
 def make_plane_frame(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

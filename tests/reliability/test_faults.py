@@ -258,3 +258,19 @@ def test_checkpoint_that_does_not_fit_the_model_is_named(tmp_path):
         _load_weights(
             small, tf.TinyAE(tf.TinyConfig(hidden=8), info).state_dict(), tmp_path / "step_00000001"
         )
+
+
+def test_a_second_process_on_the_same_run_dir_is_refused(tmp_path):
+    from dlp3d.core.train import RunDirBusyError
+    from dlp3d.core.train.trainer import _lock_run_dir
+
+    held = _lock_run_dir(tmp_path)  # as if another live training process were writing here
+    try:
+        with pytest.raises(
+            RunDirBusyError, match=f"in use by another training process \\(pid {os.getpid()}\\)"
+        ):
+            train(tf.run_config(steps=1, eval_every=0), tmp_path, progress=False)
+        assert list_checkpoints(tmp_path / "checkpoints") == []
+    finally:
+        held.close()
+    assert train(tf.run_config(steps=1, eval_every=0), tmp_path, progress=False).step == 1  # lock released

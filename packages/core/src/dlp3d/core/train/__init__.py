@@ -12,6 +12,7 @@ from dlp3d.core.train.config import DataConfig, DatasetInfo, RunConfig, TrainCon
 from dlp3d.core.train.trainer import (
     NonFiniteError,
     ResumeMismatchError,
+    RunDirBusyError,
     TrainResult,
     evaluate,
     load_trained,
@@ -30,4 +31,5 @@ __all__ = [
     "TrainResult",
     "NonFiniteError",
     "ResumeMismatchError",
+    "RunDirBusyError",
 ]

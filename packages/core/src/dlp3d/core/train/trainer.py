@@ -62,6 +62,7 @@ __all__ = [
     "TrainResult",
     "NonFiniteError",
     "ResumeMismatchError",
+    "RunDirBusyError",
     "batch_indices",
     "dataset_info_of",
     "resolve_device",
@@ -115,6 +116,10 @@ class NonFiniteError(FloatingPointError):
             + "Try a lower train.lr, train.grad_clip > 0, or fp32 if train.bf16 is on; "
             "check the data for NaN/inf."
         )
+
+
+class RunDirBusyError(RuntimeError):
+    """Another live training process holds the output directory's lock."""
 
 
 class ResumeMismatchError(ConfigError):
@@ -389,6 +394,7 @@ def train(
             f"processes ({world})"
         )
     dist = ddp.init_distributed(device)
+    locks: list = []
     try:
         return _train(
             cfg,
@@ -402,13 +408,51 @@ def train(
             t0,
             load_dataset,
             get_model_entry,
+            locks,
         )
     finally:
+        for f in locks:
+            f.close()  # releases the run-directory lock
         ddp.shutdown(dist)
 
 
+def _lock_run_dir(out: Path):
+    """An exclusive advisory lock on ``<out>/.lock`` for the run's lifetime (released by the OS if the process
+    dies, so a SIGKILL never leaves a stale lock)."""
+    import fcntl
+
+    out.mkdir(parents=True, exist_ok=True)
+    f = open(out / ".lock", "a+")  # noqa: SIM115  (held open until the run ends)
+    try:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.seek(0)
+        holder = f.read().strip() or "unknown"
+        f.close()
+        raise RunDirBusyError(
+            f"{out} is in use by another training process (pid {holder}); wait for it to finish or use "
+            "another output directory"
+        ) from None
+    f.seek(0)
+    f.truncate()
+    f.write(str(os.getpid()))
+    f.flush()
+    return f
+
+
 def _train(
-    cfg, out, ckpt_root, metrics_path, resume, progress, device, dist, t0, load_dataset, get_model_entry
+    cfg,
+    out,
+    ckpt_root,
+    metrics_path,
+    resume,
+    progress,
+    device,
+    dist,
+    t0,
+    load_dataset,
+    get_model_entry,
+    locks,
 ) -> TrainResult:
     tc = cfg.train
     main = dist.is_main
@@ -463,13 +507,14 @@ def _train(
     start, history, resumed_from, last_ckpt, last_val = 0, [], None, None, None
     found, error = None, None
     if main:
-        if not resume and (ckpt_root.exists() or metrics_path.exists()):
-            say(f"--no-resume: removing previous checkpoints and metrics in {out}")
-            shutil.rmtree(ckpt_root, ignore_errors=True)
-            metrics_path.unlink(missing_ok=True)
         try:
+            locks.append(_lock_run_dir(out))
+            if not resume and (ckpt_root.exists() or metrics_path.exists()):
+                say(f"--no-resume: removing previous checkpoints and metrics in {out}")
+                shutil.rmtree(ckpt_root, ignore_errors=True)
+                metrics_path.unlink(missing_ok=True)
             found = find_resume_checkpoint(ckpt_root, log=say) if resume else None
-        except CorruptFileError as e:
+        except (CorruptFileError, RunDirBusyError) as e:
             error = e
     # every process learns the outcome (so none waits forever for a rank 0 that stopped)
     found, message = ddp.broadcast_object(

@@ -114,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     from dlp3d.core.data.registry import DatasetUnavailableError
     from dlp3d.core.io import CorruptFileError
     from dlp3d.core.presets import get_run_config
-    from dlp3d.core.train import NonFiniteError, explain, train
+    from dlp3d.core.train import NonFiniteError, RunDirBusyError, explain, train
 
     _register_all()
     overrides = list(args.overrides)
@@ -140,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         result = train(cfg, args.out, resume=not args.no_resume, progress=not args.no_progress)
-    except (ConfigError, DatasetUnavailableError, CorruptFileError, NonFiniteError) as e:
+    except (ConfigError, DatasetUnavailableError, CorruptFileError, NonFiniteError, RunDirBusyError) as e:
         print(f"dlp3d-eval train: {e}", file=sys.stderr)
         return 1
     if result.interrupted:

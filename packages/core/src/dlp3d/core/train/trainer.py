@@ -419,10 +419,12 @@ def train(
 def _lock_run_dir(out: Path):
     """An exclusive advisory lock on ``<out>/.lock`` for the run's lifetime (released by the OS if the process
     dies, so a SIGKILL never leaves a stale lock)."""
-    import fcntl
-
     out.mkdir(parents=True, exist_ok=True)
     f = open(out / ".lock", "a+")  # noqa: SIM115  (held open until the run ends)
+    try:
+        import fcntl  # POSIX; elsewhere the run directory is simply not locked
+    except ImportError:
+        return f
     try:
         fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:

@@ -92,7 +92,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=[],
         metavar="KEY=VALUE",
         help="override a config field, e.g. train.lr=1e-4, model.num_particles=16, "
-        "data.options.n=50 (repeatable; values parsed as JSON when possible)",
+        "data.options.verify=false (repeatable; values parsed as JSON when possible)",
     )
     parser.add_argument("--steps", type=int, help="shorthand for --set train.steps=N")
     parser.add_argument("--threads", type=int, help="shorthand for --set train.threads=N (torch threads)")

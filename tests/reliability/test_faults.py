@@ -154,6 +154,8 @@ def test_config_errors_name_the_field(tmp_path, capsys):
     ]:
         assert cli(["train", *BASE, "--out", str(tmp_path), "--set", setting]) == 2, setting
         assert expected in capsys.readouterr().err, setting
+    assert cli(["train", *BASE, "--out", str(tmp_path), "--set", "data.options.bogus=1"]) == 1
+    assert "dataset 'test-blobs' does not accept the load options ['bogus']" in capsys.readouterr().err
     saved = tf.run_config().to_dict()
     saved["train"]["ckpt_evry"] = 5
     with pytest.raises(ConfigError, match=r"RunConfig\.train: unknown field\(s\) \['ckpt_evry'\]"):

@@ -463,7 +463,14 @@ def _train(
 
     # ---- data
     opts = cfg.data.load_options()
-    train_ds = load_dataset(cfg.data.dataset, cfg.data.train_split, root=cfg.data.root, **opts)
+    try:
+        train_ds = load_dataset(cfg.data.dataset, cfg.data.train_split, root=cfg.data.root, **opts)
+    except TypeError as e:
+        if "keyword argument" not in str(e):
+            raise
+        raise ConfigError(
+            f"DataConfig: dataset {cfg.data.dataset!r} does not accept the load options {sorted(opts)} ({e})"
+        ) from None
     info = dataset_info_of(cfg.data.dataset, train_ds)
     if info.num_train < tc.batch_size:
         raise ConfigError(

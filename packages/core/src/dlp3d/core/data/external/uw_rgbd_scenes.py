@@ -5,8 +5,8 @@ point cloud and a text file whose first number is the point count followed by on
 
 Per scene (paper, appendix "Real-world"):
 
-1. **Segments.** The *table* is the label with at least 10 000 points whose planar extent (the spans along its
-   two principal axes) lies in [0.5, 2.5] m (the most-supported one if several qualify); *background* labels
+1. **Segments.** The *table* is the label with at least 10 000 points whose planar extent (its span along its
+   first principal axis) lies in [0.5, 2.5] m (the most-supported one if several qualify); *background* labels
    span over 2 m along some axis or hold over 40 % of the points; every other label is an object candidate.
    (The paper measures the table's XY span; the raw UW frame is not z-up, so we measure it in the segment's
    principal frame, which is the XY span once the table is horizontal.)
@@ -282,8 +282,7 @@ def segment_scene(cloud: PointCloud, cfg: UWScenesConfig, rng: np.random.Generat
         int(lv)
         for lv, c in zip(ulab, counts)
         if c >= cfg.table_min_points
-        and cfg.table_span_min <= spans[int(lv)][1]
-        and spans[int(lv)][0] <= cfg.table_span_max
+        and cfg.table_span_min <= spans[int(lv)][0] <= cfg.table_span_max
     ]
     if not tables:
         raise ValueError(

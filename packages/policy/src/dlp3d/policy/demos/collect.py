@@ -146,18 +146,29 @@ def collect_demos(
     return summary
 
 
-def measure_success(task: str, n: int, seed: int = 0, progress: bool = True) -> dict:
-    """Success rate of the scripted demonstrator over ``n`` seeded episodes (no cameras, nothing recorded)."""
+def measure_success(task: str, n: int, seed: int = 0, progress: bool = True, on_episode=None) -> dict:
+    """Success rate of the scripted demonstrator over ``n`` seeded episodes (no cameras, nothing recorded).
+
+    ``on_episode(summary_so_far)`` is called after every episode (e.g. to save partial results).
+    """
     env = make_env(task, seed=seed, render_cameras=False)
     results = []
     bar = tqdm(range(n), desc=f"measure {task}", disable=not progress)
     for i in bar:
         results.append(run_episode(env, task, seed + i, record=False))
         bar.set_postfix(success=f"{sum(r.success for r in results)}/{len(results)}")
+        if on_episode is not None:
+            on_episode(_summary(task, results))
     env.close()
+    return _summary(task, results)
+
+
+def _summary(task: str, results: list[EpisodeResult]) -> dict:
+    n = len(results)
     return {
         "task": task,
         "episodes": n,
+        "seeds": [r.seed for r in results],
         "successes": int(sum(r.success for r in results)),
         "success_rate": float(np.mean([r.success for r in results])),
         "seconds_per_episode": float(np.mean([r.seconds for r in results])),

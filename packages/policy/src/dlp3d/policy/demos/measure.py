@@ -3,7 +3,8 @@
     nice -n 10 python -m dlp3d.policy.demos.measure --tasks stack square --n 50 --seed 1000 --out rates.json
 
 Episode ``i`` of task ``T`` starts from episode seed ``seed + i``; prints one JSON line per task and writes
-all of them to ``--out``.
+all of them to ``--out`` (updated after every episode, so a long run can be split over seed ranges and
+interrupted without losing the episodes already run).
 """
 
 from __future__ import annotations
@@ -29,12 +30,15 @@ def main(argv: list[str] | None = None) -> int:
     if a.out and os.path.exists(a.out):
         with open(a.out) as f:
             results = json.load(f)
-    for task in a.tasks:
-        r = measure_success(task, a.n, seed=a.seed)
+    def save(task, r):
         results[task] = r
-        print(json.dumps(r), flush=True)
         if a.out:
             atomic_write_json(a.out, results)
+
+    for task in a.tasks:
+        r = measure_success(task, a.n, seed=a.seed, on_episode=lambda r, _t=task: save(_t, r))
+        save(task, r)
+        print(json.dumps(r), flush=True)
     return 0
 
 

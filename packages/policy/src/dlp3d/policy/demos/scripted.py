@@ -153,10 +153,11 @@ class ScriptedPolicy:
             best = (0.0, _wrap(base, st.yaw_period), None)
         _, self._grasp_off, self._phi = best
 
-    def _yaw_step(self, target_off: float) -> float:
+    def _yaw_step(self, target_off: float, max_step: float = 0.5) -> float:
         """Absolute yaw command moving the hand towards offset ``target_off`` (from the start yaw) along the
-        unwrapped path, at most 0.5 rad per step (so the shortest-rotation controller turns the right way)."""
-        return self._yaw_last + float(np.clip(target_off - self._unw, -0.5, 0.5))
+        unwrapped path, at most ``max_step`` rad per step (so the shortest-rotation controller turns the
+        intended way)."""
+        return self._yaw_last + float(np.clip(target_off - self._unw, -max_step, max_step))
 
     @property
     def finished(self) -> bool:
@@ -226,9 +227,11 @@ class ScriptedPolicy:
         goal = st.goal(env)
         if self._phase in ("lift", "carry", "lower"):
             yaw_err = 0.0
-            if self._phi is not None:  # turn the object to its planned yaw (shortest way, as planned)
+            if self._phi is not None and self._phase != "lift":
+                # turn the object to its planned yaw once it is up (shortest way, as planned), slowly: a fast
+                # turn swings the object about the grasp and drags the hand off its position target
                 yaw_err = _wrap(self._phi - yaw_of(p_rot), 2 * np.pi)
-                yaw_t = self._yaw_step(self._unw + yaw_err)
+                yaw_t = self._yaw_step(self._unw + yaw_err, 0.12)
             else:
                 yaw_t = self._yaw_step(self._hold_off)
             if self._phase == "lift":

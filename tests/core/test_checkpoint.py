@@ -91,6 +91,8 @@ def test_atomic_layout_latest_pointer_and_pruning(tmp_path):
     (tmp_path / ".tmp-step_00000005-123-abcd").mkdir()
     (tmp_path / ".tmp-step_00000005-123-abcd" / "model.safetensors").write_bytes(b"half")
     assert find_resume_checkpoint(tmp_path) == tmp_path / "step_00000004"
+    assert (tmp_path / ".tmp-step_00000005-123-abcd").exists()  # a reader never deletes a live writer's files
+    assert find_resume_checkpoint(tmp_path, clean=True) == tmp_path / "step_00000004"  # the run's owner does
     assert not (tmp_path / ".tmp-step_00000005-123-abcd").exists()
 
 

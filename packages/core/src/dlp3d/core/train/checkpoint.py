@@ -432,15 +432,19 @@ def resolve_checkpoint(path: str | os.PathLike) -> Path:
     raise FileNotFoundError(f"{p}: no checkpoint found (expected a step_* directory or a run folder)")
 
 
-def find_resume_checkpoint(ckpt_root: str | os.PathLike, log: Callable[[str], None] = print) -> Path | None:
+def find_resume_checkpoint(
+    ckpt_root: str | os.PathLike, log: Callable[[str], None] = print, *, clean: bool = False
+) -> Path | None:
     """The newest valid checkpoint under ``ckpt_root``, or None if there is none at all.
 
     If the newest checkpoint is corrupt and an older valid one exists, that one is returned and ``log`` says
-    so. If checkpoints exist but none is valid,
-    the newest one's :class:`CorruptFileError` is raised.
+    so. ``clean=True`` first deletes temporary directories left by a killed writer — only for the process that
+    owns the run (the trainer holds the run-directory lock), never for a reader of a run that may be live.
+    If checkpoints exist but none is valid, the newest one's :class:`CorruptFileError` is raised.
     """
     root = Path(ckpt_root)
-    clean_partial(root)
+    if clean:
+        clean_partial(root)
     # Newest step first. The `latest` pointer can lag by one checkpoint if a process was killed between the
     # directory rename and the pointer write; the directory itself is complete, so the scan is authoritative.
     candidates = list_checkpoints(root)[::-1]

@@ -522,7 +522,7 @@ def _train(
                 say(f"--no-resume: removing previous checkpoints and metrics in {out}")
                 shutil.rmtree(ckpt_root, ignore_errors=True)
                 metrics_path.unlink(missing_ok=True)
-            found = find_resume_checkpoint(ckpt_root, log=say) if resume else None
+            found = find_resume_checkpoint(ckpt_root, log=say, clean=True) if resume else None
         except (CorruptFileError, RunDirBusyError) as e:
             error = e
     # every process learns the outcome (so none waits forever for a rank 0 that stopped)

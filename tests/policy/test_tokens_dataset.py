@@ -75,3 +75,6 @@ def test_token_episodes_3d(store):
     eps = build_token_episodes(rep, store, progress=False)
     assert eps[0]["particles"].shape[-1] == 6 + 2 + model.cfg.d_obj
     assert torch.all(eps[0]["particles"][..., 6] == 0)  # the unused depth column of voxel tokens
+    # imagined-plan decoding: tokens of 5 slots back to voxel grids
+    dec = rep.decode_tokens(eps[0]["particles"][:5], eps[0]["bg"][:5])
+    assert dec["recon"].shape == (5, 3, 8, 8, 8) and torch.isfinite(dec["recon"]).all()

@@ -157,7 +157,8 @@ class Representation:
 
     @torch.no_grad()
     def decode_tokens(self, tokens: torch.Tensor, bg: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Decodes (denoised) tokens with the representation's decoder: ``recon`` and per-particle masks."""
+        """Decodes (denoised) tokens ``[B, M, F]`` + ``bg [B, G]`` with the representation's decoder:
+        ``recon`` ``[B, 3, D, H, W]`` (3d-dlp, 4 at a time), ``[B, 3, S, S]`` or ``[B, V, 3, S, S]`` (2d)."""
         dev = next(self.model.parameters()).device
         if self.method == "2d-dlp-mv":
             v = self.n_views
@@ -167,8 +168,13 @@ class Representation:
             dec = self.model.decode(p.to(dev))
             dec["recon"] = dec["recon"].reshape(b, v, *dec["recon"].shape[1:])  # [B, V, C, S, S]
             return dec
-        p = tokens_to_particles(tokens, bg, self.dims)
-        return self.model.decode(p.to(dev))
+        if self.method == "3d-dlp":  # only the composite: per-particle volumes are [B, M, C, D, H, W]
+            recon = [
+                self.model.decode(tokens_to_particles(t, g, 3).to(dev), per_particle=False)["recon"]
+                for t, g in zip(tokens.split(4), bg.split(4))
+            ]
+            return {"recon": torch.cat(recon)}
+        return self.model.decode(tokens_to_particles(tokens, bg, self.dims).to(dev))
 
     def fingerprint(self) -> dict[str, Any]:
         return {

@@ -79,7 +79,8 @@ def main() -> None:
     model = DLP3DVoxel(cfg, (n, n, n))
     nparam = sum(p.numel() for p in model.parameters())
     print(
-        f"config: {n}^3 batch {a.batch} K={cfg.num_proposals} M={cfg.num_particles} glimpse {model.g} "
+        f"config: paper preset (GenericShapes row, stem stride {cfg.glimpse_stem_stride}) {n}^3 "
+        f"batch {a.batch} K={cfg.num_proposals} M={cfg.num_particles} glimpse {model.g} "
         f"patch {cfg.patch_size} params {nparam / 1e6:.2f} M threads {a.threads}"
     )
     if "prior" in what:

@@ -208,3 +208,15 @@ def test_token_packer():
     ti = pack_tokens(img)
     assert ti.particles.shape == (1, 3, 10) and torch.equal(ti.particles[..., 4], img.z_c)
     assert torch.equal(unpack_tokens(ti).z_c, img.z_c)
+
+
+def test_transparency_warmup_keeps_particles_on_then_releases():
+    m = DLP3DVoxel(tiny(transparency_warmup=2), (16, 16, 16))
+    b = scene()
+    for _ in range(2):
+        assert torch.equal(m(b)["particles"].z_t, torch.ones(2, 4))
+    assert not torch.equal(m(b)["particles"].z_t, torch.ones(2, 4))
+    assert int(m.state_dict()["train_steps"]) == 3  # persisted in checkpoints: resume continues the warm-up
+    m.eval()
+    m2 = DLP3DVoxel(tiny(transparency_warmup=100), (16, 16, 16)).eval()
+    assert not torch.equal(m2.encode(b["x"]).z_t, torch.ones(2, 4))  # eval mode is never forced on

@@ -83,6 +83,12 @@ class DLP3DVoxelConfig(Config):
     bg_mask_threshold: float = doc(
         0.2, "particles with z_t above this mask their box out of the background encoder's input"
     )
+    transparency_warmup: int = doc(
+        0,
+        "training forward passes during which every particle is kept on (z_t = 1 in the decoder; the z_t "
+        "posterior and its KL are still trained), so the patch decoders learn shape and colour before the "
+        "transparency gate can switch particles off; 0 disables (the cpu preset uses 10% of its steps)",
+    )
     alpha_bias_init: float = doc(
         0.05,
         "rgb: the particle decoder's alpha-logit bias starts at logit(this), so untrained patches are nearly "
@@ -142,8 +148,9 @@ class DLP3DVoxelConfig(Config):
         ):
             if getattr(self, name) < 1:
                 err(name, "must be >= 1")
-        if self.kmeans_iters < 0:
-            err("kmeans_iters", "must be >= 0")
+        for name in ("kmeans_iters", "transparency_warmup"):
+            if getattr(self, name) < 0:
+                err(name, "must be >= 0")
         if self.num_particles > self.num_proposals:
             raise ConfigError(
                 f"DLP3DVoxelConfig.num_particles: M={self.num_particles} must be <= "

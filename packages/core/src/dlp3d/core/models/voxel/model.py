@@ -79,6 +79,8 @@ class DLP3DVoxel(nn.Module):
             cfg.d_obj, patch_ch, cfg.patch_size, b, cfg.fg_mults, h, occ_init, alpha_init
         )
         self.bg_dec = BackgroundDecoder(cfg.d_bg, C, self.spatial_shape, b, cfg.bg_mults, h, occ_init)
+        # training forward passes seen (persistent, so a resumed run continues the warm-up exactly)
+        self.register_buffer("train_steps", torch.zeros((), dtype=torch.long))
 
     # ------------------------------------------------------------------ input checks
     def _check(self, x: Any, name: str, channels: int) -> torch.Tensor:
@@ -154,6 +156,8 @@ class DLP3DVoxel(nn.Module):
         z_s = reparameterize(att["scale_mu"], att["scale_logvar"], sample)
         t_a, t_b = beta_from_logit(att["t_logit"])
         z_t = sample_beta(t_a, t_b, sample)
+        if self.training and cfg.transparency_warmup > 0:  # warm-up: every particle on (no host sync)
+            z_t = torch.where(self.train_steps < cfg.transparency_warmup, torch.ones_like(z_t), z_t)
         s = self._place_scale(z_s)
         g1 = extract_glimpses(x, z_p, s, self.g)  # [B, M, C, g, g, g]
         f_bar = self.app_head(self.app_cnn(g1.flatten(0, 1))).float().reshape(B, M, cfg.d_obj)
@@ -231,6 +235,8 @@ class DLP3DVoxel(nn.Module):
         x, occ = self._inputs(batch)
         enc = self._encode(x, occ)
         dec = self._decode(enc["particles"], per_particle=False)
+        if self.training:
+            self.train_steps += 1
         return {**enc, **dec}
 
     def loss(self, batch: dict, out: dict[str, Any]) -> dict[str, torch.Tensor]:

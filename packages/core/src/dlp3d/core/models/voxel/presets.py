@@ -15,7 +15,8 @@
   4, 3000 steps
   (≈ 0.37 s of CPU per step here, measured single-threaded: ≈ 20 min on an otherwise idle 2-core machine), and
   Adam lr 3e-4 (the run is ~100× shorter than the paper's, so it needs larger steps; 8e-5 barely moves in
-  3000 steps). β and prior values are the paper's.
+  3000 steps), a transparency warm-up of 300 steps (without it every particle was switched off within
+  ~250 steps here and the background explained the scene). β and prior values are the paper's.
 * ``smoke`` — seconds: 16³, K = 8, M = 4, 4 base channels, 4 steps (tests and CI).
 """
 
@@ -64,6 +65,7 @@ def paper_model_config(dataset: str, variant: str) -> tuple[DLP3DVoxelConfig, in
         kmeans_samples=2048,
         anchor_s=gr,
         max_scale=min(1.0, 2 * gr),
+        glimpse_stem_stride=2,
         patch_size=16,
         base_channels=32,
         fg_mults=fg,
@@ -102,6 +104,7 @@ def presets(preset: str, dataset: str, variant: str):
             anchor_s=0.25,
             max_scale=0.5,
             glimpse_stem_stride=2,
+            transparency_warmup=300,
             patch_size=8,
             base_channels=16,
             fg_mults=(1, 2, 4),

@@ -47,7 +47,9 @@ class AEModel(nn.Module):
         self.decoder = ConvDecoder(
             self.dims, cfg.latent_channels, c, cfg.base_channels, tuple(cfg.ch_mult), cfg.blocks
         )
-        if self.modality == "occ_voxels":  # start from a sparse prediction, like 3D-DLP-V (logit(0.05))
+        if self.modality in ("occ_voxels", "rgb_voxels"):
+            # most voxels are empty (occupancy 0, RGB 0): start from a sparse, dark prediction, as 3D-DLP-V
+            # starts its occupancy logits at logit(0.05)
             nn.init.constant_(self.decoder.net[-1].bias, float(torch.logit(torch.tensor(0.05))))
 
     # -------------------------------------------------------------------------------------------- pieces

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from dlp3d.core.config import Config, ConfigError, doc
@@ -181,6 +182,8 @@ def _representation(
             opts.append(f"data.resolution={sp.resolution}")
         else:  # single view: the agentview images; multi-view: one shared model on both cameras' images
             opts.append(f"data.options.camera={'agentview' if method == '2d-dlp' else 'each'}")
+            # the frames' images are not resized by the dataset: the model works at the capture size
+            opts.append(f"model.image_size={int(np.max(store.manifest['image_size']))}")
         cfg = get_run_config(model_name, dataset, preset, opts + list(overrides))
         ckpt = out / "checkpoints" / task / model_name / cfg.hash()
         _log(f"{task}/{method}: representation {model_name} -> {ckpt}")

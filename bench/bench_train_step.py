@@ -24,6 +24,7 @@ import argparse
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import common  # noqa: F401  (sys.path)
 import torch
@@ -118,6 +119,41 @@ def run_one(res: int, batch: int, threads: int, prec: str, reps: int, particles:
     return rec
 
 
+def profile(res: int, batch: int, threads: int, prec: str, top: int = 15) -> None:
+    """Where one step's CPU time goes: the ``top`` operators by self CPU time (``torch.profiler``)."""
+    from torch.profiler import ProfilerActivity
+    from torch.profiler import profile as tprofile
+
+    set_threads(threads)
+    step, _, _ = make_step(res, batch, prec == "bf16")
+    step()
+    with tprofile(activities=[ProfilerActivity.CPU]) as prof:
+        step()
+    ev = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in ev)
+    conv = sum(e.self_cpu_time_total for e in ev if "conv" in e.key or "mkldnn" in e.key)
+    mm = sum(e.self_cpu_time_total for e in ev if e.key in ("aten::mm", "aten::bmm", "aten::addmm"))
+    print(
+        f"profile {res}^3 b{batch} {prec} {threads}t: self CPU {total / 1e6:.2f} s (profiled), "
+        f"convolutions {conv / total:.0%}, matmuls {mm / total:.0%}, "
+        f"everything else {1 - (conv + mm) / total:.0%}"
+    )
+    for e in sorted(ev, key=lambda e: -e.self_cpu_time_total)[:top]:
+        print(
+            f"  {e.key:<40} {e.self_cpu_time_total / 1e3:9.1f} ms  {e.self_cpu_time_total / total:6.1%}  "
+            f"x{e.count}"
+        )
+    record(
+        "train_step_profile",
+        res=res,
+        batch=batch,
+        threads=threads,
+        precision=prec,
+        conv_share=conv / total,
+        matmul_share=mm / total,
+    )
+
+
 def report(recs: list[dict]) -> None:
     """Ratios: vs the authors, vs the targets, bf16 / fp32, 2 threads / 1 thread."""
     by = {(r["res"], r["batch"], r["threads"], r["precision"]): r for r in recs}
@@ -149,15 +185,19 @@ def report(recs: list[dict]) -> None:
                 f"    2 threads / 1 thread: CPU {cpu / one['cpu']:.2f} (1.0 = perfect scaling), "
                 f"wall {wall / one['wall']:.2f} (loaded machine)"
             )
+    # On a loaded machine the 2-thread CPU time is inflated by OpenMP threads spin-waiting for each other, so
+    # the idle 2-thread wall time is bracketed with the 1-thread CPU time: between CPU_1t / 2 (perfect
+    # scaling) and CPU_1t (no speed-up from the second core).
     for prec, key in (("fp32", "step_64_b2_2t_fp32_s"), ("bf16", "step_64_b2_2t_bf16_s")):
-        r = by.get((64, 2, 2, prec)) or by.get((64, 2, 1, prec))
-        if r:
-            est = r["timing"]["cpu"] / 2
+        r1, r2 = by.get((64, 2, 1, prec)), by.get((64, 2, 2, prec))
+        if r1:
+            c1, tgt = r1["timing"]["cpu"], TARGETS[key]
+            verdict = "met" if c1 <= tgt else ("met if the 2 threads scale" if c1 / 2 <= tgt else "NOT met")
+            wall2 = f"{r2['timing']['wall']:.2f} s" if r2 else "not run"
             print(
-                f"  target 64^3 b2 2 threads {prec} <= {TARGETS[key]:g} s: "
-                f"idle estimate {est:.2f} s (CPU/2), "
-                f"measured wall {r['timing']['wall']:.2f} s on the loaded machine -> "
-                f"{'met' if est <= TARGETS[key] else 'NOT met'} (CPU-time estimate)"
+                f"  target 64^3 b2 2 threads {prec} <= {tgt:g} s: idle 2-thread estimate "
+                f"{c1 / 2:.2f}-{c1:.2f} s (1-thread CPU / 2 .. 1-thread CPU) -> {verdict} "
+                f"(CPU-time estimate; measured 2-thread wall on the loaded machine {wall2})"
             )
     r = by.get((64, 2, 1, "fp32"))
     if r:
@@ -181,7 +221,20 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--particles", type=int, default=24)
     ap.add_argument("--quick", action="store_true", help="32^3 batch 2, 1 thread, fp32 and bf16")
     ap.add_argument("--only", help="subset of the matrix: comma-separated indices (0-based)")
+    ap.add_argument(
+        "--profile", help="res,batch,threads,precision: top operators of one step (torch.profiler)"
+    )
+    ap.add_argument("--from-jsonl", type=Path, help="only print the ratios of saved train_step records")
     a = ap.parse_args(argv)
+    if a.from_jsonl:
+        lines = a.from_jsonl.read_text().splitlines()
+        recs = [r for r in map(json.loads, lines) if r["kind"] == "train_step"]
+        report(recs)
+        return recs
+    if a.profile:
+        res, batch, thr, prec = a.profile.split(",")
+        profile(int(res), int(batch), int(thr), prec)
+        return []
     if a.one:
         res, batch, thr, prec = a.one.split(",")
         rec = run_one(int(res), int(batch), int(thr), prec, a.reps, a.particles)

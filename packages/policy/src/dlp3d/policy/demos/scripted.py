@@ -342,7 +342,14 @@ def _stack_three(env, seed: int, noise: float) -> ScriptedPolicy:
     )
 
 
-def _nut_step(env, nut_index: int) -> PickPlaceStep:
+def _nut_step(env, nut_index: int, handle_towards_robot: bool) -> PickPlaceStep:
+    """Pick a nut by its handle and drop it over its peg.
+
+    ``handle_towards_robot``: turn the nut while carrying so its handle points at the robot (yaw pi), which
+    keeps the hand well inside the arm's reach over the peg (needed before a second pick in NutAssembly);
+    otherwise the square nut is only turned to the nearest peg-aligned yaw (the smallest turn) and the round
+    nut is not turned.
+    """
     nut = env.nuts[nut_index]
     peg = "peg1" if nut_index == 0 else "peg2"
     square = "square" in nut.name.lower()
@@ -362,7 +369,8 @@ def _nut_step(env, nut_index: int) -> PickPlaceStep:
         (nut +x) towards the robot (yaw pi): the hand then stays well inside the arm's reach over the peg."""
         if not square:
             return [(np.pi, 0.0)]
-        return [(k * np.pi / 2, 2.0 * np.cos(k * np.pi / 2)) for k in range(4)]
+        w = 2.0 if handle_towards_robot else 0.0
+        return [(k * np.pi / 2, w * np.cos(k * np.pi / 2)) for k in range(4)]
 
     return PickPlaceStep(
         obj=obj,
@@ -370,7 +378,7 @@ def _nut_step(env, nut_index: int) -> PickPlaceStep:
         grasp_yaw=lambda e: yaw_of(obj(e)[1]) + np.pi / 2,
         yaw_period=np.pi,
         goal=goal,
-        rotations=rotations,
+        rotations=rotations if (square or handle_towards_robot) else None,
         release_height=0.06,
         done=lambda e, _i=nut_index: bool(e.on_peg(obj(e)[0], _i)),
         grasp_depth=0.0,
@@ -378,11 +386,12 @@ def _nut_step(env, nut_index: int) -> PickPlaceStep:
 
 
 def _square(env, seed: int, noise: float) -> ScriptedPolicy:
-    return ScriptedPolicy([_nut_step(env, env.nut_id)], seed=seed, noise=noise, lift_height=0.15)
+    return ScriptedPolicy([_nut_step(env, env.nut_id, False)], seed=seed, noise=noise, lift_height=0.15)
 
 
 def _nut_assembly(env, seed: int, noise: float) -> ScriptedPolicy:
-    return ScriptedPolicy([_nut_step(env, 0), _nut_step(env, 1)], seed=seed, noise=noise, lift_height=0.15)
+    steps = [_nut_step(env, 0, True), _nut_step(env, 1, True)]
+    return ScriptedPolicy(steps, seed=seed, noise=noise, lift_height=0.15)
 
 
 def _bin_goal(env, obj_i: int) -> np.ndarray:

@@ -28,8 +28,21 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--K", type=int, default=64)
     ap.add_argument("--quick", action="store_true", help="64^3 only, 1 thread, 3 repetitions")
+    ap.add_argument("--profile", action="store_true", help="top operators of one 64^3 call (1 thread)")
     a = ap.parse_args(argv)
     print_machine()
+    if a.profile:
+        from torch.profiler import ProfilerActivity, profile
+
+        set_threads(1)
+        data = scene(a.batch, 64)
+        kmeans_prior_rgb(data["x"], data["occ"], a.K)
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            kmeans_prior_rgb(data["x"], data["occ"], a.K)
+        print(
+            prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=12, max_name_column_width=30)
+        )
+        return []
     ress = [64] if a.quick else [int(s) for s in a.res.split(",")]
     threads = [1] if a.quick else [int(s) for s in a.threads.split(",")]
     reps = 3 if a.quick else a.reps

@@ -81,6 +81,14 @@ def test_registered_with_presets():
     # the baselines train on the same budget as the 3D-DLP model of their modality
     assert get_run_config("ae", "generic-shapes-rgb", "paper").train.steps == 18000
     assert get_run_config("savi", "generic-shapes-rgbd", "cpu").train.steps == 1500
+    from dlp3d.baselines.presets import VAE_BETA  # the swept β (docs/BASELINES.md) reaches the presets
+
+    for dataset, modality in [
+        ("generic-shapes-rgb", "rgb_voxels"),
+        ("generic-shapes-occ", "occ_voxels"),
+        ("generic-shapes-rgbd", "rgbd"),
+    ]:
+        assert get_run_config("vae", dataset, "cpu").model.beta == VAE_BETA[modality]
     with pytest.raises(Exception, match="unknown preset"):
         get_run_config("ae", "generic-shapes-rgb", "huge")
 

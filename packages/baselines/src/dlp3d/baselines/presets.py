@@ -122,8 +122,9 @@ def ae_presets(preset: str, dataset: str) -> RunConfig:
     )
 
 
-# β chosen by the sweep in docs/BASELINES.md (per modality: the KL scale differs with the number of voxels).
-VAE_BETA = {"rgb_voxels": 1e-3, "occ_voxels": 1e-3, "rgbd": 1e-3}
+# β picked per modality by the short sweep in docs/BASELINES.md (best validation masked PSNR / IoU / PSNR);
+# the scale differs per modality because the reconstruction terms are sums over voxels or pixels.
+VAE_BETA = {"rgb_voxels": 10.0, "occ_voxels": 0.1, "rgbd": 0.1}
 
 
 def vae_presets(preset: str, dataset: str) -> RunConfig:

@@ -18,7 +18,10 @@ class VAEConfig(AEConfig):
     ``beta`` was chosen by the sweep recorded in docs/BASELINES.md (the paper: "we tune β_KL").
     """
 
-    beta: float = doc(1e-3, "weight of the KL term (per-sample sum over latent dims, batch mean)")
+    beta: float = doc(
+        1.0,
+        "weight of the KL term (per-sample sum over latent dims, batch mean); presets set the swept value",
+    )
 
     def validate(self) -> None:
         super().validate()

@@ -213,9 +213,12 @@ def test_presets_follow_the_paper_table():
     assert (gs.n_particles, gs.n_proposals, gs.beta_kl, gs.beta_f, gs.beta_obj) == (30, 64, 0.08, 0.005, 0.08)
     assert gs.fg_ch_mult == (1, 4, 8) and gs.bg_ch_mult == (1, 1, 1, 2, 4) and gs.base_channels == 32
     assert gs.encoding == "split" and gs.glimpse_size == 16
-    mg = get_run_config("3d-dlp-d", "mimicgen-stack", "paper").model
+    mg = get_run_config("3d-dlp-d", "mimicgen-rgbd", "paper").model
     assert (mg.n_particles, mg.beta_kl, mg.beta_obj, mg.fg_ch_mult) == (16, 0.02, 0.01, (1, 2, 4))
-    uw = get_run_config("3d-dlp-d", "uw-rgbd-scenes", "paper").model
+    from dlp3d.core.models.image.presets import paper_model_fields  # no RGB-D Scenes v2 RGB-D dataset yet
+
+    uw = DLP3DDConfig(**paper_model_fields("rgbd-scenes-v2"))
+    uw.validate()
     assert (uw.n_particles, uw.n_proposals, uw.glimpse_ratio, uw.offset_prior_std) == (64, 256, 0.125, 0.1)
     cpu = get_run_config("2d-dlp", "generic-shapes-rgbd", "cpu", ["model.n_particles=8"])
     assert cpu.model.n_particles == 8 and cpu.model_name == "2d-dlp"

@@ -222,3 +222,30 @@ def test_presets_follow_the_paper_table():
     assert (uw.n_particles, uw.n_proposals, uw.glimpse_ratio, uw.offset_prior_std) == (64, 256, 0.125, 0.1)
     cpu = get_run_config("2d-dlp", "generic-shapes-rgbd", "cpu", ["model.n_particles=8"])
     assert cpu.model.n_particles == 8 and cpu.model_name == "2d-dlp"
+
+
+def test_keypoint_chamfer_kl_hand_computed_and_fixed_prior():
+    import math
+
+    from dlp3d.core.models.image.losses import chamfer_kl
+
+    mu_q = torch.tensor([[[0.0, 0.0]]])  # one posterior keypoint
+    var_q = torch.full((1, 1, 2), 0.01)
+    mu_p = torch.tensor([[[0.1, 0.0], [0.5, 0.5]]])  # two proposals
+    var_p = torch.full((1, 2, 2), 0.04)
+
+    def kl(d2):  # per axis: ½ (σq²/σp² + d²/σp² − 1 + ln σp² − ln σq²)
+        return 0.5 * (0.01 / 0.04 + d2 / 0.04 - 1 + math.log(0.04) - math.log(0.01))
+
+    near = kl(0.01) + kl(0.0)
+    far = kl(0.25) + kl(0.25)
+    # Σ_m min_k D (the near proposal) + Σ_k min_m D (each proposal to the only keypoint)
+    assert math.isclose(float(chamfer_kl(mu_q, var_q, mu_p, var_p)), near + (near + far), rel_tol=1e-5)
+    # with the default kp_prior="fixed" the SSM variances do not enter the KL (no incentive to flatten them)
+    model = DLP3DD(_cfg()).train()
+    torch.manual_seed(0)
+    out = model(_batch())
+    out2 = dict(out, proposal_var=out["proposal_var"] * 3.0)
+    assert torch.equal(model.loss(_batch(), out)["kl_kp"], model.loss(_batch(), out2)["kl_kp"])
+    ssm = DLP3DD(_cfg(kp_prior="ssm"))
+    assert not torch.equal(ssm.loss(_batch(), out)["kl_kp"], ssm.loss(_batch(), out2)["kl_kp"])

@@ -58,6 +58,15 @@ class ImageDLPConfig(Config):
     depth_prior_std: float = doc(1.0, "σ of the composition-order prior N(0, σ²) on z_c")
     transparency_prior: tuple[float, float] = doc((0.01, 0.01), "Beta(a, b) prior on z_t")
     feature_prior_std: float = doc(1.0, "σ of the N(0, σ²) prior on z_f and z_bg")
+    kp_prior: Literal["fixed", "ssm"] = doc(
+        "fixed",
+        "variance each SSM proposal carries in the keypoint Chamfer-KL: 'fixed' = offset_prior_std² "
+        "(default); 'ssm' = the SSM variance + kp_prior_var_min (lets the prior flatten its heatmaps; see "
+        "losses.py)",
+    )
+    kp_prior_var_min: float = doc(
+        1e-3, "with kp_prior='ssm': floor added to the SSM variances (normalised units²)"
+    )
     # loss weights
     beta_rec: float = doc(1.0, "weight of the reconstruction terms (paper: 1)")
     beta_kl: float = doc(0.08, "β_KL: weight of the whole KL term (paper GenericShapes: 0.08)")
@@ -124,6 +133,7 @@ class ImageDLPConfig(Config):
             "scale_prior_std",
             "depth_prior_std",
             "feature_prior_std",
+            "kp_prior_var_min",
         ):
             if not getattr(self, f) > 0:
                 raise ConfigError(f"{name}.{f}: must be > 0, got {getattr(self, f)}")

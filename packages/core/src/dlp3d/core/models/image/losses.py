@@ -11,11 +11,12 @@ Reductions: every term is summed over pixels/channels/particles/latent dimension
 - ``L_rgb``  Σ (x_rgb − x̂_rgb)²; ``L_D``  Σ valid · (x_D − x̂_D)² (the batch's ``valid`` mask when present;
   the dataset already maps invalid depth to the far plane, 1).
 - ``KL_kp``  the keypoint Chamfer-KL between the M posterior positions N(z_p, σ²_Δ) (stop-gradient) and the K
-  SSM proposals, each carrying the fixed prior N(z̄_k, offset_prior_std²): Σ_m min_k KL + Σ_k min_m KL. It is
-  the term that trains the prior CNN to propose where the particles go; the posterior itself is regularised by
-  the offset KL. The SSM variances are used only to select the particles: letting them into this KL lets the
-  prior shrink the KL by flattening its heatmaps (bimodal, maximal variance), which makes the proposals — and
-  hence the selection — uninformative (observed in a cpu-preset run).
+  SSM proposals N(z̄_k, v_k): Σ_m min_k KL + Σ_k min_m KL. It is the term that trains the prior CNN to propose
+  where the particles go; the posterior itself is regularised by the offset KL. ``kp_prior="fixed"``
+  (default): v_k = offset_prior_std², the SSM variances are used only to select the particles.
+  ``kp_prior="ssm"``: v_k = SSM variance + kp_prior_var_min — this lets the prior shrink the KL by flattening
+  its heatmaps (bimodal, maximal variance), which made the proposals, and hence the selection, uninformative
+  in our cpu-preset run (particles settled on fixed patches at the table edge).
 - Priors: Δz_p ~ N(0, offset_prior_std²), z_s (logit) ~ N(logit(glimpse_ratio), scale_prior_std²),
   z_c ~ N(0, depth_prior_std²), z_t ~ Beta(transparency_prior), z_f, z_bg ~ N(0, feature_prior_std²).
 """
@@ -67,7 +68,10 @@ def image_dlp_losses(
 
     z_t = out["z_t"].float()  # [B, M]
     # keypoint Chamfer-KL (trains the prior)
-    kp_var = torch.full_like(out["proposals"], cfg.offset_prior_std**2, dtype=torch.float32)
+    if cfg.kp_prior == "ssm":
+        kp_var = out["proposal_var"].float() + cfg.kp_prior_var_min
+    else:
+        kp_var = torch.full_like(out["proposals"], cfg.offset_prior_std**2, dtype=torch.float32)
     terms["kl_kp"] = chamfer_kl(
         out["z_p_mu"].detach().float(),
         out["offset_logvar"].detach().float().exp(),

@@ -21,10 +21,12 @@ steps, lr 4e-4 (5× the paper's 8e-5: the run is ~100× shorter), fp32 and ONE i
 (1.24 M parameters, batch 8): 0.6 s of CPU time per step; on the shared machine (load 10–12 on 2 cores) 1
 thread gave 2.2–3.6 s/step of wall time while 2 threads gave 14–30 s/step (oneDNN threads stall when the
 cores are oversubscribed), and bf16 autocast was no faster at these widths. Override ``train.threads=2`` on
-an idle machine. The paper's β's are kept. Measured run (2026-12-14, load ≈ 11): 800 steps in 43 min (3.25
-s/step); test PSNR 21.9 dB, fg-ARI 0.24 — at this budget the particles have not yet separated the small
-objects from the table (they settle on the table's edges); longer runs (``train.steps``) are needed for a
-good decomposition.
+an idle machine. The paper's β's are kept. Measured run (2026-12-14, load ≈ 11, with the then keypoint KL,
+now ``model.kp_prior=ssm``): 800 steps in 43 min (3.25 s/step); test PSNR 21.9 dB, fg-ARI 0.24 — at this
+budget the particles have not yet separated the small objects from the table (they settle on the table's
+edges); the particles were stuck on fixed patches because that keypoint KL let the prior flatten its
+heatmaps, which the default ``kp_prior=fixed`` removes (not yet re-measured at this preset); longer runs
+(``train.steps``) also help.
 
 ``smoke``: 32×32 images, K = 16, M = 4, base width 4 — a forward/backward in well under a second; for tests
 (its dataset must be generated at 32×32, or override ``model.image_size``).

@@ -5,9 +5,10 @@
 | RGB voxels (``x [B, 3, D, H, W]``) | ``masked_psnr``, ``iou``, ``fg_ari`` (if the model has entity masks) |
 | occupancy voxels (``x [B, 1, D, H, W]``) | ``iou``, ``fg_ari`` |
 | RGB-D (``x [B, 4, H, W]``, multi-view ``[B, V, 4, H, W]``) | ``psnr``, ``ssim``, ``lpips`` (on RGB),
-  ``psnr_depth`` (normalised depth channel), ``depth_rmse_m``, ``depth_mae_m``, ``fg_ari`` |
+  ``psnr_depth`` (normalised depth, valid pixels only), ``depth_rmse_m``, ``depth_mae_m``, ``fg_ari`` |
 
-Multi-view samples are scored per view and averaged over views.
+Multi-view samples are scored per view and averaged over views. RGB-only models (2D-DLP:
+``recon [B, 3, H, W]``) on RGB-D data are scored on colour only (no depth metrics).
 """
 
 from __future__ import annotations
@@ -52,6 +53,18 @@ def _ari(out, labels: torch.Tensor) -> torch.Tensor | None:
     return foreground_ari(em.float(), labels, getattr(out, "bg_mask", None))
 
 
+def psnr_masked(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """``10 · log10(1 / MSE)`` per image with the MSE over ``valid`` pixels only (peak 1, capped at 100 dB).
+
+    pred, target: ``[B, 1, H, W]``; valid: ``[B, 1, H, W]`` bool. An image with no valid pixel gives NaN.
+    """
+    v = valid.to(pred.dtype).double()
+    err = ((pred.double() - target.double()) ** 2 * v).flatten(1).sum(1)
+    n = v.flatten(1).sum(1)
+    mse = torch.where(n > 0, err / n.clamp_min(1), torch.full_like(err, float("nan")))
+    return 10.0 * torch.log10(1.0 / mse.clamp_min(1e-10))
+
+
 @torch.no_grad()
 def compute_metrics(batch: dict, out, kind: str) -> dict[str, torch.Tensor]:
     """Per-sample metrics ``{name: [B] float64, CPU}`` of a collated ``batch`` and its reconstruction ``out``.
@@ -61,7 +74,10 @@ def compute_metrics(batch: dict, out, kind: str) -> dict[str, torch.Tensor]:
     """
     x = batch["x"]
     rec = out.recon.to(x.device).float()
-    if rec.shape != x.shape:
+    rgb_only = kind == "rgbd" and rec.shape[-3] == 3 and rec.shape[:-3] == x.shape[:-3] and (
+        rec.shape[-2:] == x.shape[-2:]
+    )  # an RGB-only model (2D-DLP) on RGB-D data: scored on colour, no depth metrics
+    if rec.shape != x.shape and not rgb_only:
         raise ValueError(f"reconstruction shape {tuple(rec.shape)} differs from the input x {tuple(x.shape)}")
     res: dict[str, torch.Tensor] = {}
     if kind == "voxels":
@@ -87,7 +103,15 @@ def compute_metrics(batch: dict, out, kind: str) -> dict[str, torch.Tensor]:
         res["psnr"] = psnr(rgb_p, rgb_t)
         res["ssim"] = ssim(rgb_p, rgb_t)
         res["lpips"] = lpips(rgb_p, rgb_t)
-        res["psnr_depth"] = psnr(ri[:, 3:4].clamp(0, 1), xi[:, 3:4])
+        valid = flat(batch["valid"]).bool().to(x.device)
+        if rgb_only:
+            if multi:
+                res = {k: v.view(B, -1).nanmean(1) for k, v in res.items()}
+            a = _ari(out, batch.get("labels"))
+            if a is not None:
+                res["fg_ari"] = a
+            return {k: v.detach().double().cpu() for k, v in res.items()}
+        res["psnr_depth"] = psnr_masked(ri[:, 3:4].clamp(0, 1), xi[:, 3:4], valid)
         near = torch.as_tensor(batch["near"], dtype=torch.float64, device=x.device).reshape(-1)
         far = torch.as_tensor(batch["far"], dtype=torch.float64, device=x.device).reshape(-1)
         if multi:
@@ -95,7 +119,7 @@ def compute_metrics(batch: dict, out, kind: str) -> dict[str, torch.Tensor]:
             near = near.repeat_interleave(V) if near.numel() == B else near
             far = far.repeat_interleave(V) if far.numel() == B else far
         pred_m = near.view(-1, 1, 1, 1) + ri[:, 3:4].double().clamp(0, 1) * (far - near).view(-1, 1, 1, 1)
-        res.update(depth_error(pred_m, flat(batch["depth"]).double(), flat(batch["valid"]).bool()))
+        res.update(depth_error(pred_m, flat(batch["depth"]).double(), valid))
         if multi:
             res = {k: v.view(B, -1).nanmean(1) for k, v in res.items()}
         a = _ari(out, batch.get("labels"))

@@ -103,6 +103,7 @@ class ScriptedPolicy:
     close_steps: int = 12
     open_steps: int = 10
     max_phase_steps: int = 120
+    max_regrasps: int = 2  # re-grasps per pick after a missed grasp (the object did not rise with the hand)
     seed: int = 0
     noise: float = 0.0  # std of Gaussian action noise (diversity of demos); 0: deterministic
     _i: int = 0
@@ -114,13 +115,15 @@ class ScriptedPolicy:
     _down: np.ndarray = field(default_factory=lambda: np.eye(3))
     _rng: np.random.Generator | None = None
     _grasp_off: float = 0.0
+    _retries: int = 0
+    _lift_start: tuple = (0.0, 0.0)
     _hold_off: float = 0.0
     _phi: float | None = None
     _unw: float = 0.0
     _yaw_last: float = 0.0
 
     def reset(self, env) -> None:
-        self._i, self._phase, self._t = 0, "hover", 0
+        self._i, self._phase, self._t, self._retries = 0, "hover", 0, 0
         R = _eef_R(env)
         self._down = _rz(-yaw_of(R)) @ R  # the start orientation with its yaw removed (gripper pointing down)
         self._rng = np.random.default_rng(self.seed)
@@ -164,6 +167,8 @@ class ScriptedPolicy:
         return self._i >= len(self.steps)
 
     def _next_phase(self, name: str) -> None:
+        if name == "hover" and self._phase in ("home", "retreat", "done"):
+            self._retries = 0  # a new pick-and-place
         self._phase, self._t = name, 0
         self._hist = []
 
@@ -235,6 +240,13 @@ class ScriptedPolicy:
             else:
                 yaw_t = self._yaw_step(self._hold_off)
             if self._phase == "lift":
+                if self._t == 1:
+                    self._lift_start = (float(eef[2]), float(p_obj[2]))
+                if eef[2] - self._lift_start[0] > 0.05 and p_obj[2] - self._lift_start[1] < 0.01:
+                    if self._retries < self.max_regrasps:  # the hand rose without the object: grasp again
+                        self._retries += 1
+                        self._next_phase("hover")
+                        return self._command(eef, eef, R, yaw_t, -1.0)
                 z_carry = goal[2] + self.lift_height
                 target = eef + np.array([0, 0, z_carry - p_obj[2]])
                 target[:2] = eef[:2]

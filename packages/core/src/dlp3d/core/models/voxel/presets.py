@@ -43,6 +43,8 @@ _PRIOR_TABLE = {0.25: (0.2, 0.3), 0.125: (0.1, 0.15)}
 
 def _family(dataset: str) -> str:
     d = dataset.lower()
+    if d.startswith("robosuite-objects"):
+        return "shapenet-scenes"  # real-mesh object scenes on the GenericShapes table, like ShapeNetScenes
     if "mimicgen" in d or "robosuite" in d or d.startswith("mg-"):
         return "mimicgen"
     if "uw" in d or "rgbd-sd" in d or "rgb-d-sd" in d or "scenes-v2" in d:

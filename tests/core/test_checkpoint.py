@@ -202,3 +202,13 @@ def test_tied_and_view_tensors_are_saved(tmp_path):
     for k in ("tied.a", "tied.b", "view"):
         assert torch.equal(got[k], state[k]), k
     assert got["view"].shape == (2, 4)
+
+
+def test_check_checkpoint_kind_names_the_mismatch(tmp_path):
+    from dlp3d.core.io import CorruptFileError
+    from dlp3d.core.train.checkpoint import CheckpointData, check_checkpoint_kind
+
+    ck = CheckpointData(tmp_path, 3, {"run_config": {"kind": "equidiff"}}, {}, {}, {})
+    assert check_checkpoint_kind(ck, "equidiff", "x") is ck
+    with pytest.raises(CorruptFileError, match="holds a 'equidiff' checkpoint, not 'ec-diffuser'"):
+        check_checkpoint_kind(ck, "ec-diffuser", "point at an EC-Diffuser policy run directory")

@@ -15,8 +15,8 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
-from dlp3d.core.io import CorruptFileError
 from dlp3d.core.train.checkpoint import (
+    check_checkpoint_kind,
     find_resume_checkpoint,
     load_checkpoint,
     resolve_checkpoint,
@@ -81,22 +81,12 @@ class EquiDiffTrainResult:
     history: list[dict[str, float]] = field(default_factory=list)
 
 
-def _check_kind(ckpt) -> None:
-    kind = ckpt.meta.get("run_config", {}).get("kind")
-    if kind != KIND:
-        raise CorruptFileError(
-            ckpt.path / "config.json",
-            f"holds a {kind!r} checkpoint, not {KIND!r}",
-            "point at an EquiDiff run directory",
-        )
-
-
 def load_equidiff(
     path: str | Path, map_location: str | torch.device = "cpu"
 ) -> tuple[EquiDiffPolicy, dict[str, Any]]:
     """A trained EquiDiff policy (eval mode) from a run folder or checkpoint directory (verified)."""
     ckpt = load_checkpoint(resolve_checkpoint(path))
-    _check_kind(ckpt)
+    check_checkpoint_kind(ckpt, KIND, "point at an EquiDiff run directory")
     pol = EquiDiffPolicy(EquiDiffConfig.from_dict(ckpt.meta["run_config"]["model"]))
     pol.load_state_dict(ckpt.model_state)
     return pol.to(map_location).eval(), ckpt.meta
@@ -124,7 +114,7 @@ def train_equidiff(
     found = find_resume_checkpoint(out / "checkpoints") if resume else None
     if found is not None:
         ckpt = load_checkpoint(found)
-        _check_kind(ckpt)
+        check_checkpoint_kind(ckpt, KIND, "point at an EquiDiff run directory")
         if ckpt.meta["run_config"]["model"] != policy.cfg.to_dict():
             raise ValueError(
                 f"{out}: holds an EquiDiff checkpoint of a different config; use another directory"

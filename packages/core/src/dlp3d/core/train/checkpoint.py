@@ -57,6 +57,7 @@ __all__ = [
     "list_checkpoints",
     "capture_rng_state",
     "restore_rng_state",
+    "check_checkpoint_kind",
 ]
 
 FORMAT_VERSION = 1
@@ -463,3 +464,15 @@ def find_resume_checkpoint(
         return cand
     assert first_error is not None
     raise first_error
+
+
+def check_checkpoint_kind(ckpt: CheckpointData, kind: str, remedy: str) -> CheckpointData:
+    """Raises :class:`CorruptFileError` unless ``ckpt`` was written for ``kind`` (its run config's "kind").
+
+    Policies (EC-Diffuser, EquiDiff) store their own kind so that pointing one loader at another's run
+    directory fails with a clear message instead of a shape mismatch deep inside ``load_state_dict``.
+    """
+    got = ckpt.meta.get("run_config", {}).get("kind")
+    if got != kind:
+        raise CorruptFileError(ckpt.path / "config.json", f"holds a {got!r} checkpoint, not {kind!r}", remedy)
+    return ckpt

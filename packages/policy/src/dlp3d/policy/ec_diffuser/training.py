@@ -20,8 +20,8 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
-from dlp3d.core.io import CorruptFileError
 from dlp3d.core.train.checkpoint import (
+    check_checkpoint_kind,
     find_resume_checkpoint,
     load_checkpoint,
     resolve_checkpoint,
@@ -80,22 +80,12 @@ def save_policy(
     )
 
 
-def _kind_checked(ckpt) -> None:
-    kind = ckpt.meta.get("run_config", {}).get("kind")
-    if kind != KIND:
-        raise CorruptFileError(
-            ckpt.path / "config.json",
-            f"holds a {kind!r} checkpoint, not {KIND!r}",
-            "point at an EC-Diffuser policy run directory",
-        )
-
-
 def load_policy(
     path: str | Path, map_location: str | torch.device = "cpu"
 ) -> tuple[ECDiffuserPolicy, dict[str, Any]]:
     """Rebuilds a policy from a run folder or checkpoint directory (verified); ``(policy.eval(), config)``."""
     ckpt = load_checkpoint(resolve_checkpoint(path))
-    _kind_checked(ckpt)
+    check_checkpoint_kind(ckpt, KIND, "point at an EC-Diffuser policy run directory")
     policy = ECDiffuserPolicy(ECDiffuserConfig.from_dict(ckpt.meta["run_config"]["model"]))
     policy.load_state_dict(ckpt.model_state)
     return policy.to(map_location).eval(), ckpt.meta
@@ -126,7 +116,7 @@ def train_policy(
     found = find_resume_checkpoint(out / "checkpoints") if resume else None
     if found is not None:
         ckpt = load_checkpoint(found)
-        _kind_checked(ckpt)
+        check_checkpoint_kind(ckpt, KIND, "point at an EC-Diffuser policy run directory")
         if ckpt.meta["run_config"]["model"] != policy.cfg.to_dict():
             raise ValueError(f"{out}: holds a checkpoint of a different policy config; use another directory")
         policy.load_state_dict(ckpt.model_state)

@@ -20,8 +20,8 @@ from dlp3d.core.train.checkpoint import (
     find_resume_checkpoint,
     load_checkpoint,
     resolve_checkpoint,
+    resume_module_state,
     save_checkpoint,
-    unflatten_optimizer,
 )
 
 from .configuration_equidiff import EquiDiffConfig, EquiDiffTrainConfig
@@ -110,19 +110,16 @@ def train_equidiff(
     params = list(policy.live_modules().parameters())
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     run_cfg = {"kind": KIND, "model": policy.cfg.to_dict(), "train": cfg.to_dict()}
-    step, history = 0, []
-    found = find_resume_checkpoint(out / "checkpoints") if resume else None
-    if found is not None:
-        ckpt = load_checkpoint(found)
-        check_checkpoint_kind(ckpt, KIND, "point at an EquiDiff run directory")
-        if ckpt.meta["run_config"]["model"] != policy.cfg.to_dict():
-            raise ValueError(
-                f"{out}: holds an EquiDiff checkpoint of a different config; use another directory"
-            )
-        policy.load_state_dict(ckpt.model_state)
+    resumed = (
+        resume_module_state(
+            out / "checkpoints", KIND, "point at an EquiDiff run directory", policy, opt, policy.cfg.to_dict()
+        )
+        if resume
+        else None
+    )
+    step, history = resumed if resumed is not None else (0, [])
+    if resumed is not None:
         policy.to(dev)
-        step, history = ckpt.step, list(ckpt.trainer_state.get("history", []))
-        opt.load_state_dict(unflatten_optimizer(ckpt.optim_tensors, ckpt.trainer_state["optimizer"]))
     else:
         policy.fit_normalizers(data.all_actions(), data.proprio)
         policy.to(dev)

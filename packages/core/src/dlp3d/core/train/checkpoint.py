@@ -58,6 +58,7 @@ __all__ = [
     "capture_rng_state",
     "restore_rng_state",
     "check_checkpoint_kind",
+    "resume_module_state",
 ]
 
 FORMAT_VERSION = 1
@@ -476,3 +477,31 @@ def check_checkpoint_kind(ckpt: CheckpointData, kind: str, remedy: str) -> Check
     if got != kind:
         raise CorruptFileError(ckpt.path / "config.json", f"holds a {got!r} checkpoint, not {kind!r}", remedy)
     return ckpt
+
+
+def resume_module_state(
+    ckpt_root: str | os.PathLike,
+    kind: str,
+    remedy: str,
+    module: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    model_config: dict[str, Any],
+) -> tuple[int, list[dict[str, Any]]] | None:
+    """Restores ``module`` and ``optimizer`` from the newest valid checkpoint under ``ckpt_root``.
+
+    For training loops outside :func:`dlp3d.core.train.train` (the policies). The checkpoint must be of
+    ``kind`` (see :func:`check_checkpoint_kind`) and hold the same model config; returns ``(step, history)``
+    from its trainer state, or None when there is nothing to resume.
+    """
+    found = find_resume_checkpoint(Path(ckpt_root))
+    if found is None:
+        return None
+    ckpt = check_checkpoint_kind(load_checkpoint(found), kind, remedy)
+    if ckpt.meta["run_config"]["model"] != model_config:
+        raise ValueError(
+            f"{Path(ckpt_root).parent}: holds a {kind} checkpoint of a different model config; "
+            "use another directory"
+        )
+    module.load_state_dict(ckpt.model_state)
+    optimizer.load_state_dict(unflatten_optimizer(ckpt.optim_tensors, ckpt.trainer_state["optimizer"]))
+    return ckpt.step, list(ckpt.trainer_state.get("history", []))

@@ -25,8 +25,8 @@ from dlp3d.core.train.checkpoint import (
     find_resume_checkpoint,
     load_checkpoint,
     resolve_checkpoint,
+    resume_module_state,
     save_checkpoint,
-    unflatten_optimizer,
 )
 
 from .configuration_ec_diffuser import ECDiffuserConfig, PolicyTrainConfig
@@ -112,17 +112,15 @@ def train_policy(
     dev = torch.device(device)
     policy.to(dev)
     opt = torch.optim.AdamW(policy.denoiser.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    step, history = 0, []
-    found = find_resume_checkpoint(out / "checkpoints") if resume else None
-    if found is not None:
-        ckpt = load_checkpoint(found)
-        check_checkpoint_kind(ckpt, KIND, "point at an EC-Diffuser policy run directory")
-        if ckpt.meta["run_config"]["model"] != policy.cfg.to_dict():
-            raise ValueError(f"{out}: holds a checkpoint of a different policy config; use another directory")
-        policy.load_state_dict(ckpt.model_state)
+    remedy = "point at an EC-Diffuser policy run directory"
+    resumed = (
+        resume_module_state(out / "checkpoints", KIND, remedy, policy, opt, policy.cfg.to_dict())
+        if resume
+        else None
+    )
+    step, history = resumed if resumed is not None else (0, [])
+    if resumed is not None:
         policy.to(dev)
-        step, history = ckpt.step, list(ckpt.trainer_state.get("history", []))
-        opt.load_state_dict(unflatten_optimizer(ckpt.optim_tensors, ckpt.trainer_state["optimizer"]))
     else:
         policy.normalizer.fit(windows.episodes())
         policy.normalizer.to(dev)

@@ -190,3 +190,18 @@ def test_ssm_raw_hand_value_and_learned_gradient():
         SSMPrior(1, 8, raw=True)(torch.zeros(1, 1, 9, 8, 8))
     with pytest.raises(ValueError, match="cube"):
         SSMPrior(1, 10, raw=True)
+
+
+def test_kept_set_ties_broken_by_raster_order():
+    # 10 voxels of one colour, N_keep 4: the kept set is the first 4 in raster order (equal L*: lower index
+    # first), so the single proposal is their mean position, the same with or without the occupancy channel.
+    n = 8
+    x = torch.zeros(1, 3, n, n, n)
+    occ = torch.zeros(1, 1, n, n, n)
+    lin = torch.tensor([3, 9, 17, 40, 77, 100, 200, 301, 402, 511])
+    x.reshape(1, 3, -1)[:, :, lin] = 0.5
+    occ.reshape(1, 1, -1)[:, :, lin] = 1
+    expect = voxel_positions(lin[:4], (n, n, n)).mean(0)
+    for o in (occ, None):
+        p = kmeans_prior_rgb(x, o, 1, n_keep=4, generator=torch.Generator().manual_seed(0))
+        assert torch.allclose(p.kp[0, 0], expect, atol=1e-6)

@@ -3,7 +3,9 @@
 
 * :func:`kmeans_prior_rgb` — the paper's appearance-aware K-means (3D-DLP-VC): sRGB → linear → XYZ (D65) →
   CIELAB, concatenated with the normalised position (6-D), whitened per sample and per dimension over the kept
-  voxels; the kept set is the top-``N_keep`` voxels by lightness L*; ``n_samp`` voxels are sampled ∝ L*,
+  voxels; the kept set is the top-``N_keep`` voxels by lightness L* (equal L*: lower raster index first);
+  only the candidate (occupied) voxels are gathered and converted, never the full grid; ``n_samp`` voxels
+  are sampled ∝ L*,
   seeded with k-means++ and refined with Lloyd iterations; every kept voxel is then re-assigned and each
   cluster's anchor is the L*-weighted mean of its voxels' *positions*, with the L*-weighted intra-cluster
   covariance plus a ridge.
@@ -126,11 +128,11 @@ def lattice_proposals(K: int, batch: int, device: torch.device | str = "cpu") ->
     return pts.unsqueeze(0).expand(batch, K, 3).contiguous()
 
 
-def _sqdist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Squared Euclidean distances ``[B, N, K]`` between ``a [B, N, F]`` and ``b [B, K, F]`` (clamped ≥ 0)."""
-    return (
-        a.pow(2).sum(-1, keepdim=True) - 2.0 * a @ b.transpose(1, 2) + b.pow(2).sum(-1).unsqueeze(1)
-    ).clamp_min(0)
+def _nearest(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Index ``[B, N]`` of the nearest of the centres ``b [B, K, F]`` (squared Euclidean) to each row of
+    ``a [B, N, F]``: argmin over k of ``|b_k|² - 2 a·b_k`` (``|a|²`` does not change the argmin), one fused
+    batched matmul plus a min reduction (lowest k on ties)."""
+    return torch.baddbmm(b.pow(2).sum(-1).unsqueeze(1), a, b.transpose(1, 2), alpha=-2.0).min(-1).indices
 
 
 def weighted_kmeans(
@@ -153,31 +155,33 @@ def weighted_kmeans(
     w = torch.where(w.sum(-1, keepdim=True) > 0, w, torch.ones_like(w))
     idx = torch.multinomial(w, n_samp, replacement=True, generator=generator)  # [B, n]
     S = torch.gather(feats, 1, idx.unsqueeze(-1).expand(B, n_samp, F))  # [B, n, F]
-    bidx = torch.arange(B, device=dev)
     # k-means++ seeding: first centre uniform, then ∝ squared distance to the nearest chosen centre
-    # (inverse-CDF sampling with uniforms drawn up front; distances to the new centre via one batched matmul).
+    # (inverse-CDF sampling with uniforms drawn up front; +1e-12 makes coincident points equally likely).
+    # Feature-major samples St [B, F, n]: the distance to the new centre is one subtract-square-sum over F.
+    St = S.transpose(1, 2).contiguous()
     C = torch.empty(B, K, F, device=dev, dtype=S.dtype)
     first = torch.randint(0, n_samp, (B,), device=dev, generator=generator)
-    C[:, 0] = S[bidx, first]
-    s_sq = S.pow(2).sum(-1, keepdim=True)  # [B, n, 1]
-    d2 = (S - C[:, :1]).pow(2).sum(-1)  # [B, n]
+    c = torch.gather(St, 2, first.view(B, 1, 1).expand(B, F, 1))  # [B, F, 1]
+    C[:, 0] = c.squeeze(-1)
+    d2 = (St - c).square_().sum(1)  # [B, n]
     u = torch.rand(K, B, 1, device=dev, generator=generator, dtype=S.dtype)
+    cdf = torch.empty_like(d2)
     for k in range(1, K):
-        cdf = (d2 + 1e-12).cumsum(-1)
-        j = torch.searchsorted(cdf, u[k] * cdf[:, -1:]).clamp_(max=n_samp - 1).squeeze(1)
-        c = S[bidx, j]  # [B, F]
-        C[:, k] = c
-        dn = torch.baddbmm(s_sq, S, c.unsqueeze(-1), alpha=-2.0).squeeze(-1) + c.pow(2).sum(-1, keepdim=True)
-        torch.minimum(d2, dn.clamp_min(0), out=d2)
-    # Lloyd iterations, vectorised over clusters and samples (scatter-add of one-hot assignments).
-    ones = torch.ones(B, n_samp, device=dev, dtype=S.dtype)
+        torch.cumsum(d2 + 1e-12, -1, out=cdf)
+        j = torch.searchsorted(cdf, u[k] * cdf[:, -1:]).clamp_(max=n_samp - 1)  # [B, 1]
+        c = torch.gather(St, 2, j.unsqueeze(1).expand(B, F, 1))
+        C[:, k] = c.squeeze(-1)
+        torch.minimum(d2, (St - c).square_().sum(1), out=d2)
+    # Lloyd iterations, vectorised over clusters and samples: one scatter-add of [samples, 1] per iteration
+    # gives the per-cluster sums and counts.
+    S1 = torch.cat([S, torch.ones(B, n_samp, 1, device=dev, dtype=S.dtype)], dim=-1)  # [B, n, F + 1]
     for _ in range(iters):
-        a = _sqdist(S, C).argmin(-1)  # [B, n]
-        sums = torch.zeros(B, K, F, device=dev, dtype=S.dtype).scatter_add_(
-            1, a.unsqueeze(-1).expand(-1, -1, F), S
+        a = _nearest(S, C)  # [B, n]
+        acc = torch.zeros(B, K, F + 1, device=dev, dtype=S.dtype).scatter_add_(
+            1, a.unsqueeze(-1).expand(-1, -1, F + 1), S1
         )
-        cnt = torch.zeros(B, K, device=dev, dtype=S.dtype).scatter_add_(1, a, ones)
-        C = torch.where(cnt.unsqueeze(-1) > 0, sums / cnt.clamp_min(1).unsqueeze(-1), C)
+        cnt = acc[..., F:]
+        C = torch.where(cnt > 0, acc[..., :F] / cnt.clamp_min(1), C)
     return C
 
 
@@ -237,7 +241,7 @@ def kmeans_proposals(
             feats = (feats - mu) / (var.sqrt() + 1e-9)
         feats = feats * vf.unsqueeze(-1)
         C = weighted_kmeans(feats, w, K, iters=iters, n_samp=n_samp, generator=generator)
-        assign = _sqdist(feats, C).argmin(-1)  # [B, N]
+        assign = _nearest(feats, C)  # [B, N]
         mean, cov, wsum = cluster_stats(pos, w, assign, K, ridge)
         # clusters without weight: the unweighted mean of the voxels assigned to them (e.g. black voxels), or
         # the sample's weighted centroid when no voxel is assigned; covariance fallback_var·I either way.
@@ -260,6 +264,20 @@ def _check_volume(x: torch.Tensor, channels: int, name: str) -> None:
         raise ValueError(
             f"{name}: expected a voxel tensor [B, {channels}, D, H, W], got shape {tuple(x.shape)}"
         )
+
+
+def _rgb_candidates(rgb: torch.Tensor, occ: torch.Tensor | None, nk: int) -> torch.Tensor:
+    """Candidate voxels ``[B, N]`` of the RGB prior: the occupied ones (``occ > 0.5``) or, without ``occ``,
+    every voxel that is not black plus, where fewer than ``nk`` are, the first black voxels in raster order
+    up to ``nk`` (black voxels have L* = 0: they can only be kept as such fill, which enters the whitening
+    statistics but carries no weight)."""
+    B, _, N = rgb.shape
+    if occ is not None:
+        return occ.reshape(B, N) > 0.5
+    lit = (rgb > 0).any(1)
+    black = ~lit
+    need = (nk - lit.sum(1, keepdim=True)).clamp_min(0)
+    return lit | (black & (black.cumsum(1) <= need))
 
 
 def kmeans_prior_rgb(
@@ -286,19 +304,35 @@ def kmeans_prior_rgb(
     with torch.no_grad(), torch.autocast(x.device.type, enabled=False):
         B, _, D, H, W = x.shape
         N = D * H * W
-        rgb = x.float().reshape(B, 3, N)
-        Y = _luminance(rgb)  # [B, N]; L* is monotone in Y, so the top voxels by Y are the top by L*
-        cand = occ.reshape(B, N) > 0.5 if occ is not None else torch.ones_like(Y, dtype=torch.bool)
-        score = torch.where(cand, Y, torch.full_like(Y, -1.0))
         nk = min(n_keep, N)
-        top, idx = torch.topk(score, nk, dim=1)  # [B, nk]
-        # canonical (raster) order of the kept set, so that the sampling does not depend on how topk orders
-        # ties (a translated scene then gives translated proposals)
-        idx, order = torch.sort(idx, dim=1)
-        valid = torch.gather(top, 1, order) >= 0
-        col = torch.gather(rgb, 2, idx.unsqueeze(1).expand(B, 3, nk)).transpose(1, 2)  # [B, nk, 3]
-        lab = rgb_to_lab(col)
-        pos = voxel_positions(idx, (D, H, W))
+        rgb = x.reshape(B, 3, N)
+        cand = _rgb_candidates(rgb, occ, nk)  # [B, N] bool
+        # Only the candidates are converted to CIELAB: gather them (raster order, per sample) into a padded
+        # [B, Nc] layout (padding: index N, score -1), then keep the top-N_keep by L* (when more than N_keep).
+        flat = cand.reshape(-1).nonzero().squeeze(1)  # [T], sample-major, raster order within a sample
+        bi = torch.div(flat, N, rounding_mode="floor")
+        vi = flat - bi * N
+        cnt = torch.bincount(bi, minlength=B)  # [B]
+        nc = max(1, int(cnt.max()))  # the padded width (the one host sync of the prior)
+        slot = torch.arange(flat.numel(), device=x.device) - (cnt.cumsum(0) - cnt)[bi]
+        lab_c = rgb_to_lab(rgb[bi, :, vi])  # [T, 3]
+        lab = torch.zeros(B, nc, 3, device=x.device)
+        lab[bi, slot] = lab_c
+        idx = torch.full((B, nc), N, dtype=torch.long, device=x.device)
+        idx[bi, slot] = vi
+        score = torch.full((B, nc), -1.0, device=x.device)
+        score[bi, slot] = lab_c[:, 0]
+        if nc > nk:
+            # top-N_keep by L* (equal L*: lower raster index first — a stable sort, so the kept set does not
+            # depend on how a top-k kernel breaks ties), back in canonical (raster) order so that the sampling
+            # does not depend on the ranking order (a translated scene then gives translated proposals)
+            rank = torch.sort(score, dim=1, descending=True, stable=True).indices[:, :nk]
+            keep = torch.sort(rank, dim=1).values
+            lab = torch.gather(lab, 1, keep.unsqueeze(-1).expand(B, nk, 3))
+            idx = torch.gather(idx, 1, keep)
+            score = torch.gather(score, 1, keep)
+        valid = score > -0.5  # padding rows are inert: zero weight, excluded from the whitening statistics
+        pos = voxel_positions(idx.clamp(max=N - 1), (D, H, W))
         w = lab[..., 0].clamp_min(0.0) * valid
         feats = torch.cat([lab, pos], dim=-1)
         return kmeans_proposals(

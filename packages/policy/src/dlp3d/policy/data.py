@@ -17,7 +17,10 @@ Registered names (``dlp3d.core.data.registry``):
 * ``mimicgen-rgbd`` (``rgbd``, 4 channels): the cameras' RGB-D images for 2D-DLP / 3D-DLP-D. Option
   ``camera``:
   ``agentview`` (default) or ``sideview`` (one view per sample), ``all`` (both views, a leading ``V`` axis),
-  ``each`` (every (frame, camera) pair is a sample).
+  ``each`` (every (frame, camera) pair is a sample). Option ``image_size``: the side the images are resized to
+  (the 2D model's size; default: the capture size) — colour through
+  :func:`dlp3d.policy.frames.images.rgb_to_model_input`, the same function the token datasets and the live
+  rollouts use, depth / validity / labels by nearest pixel, ``K`` rescaled.
 
 Splits are by demo (80/10/10 of the file's demo order): a demo's frames never straddle splits.
 :class:`MimicGenTrajectories` gives per-demo access (actions, proprio, frames in order) for policy datasets.
@@ -35,6 +38,7 @@ from torch.utils.data import Dataset
 
 from dlp3d.core.data.registry import DatasetSpec, DatasetUnavailableError, data_root, register_dataset
 
+from .frames.images import resize_nearest, rgb_to_model_input, scale_intrinsics
 from .frames.store import FrameStore
 
 __all__ = [
@@ -134,10 +138,16 @@ class MimicGenVoxelFrames(_Frames):
 
 
 class MimicGenRGBDFrames(_Frames):
-    """RGB-D frames (docs/ARCHITECTURE.md RGB-D sample; ``camera="all"`` adds a leading ``V`` axis)."""
+    """RGB-D frames (docs/ARCHITECTURE.md RGB-D sample; ``camera="all"`` adds a leading ``V`` axis) at
+    ``image_size`` × ``image_size`` (default: the capture size)."""
 
-    def __init__(self, root, split, *, task="stack", camera="agentview", stride=1, frames_dir=None):
+    def __init__(
+        self, root, split, *, task="stack", camera="agentview", stride=1, frames_dir=None, image_size=None
+    ):
         super().__init__(root, split, task, stride, frames_dir)
+        if image_size is not None and (isinstance(image_size, bool) or int(image_size) <= 0):
+            raise ValueError(f"image_size: expected a positive integer (pixels), got {image_size!r}")
+        self.image_size = None if image_size is None else int(image_size)
         cams = self.store.cameras
         if camera in ("all", "each"):
             self.views = list(range(len(cams)))
@@ -161,8 +171,17 @@ class MimicGenRGBDFrames(_Frames):
             frame, views = index, self.views
         demo, t = self.locate(frame)
         f = self.store.rgbd(demo, t, views)
-        rgb = torch.from_numpy(f["rgb"]).permute(0, 3, 1, 2).float() / 255.0  # [V, 3, H, W]
-        depth = torch.from_numpy(f["depth"]).unsqueeze(1)  # [V, 1, H, W]
+        depth = torch.from_numpy(f["depth"])  # [V, H, W]
+        seg = torch.from_numpy(f["seg"])
+        K = torch.from_numpy(f["K"]).float()
+        hw = tuple(depth.shape[-2:])
+        if self.image_size is None:  # the capture size
+            rgb = torch.from_numpy(f["rgb"]).permute(0, 3, 1, 2).float() / 255.0  # [V, 3, H, W]
+        else:  # the model's size: the same preparation as the token datasets and the live rollouts
+            s = self.image_size
+            rgb = rgb_to_model_input(f["rgb"], s)  # [V, 3, S, S]
+            depth, seg, K = resize_nearest(depth, s), resize_nearest(seg, s), scale_intrinsics(K, hw, s)
+        depth = depth.unsqueeze(1)  # [V, 1, H, W]
         valid = torch.isfinite(depth) & (depth > 0)
         depth = torch.where(valid, depth, torch.zeros_like(depth))
         dn = ((depth - self.near) / (self.far - self.near)).clamp(0.0, 1.0)
@@ -172,8 +191,8 @@ class MimicGenRGBDFrames(_Frames):
             "rgb": rgb,
             "depth": depth,
             "valid": valid,
-            "labels": torch.from_numpy(f["seg"]),
-            "K": torch.from_numpy(f["K"]).float(),
+            "labels": seg,
+            "K": K,
             "T_wc": torch.from_numpy(f["T_wc"]).float(),
         }
         if self.camera != "all":

@@ -39,6 +39,8 @@ from tqdm.auto import tqdm
 from dlp3d.core.io import CorruptFileError, atomic_write_bytes, atomic_write_json, read_json, sha256_bytes
 from dlp3d.core.particles import Particles
 
+from .frames.images import rgb_to_model_input
+
 __all__ = [
     "METHODS",
     "REPRESENTATION_MODEL",
@@ -126,18 +128,11 @@ class Representation:
         return 3 if self.method == "3d-dlp" else 2
 
     def images_to_input(self, rgb: np.ndarray) -> torch.Tensor:
-        """``rgb [B, V, H, W, 3]`` uint8 (all cameras) -> model input ``[B, V', 3, S, S]`` float in [0, 1]."""
-        x = torch.from_numpy(np.ascontiguousarray(rgb[:, self.views])).permute(0, 1, 4, 2, 3).float() / 255.0
-        b, v = x.shape[:2]
-        if x.shape[-1] != self.image_size or x.shape[-2] != self.image_size:
-            x = F.interpolate(
-                x.flatten(0, 1),
-                size=(self.image_size, self.image_size),
-                mode="bilinear",
-                antialias=True,
-                align_corners=False,
-            ).view(b, v, 3, self.image_size, self.image_size)
-        return x
+        """``rgb [B, V, H, W, 3]`` uint8 (all cameras) -> model input ``[B, V', 3, S, S]`` float in [0, 1].
+
+        Resized by :func:`~dlp3d.policy.frames.images.rgb_to_model_input`, the function the ``mimicgen-rgbd``
+        training dataset uses too (token datasets and live rollouts both come through here)."""
+        return rgb_to_model_input(np.asarray(rgb)[:, self.views], self.image_size)
 
     @torch.no_grad()
     def encode(self, x: torch.Tensor, occ: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:

@@ -30,7 +30,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from dlp3d.core.config import Config, ConfigError, doc
@@ -45,6 +44,7 @@ __all__ = [
     "REPRESENTATION_DATASET",
     "TEXT_ENCODER_NONE",
     "preset_data_root",
+    "representation_run_config",
 ]
 
 SUITES = {
@@ -152,6 +152,35 @@ def _ensure_frames(task: str, sp: PolicySuitePreset, root: Path, demos: str | No
     return FrameStore(out)
 
 
+def representation_run_config(
+    method: str,
+    task: str,
+    preset: str,
+    sp: PolicySuitePreset,
+    frames_root: Path,
+    data_root: Path,
+    overrides: list[str],
+):
+    """The run config the protocol trains ``method``'s representation with (on the task's frames).
+
+    2D methods: the captured images (``sp.image_size``) are resized to the model's ``image_size`` by the
+    dataset, with the function the token datasets and the live rollouts use
+    (:func:`dlp3d.policy.frames.images.rgb_to_model_input`), so the model sees one image size everywhere."""
+    from dlp3d.core.presets import apply_run_overrides, get_run_config
+    from dlp3d.policy.tokens_dataset import REPRESENTATION_MODEL
+
+    model_name = REPRESENTATION_MODEL[method]
+    opts = [f"data.options.task={task}", f"data.options.frames_dir={frames_root}", f"data.root={data_root}"]
+    if model_name == "3d-dlp-vc":
+        opts.append(f"data.resolution={sp.resolution}")
+    else:  # single view: the agentview images; multi-view: one shared model on both cameras' images
+        opts.append(f"data.options.camera={'agentview' if method == '2d-dlp' else 'each'}")
+    cfg = get_run_config(model_name, REPRESENTATION_DATASET[model_name], preset, opts + list(overrides))
+    if model_name != "3d-dlp-vc":
+        cfg = apply_run_overrides(cfg, [f"data.options.image_size={int(cfg.model.image_size)}"])
+    return cfg
+
+
 def _representation(
     method: str,
     task: str,
@@ -164,7 +193,6 @@ def _representation(
     data_root: Path,
     progress: bool,
 ):
-    from dlp3d.core.presets import get_run_config
     from dlp3d.core.train import load_trained, train
     from dlp3d.policy.tokens_dataset import REPRESENTATION_MODEL, Representation
 
@@ -172,19 +200,7 @@ def _representation(
     if method in given:
         ckpt = Path(given[method])
     else:
-        dataset = REPRESENTATION_DATASET[model_name]
-        opts = [
-            f"data.options.task={task}",
-            f"data.options.frames_dir={store.root}",
-            f"data.root={data_root}",
-        ]
-        if model_name == "3d-dlp-vc":
-            opts.append(f"data.resolution={sp.resolution}")
-        else:  # single view: the agentview images; multi-view: one shared model on both cameras' images
-            opts.append(f"data.options.camera={'agentview' if method == '2d-dlp' else 'each'}")
-            # the frames' images are not resized by the dataset: the model works at the capture size
-            opts.append(f"model.image_size={int(np.max(store.manifest['image_size']))}")
-        cfg = get_run_config(model_name, dataset, preset, opts + list(overrides))
+        cfg = representation_run_config(method, task, preset, sp, store.root, data_root, overrides)
         ckpt = out / "checkpoints" / task / model_name / cfg.hash()
         _log(f"{task}/{method}: representation {model_name} -> {ckpt}")
         train(cfg, ckpt, resume=True, progress=progress)

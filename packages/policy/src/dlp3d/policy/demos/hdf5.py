@@ -80,7 +80,8 @@ def write_demos(
         ]:
             if arr.shape[0] != T:
                 raise ValueError(f"demo {d.name}: {key} has {arr.shape[0]} steps, actions have {T}")
-    with atomic_write(path) as f, h5py.File(f, "w") as h:
+    # h5py reads back from the file object while writing (e.g. when creating groups late): open it w+b
+    with atomic_write(path, "w+b") as f, h5py.File(f, "w") as h:
         g = h.create_group("data")
         g.attrs["env_args"] = json.dumps(env_args)
         g.attrs["total"] = int(sum(len(d) for d in demos))

@@ -19,7 +19,7 @@ published numbers only).
 
 methods:  3d-dlp (3D-DLP-VC tokens), 2d-dlp (2D-DLP, agentview), 2d-dlp-mv (2D-DLP, both cameras),
           equidiff (C4-equivariant diffusion policy on the RGB voxel grid)
-presets:  smoke (seconds-minutes: 3 demos, 16^3, 1 rollout/seed), cpu (20 demos, 32^3, 10 rollouts/seed),
+presets:  smoke (seconds-minutes: 3 demos, 16^3, 1 rollout/seed), cpu (20 demos, 32^3, 5 rollouts/seed),
           paper (200 demos, 64^3, 50 rollouts/seed, the paper's policy table)
 rlbench10 needs RLBench + PyRep + CoppeliaSim; without them it stops at once with the install steps.
 

@@ -107,10 +107,23 @@ class PolicySuitePreset(Config):
 
 
 def get_suite_preset(preset: str) -> PolicySuitePreset:
+    """Sizes of a named preset.
+
+    - ``smoke``: minutes; 3 demos, 16³, 1 rollout of 16 steps per seed (tests, CI).
+    - ``cpu``: one task × one method in about an hour on the shared 2-core machine: 20 scripted demos
+      (≈ 2200 frames), 32³ grids, 128² captures (2D models get them resized to their 64²), **5 rollouts per
+      seed** (15 per method over the 3 seeds, 500 steps max each). Stage costs measured here (2026-12-14,
+      stack, one thread, load ≈ 5 on 2 cores): demos 0.5 min, frames 6 min (shared by all methods of a task),
+      representation 2D-DLP 800 steps × ≈ 1.3 s, 3D-DLP-VC 3000 steps × ≈ 0.8 s, tokens ≈ 1 min, EC-Diffuser
+      1000 steps × 1.0 s ≈ 17 min, a 500-step rollout ≈ 37 s (2D) / 46 s (3D, fuse + voxelise every replan).
+      With 10 rollouts per seed (30 episodes, up to 23 min) a method took ≈ 80 min, so the rollouts were
+      halved; per-seed rates over 5 episodes are coarse (steps of 20 points) — ``paper`` keeps 50.
+    - ``paper``: the paper's counts (200 demos, 64³, 50 rollouts per seed).
+    """
     if preset == "smoke":
         return PolicySuitePreset(n_demos=3, resolution=16, image_size=64, n_rollouts=1, max_steps=16)
     if preset == "cpu":
-        return PolicySuitePreset(n_demos=20, resolution=32, image_size=128, n_rollouts=10, max_steps=500)
+        return PolicySuitePreset(n_demos=20, resolution=32, image_size=128, n_rollouts=5, max_steps=500)
     if preset == "paper":
         return PolicySuitePreset()
     raise ConfigError(f"unknown preset {preset!r}; choose smoke, cpu or paper")

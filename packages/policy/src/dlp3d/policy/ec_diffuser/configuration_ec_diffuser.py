@@ -139,8 +139,11 @@ def get_policy_preset(preset: str, task: str = "stack") -> tuple[ECDiffuserConfi
     """Model + training config of a named preset for one task (horizon/exe from :data:`TASK_HORIZONS`).
 
     - ``smoke``: 2 tiny layers, a few dozen steps: seconds, for tests and CI.
-    - ``cpu``: 3 layers of width 128 (MLP ratio 2), batch 16, 2000 steps: sized at ~30 GFLOP per step
-      (M = 24, H = 16), i.e. about 20 min on 2 uncontended CPU cores for one task.
+    - ``cpu``: 3 layers of width 128 (MLP ratio 2), batch 16, 1000 steps (≈ 7 passes over the 20 demos'
+      ≈ 2200 windows of the ``cpu`` protocol). Measured here (2026-12-14, one thread, machine load ≈ 5 on 2
+      cores, M = 12, H = 16): 1.0 s per step, i.e. ≈ 17 min per task and method; 2000 steps (34 min) did not
+      fit the protocol's one-hour budget for one task × one method next to the representation (15–40 min)
+      and the rollouts.
     - ``paper``: 6 layers / 8 heads / width 256, batch 512, lr 1e-4, T = 5, EMA 0.995.
     """
     h, exe = horizon_for_task(task)
@@ -157,7 +160,7 @@ def get_policy_preset(preset: str, task: str = "stack") -> tuple[ECDiffuserConfi
                 horizon=h, n_exe_steps=exe, hidden_dim=128, n_layers=3, n_heads=4, mlp_ratio=2.0
             ),
             PolicyTrainConfig(
-                batch_size=16, lr=3e-4, steps=2000, ema_start=200, log_every=50, ckpt_every=250
+                batch_size=16, lr=3e-4, steps=1000, ema_start=200, log_every=50, ckpt_every=250
             ),
         )
     if preset == "paper":

@@ -169,3 +169,25 @@ def test_submitit_local_executor_same_results(tmp_path, monkeypatch):
     )
     assert ra["per_sample"] == rb["per_sample"] and ra["config_hash"] == rb["config_hash"]
     assert list((tmp_path / "b" / "submitit").rglob("*_log.out"))  # it really ran as a submitit job
+
+
+def test_protocol_options_object_equals_keywords_and_rejects_bad_input(tmp_path):
+    from dlp3d.eval.protocols.ablate import plan_ablation
+    from dlp3d.eval.protocols.recon import ProtocolOptions
+
+    kw = dict(data_root=str(tmp_path), progress=False, plugins=["eval_fixture"], overrides=["train.steps=2"])
+    opts = ProtocolOptions(**kw, seed_offset=4)
+    by_kw = plan_recon(["test-eval-occ"], [M], 2, "smoke", str(tmp_path), seed_offset=4, **kw)
+    by_opts = plan_recon(["test-eval-occ"], [M], 2, "smoke", str(tmp_path), opts)
+    assert by_kw.jobs == by_opts.jobs and [j.seed for j in by_kw.jobs] == [4, 5]
+    assert by_kw.jobs[0].overrides == ("train.steps=2",) and by_kw.jobs[0].plugins == ("eval_fixture",)
+    assert [j.record for j in by_kw.jobs] == [True, False]
+    # keywords on top of an options object win
+    quiet = plan_recon(["test-eval-occ"], [M], 1, "smoke", str(tmp_path), opts, record=False)
+    assert [(j.seed, j.record) for j in quiet.jobs] == [(4, False)]
+    with pytest.raises(TypeError, match="plan_recon: unknown option.*'recrod'"):
+        plan_recon(["test-eval-occ"], [M], 1, "smoke", str(tmp_path), opts, recrod=False)
+    with pytest.raises(TypeError, match="plan_ablation: unknown option"):
+        plan_ablation(["occ-loss"], ["test-eval-occ"], 1, "smoke", str(tmp_path), seeds_offset=1)
+    with pytest.raises(ValueError, match="seeds: expected a whole number >= 1, got 0"):
+        plan_recon(["test-eval-occ"], [M], 0, "smoke", str(tmp_path), opts)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from ._protocol_args import add_common, common_kwargs, execute, split_names
+from ._protocol_args import execute, split_names
+from .recon import add_protocol_arguments, protocol_args
 
 HELP = "named ablation protocols (prior, chroma, glimpse, particles, occupancy loss, RGB-D encoding)"
 
@@ -34,34 +35,21 @@ def _description() -> str:
 DESCRIPTION = _description()
 
 
+#: the command's name lists (flag, default, help); the other flags are the protocols' shared ones
+_NAME_FLAGS = (
+    ("--ablation", ["all"], "ablation names (listed above) or 'all'"),
+    ("--dataset", None, "dataset(s) to ablate on (default: each ablation's default)"),
+)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--ablation",
-        nargs="+",
-        default=["all"],
-        metavar="NAME",
-        help="ablation names (listed above) or 'all'",
-    )
-    parser.add_argument(
-        "--dataset",
-        nargs="+",
-        metavar="NAME",
-        help="dataset(s) to ablate on (default: each ablation's default)",
-    )
-    add_common(parser, "runs/ablate")
+    add_protocol_arguments(parser, "runs/ablate", *_NAME_FLAGS)
 
 
 def run(args: argparse.Namespace) -> int:
     from ..protocols.ablate import plan_ablation
 
     plan = plan_ablation(
-        split_names(args.ablation) or ["all"],
-        split_names(args.dataset),
-        args.seeds,
-        args.preset,
-        args.out,
-        overrides=tuple(args.overrides),
-        seed_offset=args.seed_offset,
-        **common_kwargs(args),
+        split_names(args.ablation) or ["all"], split_names(args.dataset), *protocol_args(args)
     )
     return execute(plan, args)

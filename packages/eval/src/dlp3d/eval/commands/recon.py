@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 from ._protocol_args import add_common, common_kwargs, execute, split_names
+
+if TYPE_CHECKING:
+    from ..protocols.recon import ProtocolOptions
 
 HELP = "seeded reconstruction protocol: train/reuse, evaluate, write result files"
 
@@ -29,31 +33,40 @@ examples:
   dlp3d-eval recon --dataset all --preset paper --launcher submitit --slurm gpus_per_node=1"""
 
 
+def add_protocol_arguments(
+    parser: argparse.ArgumentParser, out_default: str, *names: tuple[str, list[str] | None, str]
+) -> None:
+    """The arguments of a protocol command (recon, ablate): its name lists, each ``(flag, default, help)``
+    taking names space- or comma-separated (:func:`split_names`), then the flags every protocol shares
+    (:func:`add_common`)."""
+    for flag, default, text in names:
+        parser.add_argument(flag, nargs="+", default=default, metavar="NAME", help=text)
+    add_common(parser, out_default)
+
+
+def protocol_args(args: argparse.Namespace) -> tuple[int, str, str, ProtocolOptions]:
+    """``seeds, preset, out, options`` of a protocol's planning call, from the shared flags."""
+    from ..protocols.recon import ProtocolOptions
+
+    options = ProtocolOptions(
+        overrides=tuple(args.overrides), seed_offset=args.seed_offset, **common_kwargs(args)
+    )
+    return args.seeds, args.preset, args.out, options
+
+
+#: the command's name lists (flag, default, help); the other flags are the protocols' shared ones
+_NAME_FLAGS = (
+    ("--dataset", ["all"], "'all' or dataset names (space- or comma-separated)"),
+    ("--methods", None, "model names (default: per dataset kind, see above)"),
+)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--dataset",
-        nargs="+",
-        default=["all"],
-        metavar="NAME",
-        help="'all' or dataset names (space- or comma-separated)",
-    )
-    parser.add_argument(
-        "--methods", nargs="+", metavar="NAME", help="model names (default: per dataset kind, see above)"
-    )
-    add_common(parser, "runs/recon")
+    add_protocol_arguments(parser, "runs/recon", *_NAME_FLAGS)
 
 
 def run(args: argparse.Namespace) -> int:
     from ..protocols.recon import plan_recon
 
-    plan = plan_recon(
-        split_names(args.dataset) or ["all"],
-        split_names(args.methods),
-        args.seeds,
-        args.preset,
-        args.out,
-        overrides=tuple(args.overrides),
-        seed_offset=args.seed_offset,
-        **common_kwargs(args),
-    )
+    plan = plan_recon(split_names(args.dataset) or ["all"], split_names(args.methods), *protocol_args(args))
     return execute(plan, args)

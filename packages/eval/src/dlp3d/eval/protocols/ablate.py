@@ -21,10 +21,10 @@ The paper runs them on MimicGen (stack) / ShapeNetScenes; here the default datas
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 from .naming import paper_dataset
-from .recon import Plan, Skip, resolve_datasets
-from .runner import Job, import_plugins, run_config_for
+from .recon import Plan, Planner, ProtocolOptions, protocol_options
 
 __all__ = ["Ablation", "ABLATIONS", "plan_ablation"]
 
@@ -108,7 +108,7 @@ ABLATIONS: dict[str, Ablation] = {
 }
 
 
-def _fit_proposals(ab: Ablation, ds: str, preset: str, ov: tuple[str, ...], overrides, data_root):
+def _fit_proposals(ab: Ablation, ds: str, preset: str, ov: tuple[str, ...], overrides: tuple[str, ...]):
     """Particles ablation: M must not exceed the K proposals; raise K to M where the preset's K is smaller."""
     if ab.name != "particles":
         return ov
@@ -142,89 +142,40 @@ def plan_ablation(
     seeds: int,
     preset: str,
     out: str,
-    *,
-    data_root: str | None = None,
-    generate: bool = True,
-    generate_options: dict | None = None,
-    overrides: tuple[str, ...] = (),
-    record: bool = True,
-    progress: bool = True,
-    plugins: tuple[str, ...] = (),
-    seed_offset: int = 0,
-    generate_all: bool = False,
+    options: ProtocolOptions | None = None,
+    **kw: Any,
 ) -> Plan:
-    """Jobs of the named ablations (``["all"]`` = every one) × settings × seeds."""
-    from dlp3d.core.config import ConfigError
+    """Jobs of the named ablations (``["all"]`` = every one) × settings × seeds: the reconstruction
+    protocol's planning (:class:`~dlp3d.eval.protocols.recon.Planner`) with each setting's overrides.
+
+    ``options`` and/or keyword arguments named like its fields (``data_root=``, ``record=False``, ...) set
+    the :class:`~dlp3d.eval.protocols.recon.ProtocolOptions`."""
     from dlp3d.core.data.registry import get_dataset_spec, list_datasets
-    from dlp3d.core.models.registry import UnknownModelError, get_model_entry
 
-    from .recon import GENERATE_DEFAULTS, NO_AUTO_GENERATE, default_data_root
-
-    import_plugins(plugins)
-    plan = Plan()
-    data_root = default_data_root(preset, out, data_root)
-    if "all" in names:
-        names = list(ABLATIONS)
-    gen = {**GENERATE_DEFAULTS.get(preset, {}), "progress": progress, **(generate_options or {})}
+    p = Planner.start(seeds, preset, out, protocol_options(options, kw, "plan_ablation"))
     registered = set(list_datasets())
-    skip_tags = set() if generate_all else NO_AUTO_GENERATE.get(preset, set())
-    for name in names:
-        if name not in ABLATIONS:
-            plan.skipped.append(
-                Skip("ablation", name, f"unknown ablation; available: {', '.join(ABLATIONS)}")
-            )
+    for name in list(ABLATIONS) if "all" in names else names:
+        ab = ABLATIONS.get(name)
+        if ab is None:
+            p.skip("ablation", name, f"unknown ablation; available: {', '.join(ABLATIONS)}")
             continue
-        ab = ABLATIONS[name]
-        try:
-            get_model_entry(ab.method)
-        except UnknownModelError:
-            plan.skipped.append(
-                Skip("method", f"{name}/{ab.method}", f"model {ab.method!r} is not in this checkout")
-            )
+        if p.model_entry(ab.method, f"{name}/{ab.method}") is None:
             continue
-        if datasets:
-            cands = datasets
-        else:
-            cands = _default_dataset(ab, registered, data_root, skip_tags)
-            if not cands:
-                plan.skipped.append(
-                    Skip("ablation", name, f"none of its datasets {list(ab.datasets)} is registered")
-                )
-                continue
-        for ds in resolve_datasets(
-            list(cands),
-            data_root,
-            generate=generate,
-            generate_options=gen,
-            plan=plan,
-            no_generate_tags=skip_tags,
-        ):
+        cands = datasets or _default_dataset(ab, registered, p.data_root, p.skip_tags)
+        if not cands:
+            p.skip("ablation", name, f"none of its datasets {list(ab.datasets)} is registered")
+            continue
+        for ds in p.datasets(cands):
+            pd = paper_dataset(ds, tuple(get_dataset_spec(ds).tags))
             for setting, ov in ab.settings:
-                ov = _fit_proposals(ab, ds, preset, ov, overrides, data_root)
-                pd = paper_dataset(ds, tuple(get_dataset_spec(ds).tags))
-                jobs = [
-                    Job(
-                        f"ablate/{name}",
-                        ds,
-                        ab.method,
-                        seed_offset + s,
-                        preset,
-                        str(out),
-                        ab.table,
-                        setting=setting,
-                        overrides=(*overrides, *ov),
-                        data_root=data_root,
-                        record=record and s == 0,
-                        progress=progress,
-                        plugins=tuple(plugins),
-                        paper_dataset=ab.paper_names.get(pd, pd),
-                    )
-                    for s in range(seeds)
-                ]
-                try:
-                    run_config_for(jobs[0])
-                except (ConfigError, KeyError, ValueError, TypeError) as e:
-                    plan.skipped.append(Skip("setting", f"{name}/{ds}/{setting}", f"config: {e}"))
-                    continue
-                plan.jobs += jobs
-    return plan
+                p.add_seed_jobs(
+                    ("setting", f"{name}/{ds}/{setting}"),
+                    f"ablate/{name}",
+                    ds,
+                    ab.method,
+                    ab.table,
+                    setting=setting,
+                    overrides=_fit_proposals(ab, ds, preset, ov, p.options.overrides),
+                    paper_dataset=ab.paper_names.get(pd, pd),
+                )
+    return p.plan

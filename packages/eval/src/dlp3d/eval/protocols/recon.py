@@ -11,16 +11,21 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from dlp3d.core.config import Config, ConfigError, doc
+
 from .naming import default_methods, recon_table
-from .runner import Job, JobOutcome, import_plugins, run_jobs
+from .runner import Job, JobOutcome, import_plugins, run_config_for, run_jobs
 
 __all__ = [
     "Skip",
     "Plan",
+    "ProtocolOptions",
+    "Planner",
+    "protocol_options",
     "resolve_datasets",
     "plan_recon",
     "run_protocol",
@@ -79,6 +84,36 @@ class Plan:
     jobs: list[Job] = field(default_factory=list)
     skipped: list[Skip] = field(default_factory=list)
     generated: list[tuple[str, float]] = field(default_factory=list)  # (dataset, seconds)
+
+
+@dataclass
+class ProtocolOptions(Config):
+    """Options every seeded protocol (:func:`plan_recon`, :func:`~dlp3d.eval.protocols.ablate.plan_ablation`)
+    shares: where the data is, how missing datasets are generated, what every job records. The protocol
+    commands set them from their shared flags (``dlp3d-eval recon --help``)."""
+
+    data_root: str | None = doc(
+        None, "data root (None: <out>/data for the smoke preset, else $DLP3D_DATA or ./data)"
+    )
+    generate: bool = doc(True, "generate missing local datasets first (False: skip them, saying how)")
+    generate_options: dict[str, Any] = doc(
+        dict, "options for DatasetSpec.generate, over the preset's GENERATE_DEFAULTS", factory=True
+    )
+    generate_all: bool = doc(False, "also generate the datasets the preset skips (NO_AUTO_GENERATE)")
+    overrides: tuple[str, ...] = doc((), "config overrides KEY=VALUE on every job (before a setting's own)")
+    seed_offset: int = doc(0, "first seed: jobs get seeds seed_offset .. seed_offset + seeds - 1")
+    record: bool = doc(
+        True, "rerun recording + PNG figures of the first seed of each (dataset, method, setting)"
+    )
+    progress: bool = doc(True, "progress bars (generation, training, evaluation)")
+    plugins: tuple[str, ...] = doc(
+        (), "modules imported first, in jobs too (they may register models/datasets)"
+    )
+
+    def __post_init__(self) -> None:  # keyword callers pass lists and None
+        self.generate_options = dict(self.generate_options or {})
+        self.overrides = tuple(self.overrides)
+        self.plugins = tuple(self.plugins)
 
 
 def resolve_datasets(
@@ -152,76 +187,137 @@ def resolve_datasets(
     return usable
 
 
+def protocol_options(options: ProtocolOptions | None, kw: dict[str, Any], caller: str) -> ProtocolOptions:
+    """``options`` (default: all defaults) with a call's keyword options applied (``record=False``, ...)."""
+    names = {f.name for f in fields(ProtocolOptions)}
+    unknown = sorted(set(kw) - names)
+    if unknown:
+        raise TypeError(f"{caller}: unknown option(s) {unknown}; options: {', '.join(sorted(names))}")
+    if options is None:
+        return ProtocolOptions(**kw)
+    return replace(options, **kw) if kw else options
+
+
+@dataclass
+class Planner:
+    """One plan in the making, shared by the seeded protocols (recon, ablate): the data context resolved once
+    (plugins imported, the data root, the generation options and the tags the preset does not generate) and
+    the jobs and skips gathered so far (:attr:`plan`). Start it with :meth:`start`."""
+
+    seeds: int
+    preset: str
+    out: str
+    options: ProtocolOptions
+    data_root: str | None  # the options' data root, or the preset's default (:func:`default_data_root`)
+    generate_options: dict[str, Any]  # GENERATE_DEFAULTS[preset] + progress + the options' own
+    skip_tags: set[str]  # datasets with these tags are not generated (NO_AUTO_GENERATE, unless generate_all)
+    plan: Plan = field(default_factory=Plan)
+
+    @classmethod
+    def start(cls, seeds: int, preset: str, out: str, options: ProtocolOptions) -> Planner:
+        if not isinstance(seeds, int) or seeds < 1:
+            raise ValueError(f"seeds: expected a whole number >= 1, got {seeds!r}")
+        import_plugins(options.plugins)
+        gen = {**GENERATE_DEFAULTS.get(preset, {}), "progress": options.progress, **options.generate_options}
+        skip_tags = set() if options.generate_all else NO_AUTO_GENERATE.get(preset, set())
+        data_root = default_data_root(preset, out, options.data_root)
+        return cls(seeds, preset, out, options, data_root, gen, skip_tags)
+
+    def skip(self, what: str, name: str, reason: str) -> None:
+        self.plan.skipped.append(Skip(what, name, reason))
+
+    def datasets(self, names: list[str] | tuple[str, ...]) -> list[str]:
+        """The usable datasets among ``names``, missing ones generated first (:func:`resolve_datasets`)."""
+        return resolve_datasets(
+            list(names),
+            self.data_root,
+            generate=self.options.generate,
+            generate_options=self.generate_options,
+            plan=self.plan,
+            no_generate_tags=self.skip_tags,
+        )
+
+    def model_entry(self, method: str, name: str):
+        """The registry entry of ``method``; ``None`` (and a skip of ``name``) where it is not registered."""
+        from dlp3d.core.models.registry import UnknownModelError, get_model_entry
+
+        try:
+            return get_model_entry(method)
+        except UnknownModelError:
+            self.skip("method", name, f"model {method!r} is not in this checkout")
+            return None
+
+    def add_seed_jobs(
+        self,
+        skip: tuple[str, str],
+        protocol: str,
+        dataset: str,
+        method: str,
+        table: str,
+        *,
+        setting: str = "",
+        overrides: tuple[str, ...] = (),
+        paper_dataset: str = "",
+    ) -> bool:
+        """One :class:`Job` per seed (``seed_offset`` on), with the options' overrides then ``overrides`` (a
+        setting's). The first job's run config is built now, so an unknown override or a missing preset is
+        found before any work starts: then no job is added, only the skip ``(*skip, "config: <error>")``."""
+        o = self.options
+        jobs = [
+            Job(
+                protocol,
+                dataset,
+                method,
+                o.seed_offset + s,
+                self.preset,
+                str(self.out),
+                table,
+                setting=setting,
+                overrides=(*o.overrides, *overrides),
+                data_root=self.data_root,
+                record=o.record and s == 0,
+                progress=o.progress,
+                plugins=o.plugins,
+                paper_dataset=paper_dataset,
+            )
+            for s in range(self.seeds)
+        ]
+        try:
+            run_config_for(jobs[0])
+        except (ConfigError, KeyError, ValueError, TypeError) as e:
+            self.skip(*skip, f"config: {e}")
+            return False
+        self.plan.jobs += jobs
+        return True
+
+
 def plan_recon(
     datasets: list[str],
     methods: list[str] | None,
     seeds: int,
     preset: str,
     out: str,
-    *,
-    data_root: str | None = None,
-    generate: bool = True,
-    generate_options: dict | None = None,
-    overrides: tuple[str, ...] = (),
-    record: bool = True,
-    progress: bool = True,
-    plugins: tuple[str, ...] = (),
-    seed_offset: int = 0,
-    generate_all: bool = False,
+    options: ProtocolOptions | None = None,
+    **kw: Any,
 ) -> Plan:
-    """Jobs of the reconstruction protocol (datasets × methods × seeds)."""
-    from dlp3d.core.config import ConfigError
-    from dlp3d.core.data.registry import get_dataset_spec
-    from dlp3d.core.models.registry import UnknownModelError, get_model_entry
+    """Jobs of the reconstruction protocol (datasets × methods × seeds).
 
-    import_plugins(plugins)
-    plan = Plan()
-    data_root = default_data_root(preset, out, data_root)
-    gen = {**GENERATE_DEFAULTS.get(preset, {}), "progress": progress, **(generate_options or {})}
-    skip_tags = set() if generate_all else NO_AUTO_GENERATE.get(preset, set())
-    for ds in resolve_datasets(
-        datasets, data_root, generate=generate, generate_options=gen, plan=plan, no_generate_tags=skip_tags
-    ):
+    ``options`` and/or keyword arguments named like its fields (``data_root=``, ``record=False``, ...) set
+    the :class:`ProtocolOptions`."""
+    from dlp3d.core.data.registry import get_dataset_spec
+
+    p = Planner.start(seeds, preset, out, protocol_options(options, kw, "plan_recon"))
+    for ds in p.datasets(datasets):
         spec = get_dataset_spec(ds)
         for m in methods or default_methods(spec.kind, spec.channels):
-            try:
-                entry = get_model_entry(m)
-            except UnknownModelError:
-                plan.skipped.append(Skip("method", f"{ds}/{m}", f"model {m!r} is not in this checkout"))
+            entry = p.model_entry(m, f"{ds}/{m}")
+            if entry is None:
                 continue
             if spec.kind not in entry.kinds:
-                plan.skipped.append(
-                    Skip(
-                        "method", f"{ds}/{m}", f"{m} accepts {list(entry.kinds)} data, {ds} is {spec.kind!r}"
-                    )
-                )
+                p.skip("method", f"{ds}/{m}", f"{m} accepts {list(entry.kinds)} data, {ds} is {spec.kind!r}")
                 continue
-            jobs = [
-                Job(
-                    "recon",
-                    ds,
-                    m,
-                    seed_offset + s,
-                    preset,
-                    str(out),
-                    recon_table(spec.kind, spec.channels, m),
-                    overrides=tuple(overrides),
-                    data_root=data_root,
-                    record=record and s == 0,
-                    progress=progress,
-                    plugins=tuple(plugins),
-                )
-                for s in range(seeds)
-            ]
-            try:  # validate the config once (unknown override, missing preset) before any work starts
-                from .runner import run_config_for
-
-                run_config_for(jobs[0])
-            except (ConfigError, KeyError, ValueError, TypeError) as e:
-                plan.skipped.append(Skip("method", f"{ds}/{m}", f"config: {e}"))
-                continue
-            plan.jobs += jobs
-    return plan
+            p.add_seed_jobs(("method", f"{ds}/{m}"), "recon", ds, m, recon_table(spec.kind, spec.channels, m))
+    return p.plan
 
 
 def summary_table(outcomes: list[JobOutcome]) -> str:

@@ -23,9 +23,18 @@ __all__ = ["PickPlaceStep", "ScriptedPolicy", "make_scripted_policy", "SCRIPTED_
 
 POS_SCALE = 0.05  # metres per unit action
 # hand yaw offsets from the start yaw that keep the Panda's wrist (joint 7, range +-2.9 rad, 0.8 rad at the
-# start; yaw grows as joint 7 decreases) inside its range with a margin
-WRIST_YAW_RANGE = (-1.9, 3.4)
+# start; yaw grows as joint 7 decreases) inside its range with a margin. The lower end is tighter than joint 7
+# alone suggests: reaching to the left (+y) turns joints 1/5 too, and at offset -1.5 joint 7 is already on its
+# +2.9 limit, so the hand misses the commanded yaw and lands 2-3 cm off a nut's handle
+WRIST_YAW_RANGE = (-1.2, 3.4)
 ROT_SCALE = 0.5  # radians per unit action
+# cost per radian of the hand's yaw offset from the start yaw at the placement (objects turned while carried):
+# the handle grasp is symmetric under a half turn, but the arm is not: over NutAssembly's pegs (x = 0.23 m, near
+# the Panda's reach) a hand turned by ~pi from its start yaw drives the elbow (joint 4) onto its limit, where
+# OSC can no longer pull the hand back (carry overshoots the peg, the way home stalls); ~0 keeps the elbow bent
+FINAL_YAW_WEIGHT = 1.0
+MAX_TURN = 1.25 * np.pi  # largest planned turn of a carried object (rad)
+TURN_BEFORE_CARRY = 0.25  # a carried object is turned to within this (rad) of its final yaw before moving sideways
 
 
 def _wrap(a: np.ndarray | float, period: float) -> float:
@@ -119,6 +128,7 @@ class ScriptedPolicy:
     _lift_start: tuple = (0.0, 0.0)
     _hold_off: float = 0.0
     _phi: float | None = None
+    _final_off: float = 0.0
     _unw: float = 0.0
     _yaw_last: float = 0.0
 
@@ -146,15 +156,23 @@ class ScriptedPolicy:
             if not lo <= o <= hi:
                 continue
             for phi, cost in rots:
-                delta = 0.0 if phi is None else _wrap(phi - psi, 2 * np.pi)
-                if not lo <= o + delta <= hi:
-                    continue
-                score = cost + 0.3 * abs(delta) + 0.1 * abs(o)
-                if best is None or score < best[0]:
-                    best = (score, o, phi)
+                if phi is None:
+                    turns = [0.0]
+                else:  # the short way round, or the long way (up to MAX_TURN) when that suits the wrist
+                    d = _wrap(phi - psi, 2 * np.pi)
+                    turns = [t for t in (d, d - 2 * np.pi, d + 2 * np.pi) if abs(t) <= MAX_TURN]
+                for delta in turns:
+                    if not lo <= o + delta <= hi:
+                        continue
+                    score = cost + 0.3 * abs(delta) + 0.1 * abs(o)
+                    if phi is not None:
+                        score += FINAL_YAW_WEIGHT * abs(o + delta)
+                    if best is None or score < best[0]:
+                        best = (score, o, phi, o + delta)
         if best is None:  # nothing fits: nearest grasp, keep the object's yaw
-            best = (0.0, _wrap(base, st.yaw_period), None)
-        _, self._grasp_off, self._phi = best
+            o = _wrap(base, st.yaw_period)
+            best = (0.0, o, None, o)
+        _, self._grasp_off, self._phi, self._final_off = best
 
     def _yaw_step(self, target_off: float, max_step: float = 0.5) -> float:
         """Absolute yaw command moving the hand towards offset ``target_off`` (from the start yaw) along the
@@ -233,10 +251,13 @@ class ScriptedPolicy:
         if self._phase in ("lift", "carry", "lower"):
             yaw_err = 0.0
             if self._phi is not None and self._phase != "lift":
-                # turn the object to its planned yaw once it is up (shortest way, as planned), slowly: a fast
-                # turn swings the object about the grasp and drags the hand off its position target
+                # turn the object to its planned yaw once it is up (the way planned), slowly: a fast turn
+                # swings the object about the grasp and drags the hand off its position target
                 yaw_err = _wrap(self._phi - yaw_of(p_rot), 2 * np.pi)
-                yaw_t = self._yaw_step(self._unw + yaw_err, 0.12)
+                # the hand offset that gives the object yaw phi, on the planned branch (which may be the long
+                # way round): the nearest one to the planned final offset
+                target = self._final_off + _wrap(self._unw + yaw_err - self._final_off, 2 * np.pi)
+                yaw_t = self._yaw_step(target, 0.12)
             else:
                 yaw_t = self._yaw_step(self._hold_off)
             if self._phase == "lift":
@@ -257,6 +278,11 @@ class ScriptedPolicy:
                 z_carry = goal[2] + self.lift_height
                 obj_target = np.array([goal[0], goal[1], z_carry])
                 target = eef + (obj_target - p_obj)
+                if abs(yaw_err) > TURN_BEFORE_CARRY:
+                    # turn the object where it was lifted (near the robot, mid-workspace) before carrying it:
+                    # turning on the way moves the grasp point around the object, and near the reach limit
+                    # the hand overshoots onto the elbow's joint limit while it follows
+                    target[:2] = eef[:2]
                 ok_yaw = abs(yaw_err) < 0.05
                 near = np.linalg.norm((obj_target - p_obj)[:2]) < st.place_tol
                 if (near and ok_yaw) or self._t > self.max_phase_steps:

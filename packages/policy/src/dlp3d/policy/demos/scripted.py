@@ -28,13 +28,14 @@ POS_SCALE = 0.05  # metres per unit action
 # +2.9 limit, so the hand misses the commanded yaw and lands 2-3 cm off a nut's handle
 WRIST_YAW_RANGE = (-1.2, 3.4)
 ROT_SCALE = 0.5  # radians per unit action
-# cost per radian of the hand's yaw offset from the start yaw at the placement (objects turned while carried):
-# the handle grasp is symmetric under a half turn, but the arm is not: over NutAssembly's pegs (x = 0.23 m, near
-# the Panda's reach) a hand turned by ~pi from its start yaw drives the elbow (joint 4) onto its limit, where
-# OSC can no longer pull the hand back (carry overshoots the peg, the way home stalls); ~0 keeps the elbow bent
+# cost per radian of the hand's yaw offset from the start yaw at the placement (objects turned while
+# carried): the handle grasp is symmetric under a half turn, but the arm is not: over NutAssembly's pegs
+# (x = 0.23 m, near the Panda's reach) a hand turned by ~pi from its start yaw drives the elbow (joint 4) onto
+# its limit, where OSC can no longer pull the hand back (carry overshoots the peg, the way home stalls); a
+# final offset near 0 keeps the elbow bent
 FINAL_YAW_WEIGHT = 1.0
 MAX_TURN = 1.25 * np.pi  # largest planned turn of a carried object (rad)
-TURN_BEFORE_CARRY = 0.25  # a carried object is turned to within this (rad) of its final yaw before moving sideways
+TURN_BEFORE_CARRY = 0.25  # rad: a carried object is turned to within this of its final yaw, then carried
 
 
 def _wrap(a: np.ndarray | float, period: float) -> float:

@@ -59,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.out and os.path.exists(a.out):
         with open(a.out) as f:
             results = json.load(f)
+
     def save(task, r):
         results[task] = {**r, "provenance": prov}
         if a.out:

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import torch
 
+from dlp3d.core.allocator import tune_malloc
+
 BENCH_DIR = Path(__file__).resolve().parent
 REPO = BENCH_DIR.parent
 if str(BENCH_DIR) not in sys.path:  # so `import common` / `import voxel_model_costs` work from anywhere
@@ -116,6 +118,7 @@ def count_flops(fn: Callable[[], object]) -> float:
 
 
 def set_threads(n: int) -> None:
+    tune_malloc()  # as the trainer does (dlp3d.core.allocator; DLP3D_MALLOC=default measures without it)
     torch.set_num_threads(n)
     try:
         torch.set_num_interop_threads(1)
@@ -141,6 +144,7 @@ def machine() -> dict:
         "avx512_bf16": " avx512_bf16" in flags,
         "torch": torch.__version__,
         "load_avg": os.getloadavg(),
+        "malloc_tuned": tune_malloc(),
     }
 
 
@@ -149,7 +153,7 @@ def print_machine() -> None:
     la = ", ".join(f"{v:.1f}" for v in m["load_avg"])
     print(
         f"machine: {m['cpu']}, {m['cores']} cores, AMX-bf16 {m['amx_bf16']}, torch {m['torch']}, "
-        f"load average {la}"
+        f"load average {la}, malloc tuned {m['malloc_tuned']}"
     )
 
 

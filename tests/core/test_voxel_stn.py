@@ -98,3 +98,34 @@ def test_canonical_grid_order():
     assert g.shape == (2, 3, 4, 3)
     assert torch.allclose(g[0, 0, :, 0], torch.tensor([-0.75, -0.25, 0.25, 0.75]))  # x along W
     assert torch.allclose(g[:, 0, 0, 2], torch.tensor([-0.5, 0.5]))  # z along D
+
+
+def test_separable_glimpses_equal_grid_sample():
+    # one scale for all particles: the separable window path == grid_sample, values and position gradients
+    from dlp3d.core.models.voxel.stn import extract_glimpses_grid_sample
+
+    torch.manual_seed(0)
+    vol = torch.rand(2, 3, 12, 16, 20)  # non-cubic
+    c = (torch.rand(2, 5, 3) * 2.4 - 1.2).requires_grad_()  # some partly outside the grid
+    for s, g in ((0.25, 4), (0.4, 6), (0.9, 5)):
+        a = extract_glimpses(vol, c, s, g)
+        b = extract_glimpses_grid_sample(vol, c, s, g)
+        assert a.shape == b.shape == (2, 5, 3, g, g, g)
+        assert torch.allclose(a, b, atol=1e-6)
+        w = torch.randn_like(a)
+        ga = torch.autograd.grad((a * w).sum(), c)[0]
+        gb = torch.autograd.grad((b * w).sum(), c)[0]
+        assert torch.allclose(ga, gb, atol=1e-4, rtol=1e-4)
+
+
+def test_box_mask_equals_dense_test():
+    torch.manual_seed(1)
+    shape = (12, 16, 20)
+    c = torch.rand(2, 7, 3) * 2.4 - 1.2
+    s = torch.rand(2, 7, 3) * 0.5 + 1e-3
+    act = torch.rand(2, 7) > 0.3
+    m = box_mask(c, s, act, shape, 0.5)
+    q = canonical_grid(shape)  # [D, H, W, 3] voxel centres (x, y, z)
+    inside = ((q[None, None] - c[:, :, None, None, None]).abs() <= s[:, :, None, None, None]).all(-1)
+    ref = (inside & act[:, :, None, None, None]).any(1, keepdim=True).float()
+    assert torch.equal(m, ref)

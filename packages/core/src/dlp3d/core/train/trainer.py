@@ -41,6 +41,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, Dataset, Sampler, default_collate
 
+from dlp3d.core.allocator import tune_malloc
 from dlp3d.core.config import ConfigError, to_dict
 from dlp3d.core.io import CorruptFileError, atomic_write_json, atomic_write_text
 from dlp3d.core.train import ddp
@@ -384,6 +385,7 @@ def train(
     ckpt_root = out / "checkpoints"
     metrics_path = out / "metrics.jsonl"
     _set_threads(tc.threads)
+    tune_malloc()  # reuse freed large host blocks instead of page-faulting fresh ones each step
 
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     device = resolve_device(tc.device, local_rank)

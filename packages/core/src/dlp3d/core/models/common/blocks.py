@@ -13,6 +13,7 @@ from torch import nn
 __all__ = [
     "num_groups",
     "ConvBlock",
+    "conv_forward",
     "MLP",
     "reparameterize",
     "beta_from_logit",
@@ -51,7 +52,29 @@ class ConvBlock(nn.Module):
         self.act = nn.GELU()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.act(self.norm(self.conv(x)))
+        return self.act(self.norm(conv_forward(self.conv, x)))
+
+
+def conv_forward(conv: nn.Conv2d | nn.Conv3d, x: torch.Tensor) -> torch.Tensor:
+    """``conv(x)``; a batch-1 fp32 CPU input goes straight to oneDNN (the same convolution, with autograd).
+
+    ATen's CPU heuristic sends small batch-1 inputs (N·C·D·H ≤ 20480, e.g. a 3-channel 64³ volume — what
+    every rollout step encodes) to its reference implementation, 4-5× slower than oneDNN's kernel here.
+    """
+    if (
+        x.shape[0] == 1
+        and x.device.type == "cpu"
+        and x.dtype == torch.float32
+        and conv.weight.dtype == torch.float32
+        and isinstance(conv.padding, tuple)
+        and conv.padding_mode == "zeros"
+        and torch.backends.mkldnn.is_available()
+        and not torch.is_autocast_enabled("cpu")
+    ):
+        return torch.ops.aten.mkldnn_convolution(
+            x.contiguous(), conv.weight, conv.bias, conv.padding, conv.stride, conv.dilation, conv.groups
+        )
+    return conv(x)
 
 
 class MLP(nn.Sequential):

@@ -92,7 +92,9 @@ class DLP3DVoxel(nn.Module):
                 f"{name}: expected shape {want} ({'RGB' if channels == 3 else 'occupancy'} voxels, layout "
                 f"[B, C, D, H, W]), got {tuple(x.shape)}"
             )
-        if not torch.isfinite(x).all():
+        # one cheap reduction first: a finite sum means every voxel is finite (a huge-but-finite grid whose
+        # sum overflows falls through to the element-wise test)
+        if not torch.isfinite(x.sum()) and not torch.isfinite(x).all():
             raise ValueError(f"{name}: contains NaN or inf voxels")
         return x.float()
 
@@ -200,16 +202,18 @@ class DLP3DVoxel(nn.Module):
             gate = z_t[:, :, None, None]
             out: dict[str, torch.Tensor] = {"patch_logits": logits}
             if cfg.variant == "rgb":
-                a_bar = gate * v[:, :, :1]
+                # split (not two slices): its backward is one cat, a slice's is a zero-filled full-size copy
+                alpha, rgb = v.split([1, v.shape[2] - 1], dim=2)
+                a_bar = gate * alpha
                 sums = scatter_windows(
-                    torch.cat([a_bar, a_bar * v[:, :, 1:]], dim=2), placed.index, self.spatial_shape
+                    torch.cat([a_bar, a_bar * rgb], dim=2), placed.index, self.spatial_shape
                 )
                 bg_rgb = torch.sigmoid(bg)
                 recon, m_bg = composite_rgb_from_sums(sums[:, :1], sums[:, 1:], bg_rgb)
                 out.update(recon=recon, bg_mask=m_bg, bg=bg_rgb)
                 if per_particle:
                     full = scatter_windows(
-                        torch.cat([a_bar, v[:, :, 1:]], dim=2),
+                        torch.cat([a_bar, rgb], dim=2),
                         placed.index,
                         self.spatial_shape,
                         per_particle=True,

@@ -6,12 +6,19 @@ side as a
 fraction of the grid side, i.e. the box's half-extent in normalised units) covers the box ``p ± s``; its
 canonical patch coordinate ``u ∈ [-1, 1]³`` maps to ``p + s · u``.
 
-* :func:`extract_glimpses` samples every particle's ``g³`` glimpse directly from the shared volume with ONE
-  ``grid_sample`` over a ``[B, K·g, g, g, 3]`` grid — the volume is never repeated per particle.
+* :func:`extract_glimpses` samples every particle's ``g³`` glimpse directly from the shared volume — the
+  volume is never repeated per particle: with one scale for all (the attribute glimpses) each particle's
+  window of source voxels is read and the trilinear weights are applied as three 1-D interpolation matrices
+  (the glimpse grid is axis-aligned, so trilinear sampling is separable); with per-particle scales, ONE
+  ``grid_sample`` over a ``[B, K·g, g, g, 3]`` grid.
+* Separable trilinear sampling (:func:`interp_matrix`) equals ``grid_sample(mode="bilinear",
+  padding_mode="zeros", align_corners=False)`` on such grids — values and gradients — at a fraction of its
+  cost (batched matmuls instead of per-point gathers); it runs in fp32 with autocast off, as grid_sample does.
 * :func:`place_windows` places decoded patches back with zero padding (compact support): each particle is
   evaluated only on the voxels of its own axis-aligned window (side ``ceil(s_max (1 + 1/P) N) + 2`` voxels,
-  which contains its whole support for any scale ≤ ``s_max``); :func:`scatter_windows` sums window values into
-  a canvas. :func:`place_dense` is the reference (every particle over the full grid) used by the tests.
+  which contains its whole support for any scale ≤ ``s_max``), separably; :func:`scatter_windows` sums window
+  values into a canvas. :func:`place_dense` is the reference (every particle over the full grid) used by the
+  tests.
 """
 
 from __future__ import annotations
@@ -24,7 +31,9 @@ import torch.nn.functional as F
 
 __all__ = [
     "canonical_grid",
+    "interp_matrix",
     "extract_glimpses",
+    "extract_glimpses_grid_sample",
     "window_size",
     "PlacedWindows",
     "place_windows",
@@ -46,12 +55,82 @@ def canonical_grid(g: int | tuple[int, int, int], device=None, dtype=torch.float
     return torch.stack([xx, yy, zz], dim=-1)
 
 
+def interp_matrix(ix: torch.Tensor, lo: torch.Tensor, w: int) -> torch.Tensor:
+    """1-D linear-interpolation weights ``[..., n, w]`` of continuous source indices ``ix [..., n]`` (voxel
+    units, cell centres at integers) onto the ``w`` source cells ``lo .. lo + w − 1`` (``lo [...]`` long):
+    ``1 − f`` on ``floor(ix)``, ``f`` on ``floor(ix) + 1`` (``f = ix − floor(ix)``, differentiable in ``ix``).
+    A tap outside those cells gets no weight — zero padding, when the cells lie inside the source.
+
+    The product of three such matrices (x, y, z) is exactly grid_sample's trilinear weight.
+    """
+    i0 = torch.floor(ix.detach())
+    f = (ix - i0).unsqueeze(-1)
+    rel = (i0.long() - lo.unsqueeze(-1)).unsqueeze(-1)  # [..., n, 1] window position of the lower tap
+    j = torch.arange(w, device=ix.device)
+    return (j == rel).to(ix.dtype) * (1.0 - f) + (j == rel + 1).to(ix.dtype) * f
+
+
+def _axis_taps(
+    centers: torch.Tensor, scales: torch.Tensor, g: int, spatial_shape, win
+) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Per volume axis (d, h, w): the glimpse samples' continuous voxel indices ``[B, K, g]`` and the first
+    voxel ``[B, K]`` of each particle's source window (clamped inside the grid)."""
+    base = (2 * torch.arange(g, device=centers.device, dtype=centers.dtype) + 1) / g - 1.0  # [g]
+    out = []
+    for axis, (n, w) in enumerate(zip(spatial_shape, win)):
+        k = 2 - axis  # (d, h, w) ↔ (z, y, x)
+        u = centers[..., k : k + 1] + scales[..., k : k + 1] * base  # [B, K, g] normalised
+        ix = (u + 1.0) * (n / 2.0) - 0.5
+        lo = torch.floor(ix.detach().amin(-1)).long().clamp_(0, n - w)
+        out.append((ix, lo))
+    return out
+
+
 def extract_glimpses(
-    volume: torch.Tensor, centers: torch.Tensor, scales: torch.Tensor, g: int
+    volume: torch.Tensor, centers: torch.Tensor, scales: torch.Tensor | float, g: int
 ) -> torch.Tensor:
     """Trilinear glimpses ``[B, K, C, g, g, g]`` of ``volume [B, C, D, H, W]`` around
     ``centers [B, K, 3]`` with
-    half-extents ``scales [B, K, 3]`` (or a float); zero outside the volume."""
+    half-extents ``scales [B, K, 3]`` (or a float); zero outside the volume.
+
+    With a float scale (the attribute glimpses: side ``anchor_s`` for every proposal) each particle reads only
+    its window of ``ceil(s·(1 − 1/g)·N) + 2`` voxels per axis and the trilinear weights are applied separably
+    (:func:`interp_matrix`); per-particle scales use one ``grid_sample``
+    (:func:`extract_glimpses_grid_sample`, the same values; as fast here as the separable path over a window
+    bounded by the largest scale).
+    """
+    if torch.is_tensor(scales):
+        return extract_glimpses_grid_sample(volume, centers, scales, g)
+    s_max = float(scales)
+    B, C, D, H, W = volume.shape
+    K = centers.shape[1]
+    with torch.autocast(volume.device.type, enabled=False):
+        vol = volume.float()
+        centers = centers.float()
+        scales = torch.full_like(centers, s_max)
+        # taps per axis: the samples span s·(1 − 1/g)·n voxels, so at most ceil(that) + 2 source voxels
+        win = tuple(min(n, math.ceil(s_max * (1.0 - 1.0 / g) * n) + 2) for n in (D, H, W))
+        wd, wh, ww = win
+        (iz, lz), (iy, ly), (ix, lx) = _axis_taps(centers, scales, g, (D, H, W), win)
+        # each particle's source window [C, wd, wh, ww]: one advanced index into the view of all windows of
+        # the volume (unfold: no copy) — a read of the window only, never a copy of the volume per particle
+        wins = vol.unfold(2, wd, 1).unfold(3, wh, 1).unfold(4, ww, 1)  # [B, C, D', H', W', wd, wh, ww]
+        bi = torch.arange(B, device=volume.device)[:, None]
+        src = wins[bi, :, lz, ly, lx]  # [B, K, C, wd, wh, ww]
+        ax = interp_matrix(ix, lx, ww)  # [B, K, g, ww]
+        ay = interp_matrix(iy, ly, wh).unsqueeze(2)  # [B, K, 1, g, wh]
+        az = interp_matrix(iz, lz, wd).unsqueeze(2)
+        t = src.reshape(B, K, C * wd * wh, ww) @ ax.transpose(-1, -2)  # [B, K, C·wd·wh, g]
+        t = ay.unsqueeze(3) @ t.reshape(B, K, C, wd, wh, g)  # [B, K, C, wd, g, g]
+        t = az @ t.reshape(B, K, C, wd, g * g)  # [B, K, C, g, g·g]
+        return t.reshape(B, K, C, g, g, g)
+
+
+def extract_glimpses_grid_sample(
+    volume: torch.Tensor, centers: torch.Tensor, scales: torch.Tensor | float, g: int
+) -> torch.Tensor:
+    """:func:`extract_glimpses` with one ``grid_sample`` over a ``[B, K·g, g, g, 3]`` grid (any scales; the
+    reference the separable path is tested against)."""
     B, C = volume.shape[:2]
     K = centers.shape[1]
     if not torch.is_tensor(scales):
@@ -99,47 +178,37 @@ def _window_origin(
     return lo.flip(-1)  # (d, h, w)
 
 
-def _window_grid(
+def _window_axes(
     centers: torch.Tensor,
     scales: torch.Tensor,
     spatial_shape: tuple[int, int, int],
     max_scale: float,
     patch_size: int,
-) -> tuple[torch.Tensor, torch.Tensor, tuple[int, int, int]]:
-    """Canonical coordinates ``u = (q − p) / s`` of every window voxel, ``[B·M, wd, wh, ww, 3]`` (x, y,
-    z), and
-    the voxels' linear indices ``[B, M, Nw]``."""
+) -> tuple[list[torch.Tensor], torch.Tensor, tuple[int, int, int]]:
+    """Per axis (d, h, w), the canonical coordinate ``u = (q − p) / s`` of every window voxel ``[B, M, w_a]``
+    (separable: along one axis it depends only on that axis' index), and the window voxels' linear indices
+    ``[B, M, Nw]`` (raster order d, h, w)."""
     B, M = centers.shape[:2]
     D, H, W = spatial_shape
     win = window_size(spatial_shape, max_scale, patch_size)
-    wd, wh, ww = win
     with torch.no_grad():
         origin = _window_origin(
             centers.detach(), scales.detach(), spatial_shape, win, patch_size
         )  # [B, M, 3]
     dev = centers.device
-    ad = origin[..., 0, None] + torch.arange(wd, device=dev)  # [B, M, wd]
-    ah = origin[..., 1, None] + torch.arange(wh, device=dev)
-    aw = origin[..., 2, None] + torch.arange(ww, device=dev)
-    qx = (2 * aw.to(centers.dtype) + 1) / W - 1.0
-    qy = (2 * ah.to(centers.dtype) + 1) / H - 1.0
-    qz = (2 * ad.to(centers.dtype) + 1) / D - 1.0
     s = scales.clamp_min(1e-4)
-    ux = (qx - centers[..., 0:1]) / s[..., 0:1]  # [B, M, ww]
-    uy = (qy - centers[..., 1:2]) / s[..., 1:2]
-    uz = (qz - centers[..., 2:3]) / s[..., 2:3]
-    grid = torch.stack(
-        [
-            ux[:, :, None, None, :].expand(B, M, wd, wh, ww),
-            uy[:, :, None, :, None].expand(B, M, wd, wh, ww),
-            uz[:, :, :, None, None].expand(B, M, wd, wh, ww),
-        ],
-        dim=-1,
-    ).reshape(B * M, wd, wh, ww, 3)
+    us, axes = [], []
+    for axis, (n, w) in enumerate(zip(spatial_shape, win)):
+        a = origin[..., axis, None] + torch.arange(w, device=dev)  # [B, M, w] voxel indices
+        q = (2 * a.to(centers.dtype) + 1) / n - 1.0
+        k = 2 - axis  # (d, h, w) ↔ (z, y, x)
+        us.append((q - centers[..., k : k + 1]) / s[..., k : k + 1])
+        axes.append(a)
+    ad, ah, aw = axes
     index = (
         ad[:, :, :, None, None] * (H * W) + ah[:, :, None, :, None] * W + aw[:, :, None, None, :]
-    ).reshape(B, M, wd * wh * ww)
-    return grid, index, win
+    ).reshape(B, M, win[0] * win[1] * win[2])
+    return us, index, win
 
 
 def place_windows(
@@ -152,18 +221,24 @@ def place_windows(
     """Places ``patches [B, M, C, P, P, P]`` at ``centers [B, M, 3]`` with half-extents ``scales [B, M, 3]``
     (each ≤ ``max_scale``) onto a ``spatial_shape`` grid, evaluating each particle only on its own window.
 
-    Zero padding: a window voxel outside the particle's box (by more than one patch cell) gets 0.
+    Zero padding: a window voxel outside the particle's box (by more than one patch cell) gets 0. The
+    trilinear sampling of the patch at the window voxels is separable: three batched matmuls with the 1-D
+    interpolation matrices (:func:`interp_matrix`; the same values and gradients as ``grid_sample``).
     """
     B, M, C, Pd, Ph, Pw = patches.shape
-    grid, index, win = _window_grid(centers, scales, spatial_shape, max_scale, min(Pd, Ph, Pw))
-    vals = F.grid_sample(
-        patches.reshape(B * M, C, Pd, Ph, Pw),
-        grid.to(patches.dtype),
-        mode="bilinear",
-        padding_mode="zeros",
-        align_corners=False,
-    ).reshape(B, M, C, win[0] * win[1] * win[2])
-    return PlacedWindows(values=vals, index=index, spatial_shape=spatial_shape)
+    (ud, uh, uw), index, win = _window_axes(centers, scales, spatial_shape, max_scale, min(Pd, Ph, Pw))
+    wd, wh, ww = win
+    zero = torch.zeros(B, M, dtype=torch.long, device=centers.device)
+    dt = patches.dtype
+
+    def mat(u: torch.Tensor, p: int) -> torch.Tensor:  # [B, M, w, p] weights of the p patch cells
+        return interp_matrix(((u + 1.0) * p - 1.0) / 2.0, zero, p).to(dt)
+
+    az, ah, aw = mat(ud, Pd), mat(uh, Ph), mat(uw, Pw)
+    t = patches.reshape(B, M, C * Pd * Ph, Pw) @ aw.transpose(-1, -2)  # [B, M, C·Pd·Ph, ww]
+    t = ah[:, :, None, None] @ t.reshape(B, M, C, Pd, Ph, ww)  # [B, M, C, Pd, wh, ww]
+    t = az.unsqueeze(2) @ t.reshape(B, M, C, Pd, wh * ww)  # [B, M, C, wd, wh·ww]
+    return PlacedWindows(values=t.reshape(B, M, C, wd * wh * ww), index=index, spatial_shape=spatial_shape)
 
 
 def box_mask(
@@ -174,27 +249,46 @@ def box_mask(
     max_scale: float,
 ) -> torch.Tensor:
     """``[B, 1, D, H, W]`` float mask, 1 where a voxel centre lies inside the box ``p ± s`` of an
-    ``active [B, M]`` particle (no gradient; each particle's window only, tested per axis)."""
+    ``active [B, M]`` particle (no gradient; each particle's window only, tested per axis).
+
+    The voxels inside a box form an index interval per axis, so the union is painted with a 3-D difference
+    array (8 signed corners per box, then a cumulative sum along each axis): O(M + voxels), not O(M · window).
+    """
     with torch.no_grad():
         B, M = centers.shape[:2]
         D, H, W = spatial_shape
+        dev = centers.device
         win = window_size(spatial_shape, max_scale, 1_000_000)
         origin = _window_origin(centers, scales, spatial_shape, win, 1_000_000)  # [B, M, 3] (d, h, w)
         s = scales.clamp_min(1e-4)
-        inside = []
+        lo, hi = [], []
+        keep = active.clone()
         for axis, (n, w) in enumerate(zip((D, H, W), win)):
-            a = origin[..., axis, None] + torch.arange(w, device=centers.device)  # [B, M, w]
+            a = origin[..., axis, None] + torch.arange(w, device=dev)  # [B, M, w]
             q = (2 * a.to(centers.dtype) + 1) / n - 1.0
             k = 2 - axis  # (d, h, w) ↔ (z, y, x)
-            inside.append((q - centers[..., k : k + 1]).abs() <= s[..., k : k + 1])
-        m = inside[0][..., :, None, None] & inside[1][..., None, :, None] & inside[2][..., None, None, :]
-        m = m & active[..., None, None, None]
-        a_d = origin[..., 0, None] + torch.arange(win[0], device=centers.device)
-        a_h = origin[..., 1, None] + torch.arange(win[1], device=centers.device)
-        a_w = origin[..., 2, None] + torch.arange(win[2], device=centers.device)
-        index = a_d[..., :, None, None] * (H * W) + a_h[..., None, :, None] * W + a_w[..., None, None, :]
-        hits = scatter_windows(m.reshape(B, M, 1, -1).float(), index.reshape(B, M, -1), spatial_shape)
-        return (hits > 0).float()
+            inside = (q - centers[..., k : k + 1]).abs() <= s[..., k : k + 1]  # an interval of the window
+            keep &= inside.any(-1)
+            first = inside.to(torch.uint8).argmax(-1)
+            last = w - 1 - inside.flip(-1).to(torch.uint8).argmax(-1)
+            lo.append(origin[..., axis] + first)
+            hi.append(origin[..., axis] + last + 1)  # exclusive
+        # signed corners of each box in a (D+1)(H+1)(W+1) difference array
+        corners, signs = [], []
+        for cz in (0, 1):
+            for cy in (0, 1):
+                for cx in (0, 1):
+                    z, y, x = (hi[0] if cz else lo[0]), (hi[1] if cy else lo[1]), (hi[2] if cx else lo[2])
+                    corners.append((z * (H + 1) + y) * (W + 1) + x)
+                    signs.append(1 - 2 * ((cz + cy + cx) % 2))
+        idx = torch.stack(corners, -1).reshape(B, M * 8)  # [B, M·8]
+        # float32 (exact: small integers) — its cumulative sums along strided axes are faster than int32's
+        sign = torch.tensor(signs, device=dev, dtype=torch.float32)
+        val = (keep.float()[..., None] * sign).reshape(B, M * 8)
+        diff = torch.zeros(B, (D + 1) * (H + 1) * (W + 1), device=dev)
+        diff.scatter_add_(1, idx, val)
+        cnt = diff.reshape(B, D + 1, H + 1, W + 1).cumsum(1).cumsum(2).cumsum(3)
+        return (cnt[:, None, :D, :H, :W] > 0.5).float()
 
 
 def scatter_windows(

@@ -122,3 +122,25 @@ def test_mean_saturation_hand_computed():
     img[0, 0] = (1.0, 0.0, 0.0)  # saturation 1
     img[0, 1] = (0.5, 0.5, 0.5)  # gray: 0
     assert mean_saturation(img) == 0.5
+
+
+def test_rgb_voxel_figure_shows_colours_on_input_voxels(tmp_path):
+    """Colour smeared into empty space hides the objects in the predicted-occupancy top view; the extra panel
+    (and the comparison grid) show the reconstruction's colours where the input is occupied."""
+    import numpy as np
+
+    from dlp3d.eval.viz.scene import project_top
+
+    batch = _voxel_batch()
+    if batch["x"].shape[1] != 3:
+        tint = torch.tensor([0.9, 0.2, 0.1]).view(1, 3, 1, 1, 1)
+        batch["x"] = batch["x"][:, :1].repeat(1, 3, 1, 1, 1) * tint
+    out = _voxel_out(batch)
+    out.recon = batch["x"] + 0.3 * (batch["occ"] < 0.5).float()  # grey haze everywhere the input is empty
+    save_figures(tmp_path / "s", batch, out, kind="voxels", title="t")
+    d = np.load(tmp_path / "s.npz")
+    x, occ = batch["x"][0].numpy(), batch["occ"][0, 0].numpy() > 0.5
+    np.testing.assert_allclose(d["recon_on_input"], project_top(x, occ))
+    assert not np.allclose(d["recon"], d["input"])  # the haze is what the plain top view sees
+    grid = comparison_grid(tmp_path, tmp_path / "grid.png")
+    assert grid is not None and grid.exists()

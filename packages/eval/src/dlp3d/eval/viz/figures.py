@@ -2,7 +2,9 @@
 
 - :func:`save_figures` — one sample's decomposition ``<prefix>_decomposition.png`` (input, reconstruction,
   per-particle masks, keypoints; voxels drawn as a top view) and its projections ``<prefix>.npz`` (input and
-  reconstruction images) for the comparison grids;
+  reconstruction images) for the comparison grids. A voxel reconstruction is drawn on its predicted
+  occupancy; RGB voxels also on the input's occupied voxels (the colours masked PSNR scores), and the
+  per-particle masks on the input's occupied voxels (what FG-ARI scores);
 - :func:`comparison_grid` — reconstruction comparison across methods (or ablation settings) of one dataset:
   input next to each method's reconstruction, from the ``.npz`` files of a folder, each titled with its mean
   colour saturation. The chroma ablation's grid (``@full`` / ``@no_chroma``) is the chroma-loss colour figure.
@@ -55,14 +57,17 @@ def _images(batch: dict, out, kind: str, i: int):
         else:
             pocc = r[0] > 0.5 if r.shape[0] == 1 else np.linalg.norm(r, axis=0) > 0.1
         inp, rec = project_top(x, occ), project_top(r, pocc)
+        extra = []
+        if r.shape[0] == 3:  # the colours where masked PSNR scores them: on the input's occupied voxels
+            extra.append(("recon on input voxels", project_top(r, occ)))
         mask_imgs = []
-        if masks is not None:
-            a = entity_assignment(masks, bg, pocc | occ)
+        if masks is not None:  # each entity on the input's occupied voxels (what FG-ARI scores)
+            a = entity_assignment(masks, bg, occ)
             for e in range(masks.shape[0]):
                 sel = a == e
                 if sel.any():
                     mask_imgs.append((f"p{e}", project_top(r if r.shape[0] == 3 else x, sel)))
-        return inp, rec, mask_imgs
+        return inp, rec, extra, mask_imgs
     x0 = x if x.ndim == 3 else x[0]
     r0 = r if r.ndim == 3 else r[0]
     inp, rec = np.moveaxis(x0[:3], 0, -1), np.moveaxis(r0[:3], 0, -1)
@@ -72,7 +77,7 @@ def _images(batch: dict, out, kind: str, i: int):
             m = masks[e]
             if m.max() > 0.1:
                 mask_imgs.append((f"p{e}", np.clip(m[..., None] * inp, 0, 1)))
-    return inp, rec, mask_imgs
+    return inp, rec, [], mask_imgs
 
 
 def save_figures(
@@ -82,15 +87,18 @@ def save_figures(
     plt = _plt()
     prefix = Path(prefix)
     prefix.parent.mkdir(parents=True, exist_ok=True)
-    inp, rec, masks = _images(batch, out, kind, sample)
+    inp, rec, extra, masks = _images(batch, out, kind, sample)
+    arrays = {"input": inp.astype(np.float32), "recon": rec.astype(np.float32)}
+    if extra:
+        arrays["recon_on_input"] = extra[0][1].astype(np.float32)
     with atomic_write(prefix.with_suffix(".npz")) as f:
-        np.savez_compressed(f, input=inp.astype(np.float32), recon=rec.astype(np.float32))
+        np.savez_compressed(f, **arrays)
     masks = sorted(masks, key=lambda m: -float((m[1] < 0.999).any(-1).sum()))[:_MAX_MASKS]
-    n = 2 + len(masks)
+    n = 2 + len(extra) + len(masks)
     fig, axes = plt.subplots(1, n, figsize=(2.2 * n, 2.6))
     axes = np.atleast_1d(axes)
     kp = to_np(sample_of(out.keypoints, sample))
-    for ax, (name, img) in zip(axes, [("input", inp), ("reconstruction", rec), *masks]):
+    for ax, (name, img) in zip(axes, [("input", inp), ("reconstruction", rec), *extra, *masks]):
         ax.imshow(img, interpolation="nearest")
         ax.set_title(name, fontsize=8)
         ax.axis("off")
@@ -119,7 +127,10 @@ def mean_saturation(img: np.ndarray) -> float:
 
 
 def comparison_grid(folder: str | os.PathLike, out_png: str | os.PathLike, title: str = "") -> Path | None:
-    """Input + each ``<name>.npz``'s reconstruction in ``folder`` side by side (sorted by name)."""
+    """Input + each ``<name>.npz``'s reconstruction in ``folder`` side by side (sorted by name).
+
+    RGB voxels show the reconstruction's colours on the input's occupied voxels (``recon_on_input``: what
+    masked PSNR and the chroma ablation's saturation are about); other kinds the plain reconstruction."""
     files = sorted(Path(folder).glob("*.npz"))
     if not files:
         return None
@@ -131,8 +142,9 @@ def comparison_grid(folder: str | os.PathLike, out_png: str | os.PathLike, title
     axes[0].imshow(data[0][1]["input"], interpolation="nearest")
     axes[0].set_title(f"input\nsaturation {mean_saturation(data[0][1]['input']):.2f}", fontsize=8)
     for ax, (name, d) in zip(axes[1:], data):
-        ax.imshow(d["recon"], interpolation="nearest")
-        ax.set_title(f"{name}\nsaturation {mean_saturation(d['recon']):.2f}", fontsize=8)
+        img = d["recon_on_input"] if "recon_on_input" in d else d["recon"]
+        ax.imshow(img, interpolation="nearest")
+        ax.set_title(f"{name}\nsaturation {mean_saturation(img):.2f}", fontsize=8)
     for ax in axes:
         ax.axis("off")
     fig.suptitle(title or "reconstruction comparison", fontsize=9)

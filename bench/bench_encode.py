@@ -5,7 +5,7 @@ target (<= 50 ms here).
     python bench/bench_encode.py [--res 64] [--threads 1,2] [--reps 5] [--quick]
 
 The model is the paper configuration (``bench_train_step.paper_config``: K 64, M 24, glimpse 0.25) in eval
-mode (posterior means, fixed-seed prior), ``model.encode(x, occ)`` under ``torch.no_grad``, fp32 and bf16
+mode (posterior means, fixed-seed prior), ``model.encode(x, occ)`` (``torch.no_grad``), fp32 and bf16
 autocast; the prior alone is timed too (its share of the encode).
 """
 
@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             )
             tgt = TARGETS["encode_64_ms"] / 1e3
             print(
-                f"encode one {n}^3 frame {prec} {thr}t: {t.fmt('ms')} | "
+                f"encode one {n}^3 frame {prec} {thr}t: {t.fmt('ms')}, min CPU {t.cpu_min * 1e3:.1f} ms | "
                 f"prior alone CPU {tp.cpu * 1e3:.1f} ms "
                 f"({tp.cpu / t.cpu:.0%}) | target <= {tgt * 1e3:.0f} ms: CPU/threads {est * 1e3:.0f} ms -> "
                 f"{'met' if est <= tgt else 'NOT met'}",

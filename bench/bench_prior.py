@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 )
                 line = (
                     f"kmeans prior {res}^3 batch {a.batch} K {a.K} {'with occ' if use_occ else 'no occ  '} "
-                    f"{thr}t: {t.fmt('ms')}"
+                    f"{thr}t: {t.fmt('ms')}, min CPU {t.cpu_min * 1e3:.1f} ms"
                 )
                 if res == 64 and a.batch == 4:
                     lo, hi = AUTHORS["kmeans_64_b4_s"]

@@ -28,7 +28,17 @@ from pathlib import Path
 
 import common  # noqa: F401  (sys.path)
 import torch
-from common import AUTHORS, TARGETS, count_flops, peak_rss_gb, print_machine, record, set_threads, timeit
+from common import (
+    AUTHORS,
+    TARGETS,
+    conv_flops,
+    count_flops_by_op,
+    peak_rss_gb,
+    print_machine,
+    record,
+    set_threads,
+    timeit,
+)
 
 MATRIX = [  # (res, batch, threads, precision)
     (64, 2, 1, "fp32"),
@@ -91,11 +101,13 @@ def run_one(res: int, batch: int, threads: int, prec: str, reps: int, particles:
     bf16 = prec == "bf16"
     step, model, _ = make_step(res, batch, bf16, particles)
     nparam = sum(p.numel() for p in model.parameters())
-    flops = count_flops(step)  # also the warm-up step
+    by_op = count_flops_by_op(step)  # also the warm-up step
+    flops, cflops = sum(by_op.values()), conv_flops(by_op)
     t = timeit(step, reps, warmup=1 if res <= 32 else 0)
     peak = peak_rss_gb()
     conv = conv_per_cpu_s(bf16)
     achieved = flops / t.cpu / 1e12  # TFLOP per CPU-second
+    achieved_conv = cflops / t.cpu / 1e12  # convolution FLOPs only (a definition that no code change moves)
     rec = record(
         "train_step",
         res=res,
@@ -105,43 +117,150 @@ def run_one(res: int, batch: int, threads: int, prec: str, reps: int, particles:
         particles=particles,
         params=nparam,
         flops=flops,
+        conv_flops=cflops,
+        flops_by_op=by_op,
         timing=t,
         peak_rss_gb=peak,
         conv_tflops_per_cpu_s=conv,
         achieved_tflops_per_cpu_s=achieved,
+        achieved_conv_tflops_per_cpu_s=achieved_conv,
     )
     print(
         f"{res}^3 b{batch} M{particles} {prec} {threads}t: {t.fmt()}, "
         f"idle estimate {t.cpu / threads:.2f} s | "
         f"peak RSS {peak:.2f} GB | {flops / 1e12:.3f} TFLOP/step | {achieved:.3f} TFLOP/s per CPU-s = "
-        f"{achieved / conv:.0%} of conv3d {prec} ({conv:.3f}) | params {nparam / 1e6:.1f} M"
+        f"{achieved / conv:.0%} of conv3d {prec} ({conv:.3f}); convolutions only {cflops / 1e12:.3f} TFLOP "
+        f"-> {achieved_conv / conv:.0%} | params {nparam / 1e6:.1f} M"
     )
     return rec
 
 
+# operator categories of the profile table (first match wins; matched against the aten op name)
+CATEGORIES = (
+    ("convolution backward", ("convolution_backward",)),
+    ("convolution forward", ("convolution",)),
+    ("group norm (fwd + bwd)", ("group_norm",)),
+    ("GELU / sigmoid / tanh (fwd + bwd)", ("gelu", "sigmoid", "tanh", "silu")),
+    (
+        "matmul (linear, attention, interpolation)",
+        ("aten::mm", "aten::bmm", "addmm", "baddbmm", "aten::matmul"),
+    ),
+    ("grid_sample (fwd + bwd)", ("grid_sampler",)),
+    ("scatter / gather / index", ("scatter", "gather", "index", "take", "nonzero", "put")),
+    (
+        "copies, fills, layout",
+        (
+            "copy_",
+            "fill_",
+            "zero_",
+            "cat",
+            "stack",
+            "clone",
+            "contiguous",
+            "_to_copy",
+            "upsample",
+            "constant_pad",
+            "flip",
+            "repeat",
+            "expand",
+        ),
+    ),
+    (
+        "element-wise arithmetic",
+        (
+            "aten::add",
+            "aten::sub",
+            "aten::mul",
+            "aten::div",
+            "pow",
+            "exp",
+            "log",
+            "sqrt",
+            "rsqrt",
+            "where",
+            "clamp",
+            "abs",
+            "neg",
+            "lerp",
+            "addcmul",
+            "addcdiv",
+            "maximum",
+            "minimum",
+            "square",
+            "reciprocal",
+            "aten::eq",
+            "aten::ne",
+            "aten::gt",
+            "aten::lt",
+            "aten::ge",
+            "aten::le",
+            "bitwise",
+            "logical",
+            "sign",
+        ),
+    ),
+    (
+        "reductions",
+        (
+            "sum",
+            "mean",
+            "amax",
+            "amin",
+            "aten::max",
+            "aten::min",
+            "argmax",
+            "argmin",
+            "norm",
+            "cumsum",
+            "topk",
+            "sort",
+            "softmax",
+            "var",
+            "std",
+            "all",
+            "any",
+        ),
+    ),
+)
+
+
+def _category(key: str) -> str:
+    for name, pats in CATEGORIES:
+        if any(p in key for p in pats):
+            return name
+    return "other (allocation, views, optimiser glue, ...)"
+
+
 def profile(res: int, batch: int, threads: int, prec: str, top: int = 15) -> None:
-    """Where one step's CPU time goes: the ``top`` operators by self CPU time (``torch.profiler``)."""
+    """Where one step's CPU time goes: operator categories and the ``top`` operators by self CPU time
+    (``torch.profiler``; the profiler's own overhead inflates every share a little)."""
     from torch.profiler import ProfilerActivity
     from torch.profiler import profile as tprofile
 
     set_threads(threads)
     step, _, _ = make_step(res, batch, prec == "bf16")
     step()
+    step()
     with tprofile(activities=[ProfilerActivity.CPU]) as prof:
         step()
-    ev = prof.key_averages()
+    ev = [e for e in prof.key_averages() if e.key.startswith("aten::")]
     total = sum(e.self_cpu_time_total for e in ev)
-    conv = sum(e.self_cpu_time_total for e in ev if "conv" in e.key or "mkldnn" in e.key)
-    mm = sum(e.self_cpu_time_total for e in ev if e.key in ("aten::mm", "aten::bmm", "aten::addmm"))
+    cats: dict[str, float] = {}
+    for e in ev:
+        cats[_category(e.key)] = cats.get(_category(e.key), 0.0) + e.self_cpu_time_total
+    conv = cats.get("convolution forward", 0.0) + cats.get("convolution backward", 0.0)
     print(
-        f"profile {res}^3 b{batch} {prec} {threads}t: self CPU {total / 1e6:.2f} s (profiled), "
-        f"convolutions {conv / total:.0%}, matmuls {mm / total:.0%}, "
-        f"everything else {1 - (conv + mm) / total:.0%}"
+        f"profile {res}^3 b{batch} {prec} {threads}t: self CPU of aten ops {total / 1e6:.2f} s (profiled), "
+        f"convolutions {conv / total:.0%}"
     )
+    print("  | operator category | self CPU ms | share |\n  |---|---|---|")
+    for name, v in sorted(cats.items(), key=lambda kv: -kv[1]):
+        print(f"  | {name} | {v / 1e3:.0f} | {v / total:.1%} |")
+    print("  top operators:")
     for e in sorted(ev, key=lambda e: -e.self_cpu_time_total)[:top]:
         print(
             f"  {e.key:<40} {e.self_cpu_time_total / 1e3:9.1f} ms  {e.self_cpu_time_total / total:6.1%}  "
-            f"x{e.count}"
+            f"x{e.count}  [{_category(e.key)}]"
         )
     record(
         "train_step_profile",
@@ -150,7 +269,7 @@ def profile(res: int, batch: int, threads: int, prec: str, top: int = 15) -> Non
         threads=threads,
         precision=prec,
         conv_share=conv / total,
-        matmul_share=mm / total,
+        category_ms={k: v / 1e3 for k, v in cats.items()},
     )
 
 
@@ -207,11 +326,12 @@ def report(recs: list[dict]) -> None:
             f"{'met' if pk <= TARGETS['peak_64_b2_gb'] else 'NOT met'}"
         )
         frac = r["achieved_tflops_per_cpu_s"] / r["conv_tflops_per_cpu_s"]
+        cfrac = r.get("achieved_conv_tflops_per_cpu_s", float("nan")) / r["conv_tflops_per_cpu_s"]
         print(
-            f"  target achieved fp32 FLOP/s >= 60% of conv3d: {frac:.0%} -> "
-            f"{'met' if frac >= 0.6 else 'NOT met'}"
+            f"  target achieved fp32 FLOP/s >= 60% of conv3d: {frac:.0%} "
+            f"(convolution FLOPs only: {cfrac:.0%}) -> {'met' if frac >= 0.6 else 'NOT met'}"
         )
-    print("  masked PSNR: not measured (no trained paper-configuration checkpoint exists in this repository)")
+    print("  masked PSNR (bf16 vs fp32 after the same training): bench/README.md (dlp3d-eval recon runs)")
 
 
 def main(argv: list[str] | None = None) -> list[dict]:

@@ -110,11 +110,24 @@ def rss_gb() -> float:
 def count_flops(fn: Callable[[], object]) -> float:
     """FLOPs of one call of ``fn`` counted by ``torch.utils.flop_counter.FlopCounterMode`` (convolutions,
     matmuls, attention; element-wise ops are not counted). Runs ``fn`` once."""
+
+    return sum(count_flops_by_op(fn).values())
+
+
+def count_flops_by_op(fn: Callable[[], object]) -> dict[str, float]:
+    """FLOPs of one call of ``fn`` per aten op (``FlopCounterMode``, e.g. ``convolution``,
+    ``convolution_backward``, ``bmm``, ``addmm``). Runs ``fn`` once."""
     from torch.utils.flop_counter import FlopCounterMode
 
     with FlopCounterMode(display=False) as fc:
         fn()
-    return float(fc.get_total_flops())
+    counts = fc.get_flop_counts().get("Global", {})
+    return {str(op).removeprefix("aten."): float(n) for op, n in counts.items()}
+
+
+def conv_flops(by_op: dict[str, float]) -> float:
+    """The convolution FLOPs (forward + backward) of a :func:`count_flops_by_op` result."""
+    return sum(n for op, n in by_op.items() if op.startswith("convolution"))
 
 
 def set_threads(n: int) -> None:

@@ -251,44 +251,30 @@ def box_mask(
     """``[B, 1, D, H, W]`` float mask, 1 where a voxel centre lies inside the box ``p ± s`` of an
     ``active [B, M]`` particle (no gradient; each particle's window only, tested per axis).
 
-    The voxels inside a box form an index interval per axis, so the union is painted with a 3-D difference
-    array (8 signed corners per box, then a cumulative sum along each axis): O(M + voxels), not O(M · window).
+    A box is the product of one index interval per axis, so the number of boxes covering each voxel is
+    ``Σ_m Iz[m, d] · Iy[m, h] · Ix[m, w]`` (per-axis 0/1 indicators): one batched ``[D·H, M] @ [M, W]``
+    matmul (exact in fp32: sums of at most M ones), never a per-particle pass over a window or the grid.
     """
-    with torch.no_grad():
+    with torch.no_grad(), torch.autocast(centers.device.type, enabled=False):
         B, M = centers.shape[:2]
         D, H, W = spatial_shape
         dev = centers.device
+        centers, scales = centers.float(), scales.float()
         win = window_size(spatial_shape, max_scale, 1_000_000)
         origin = _window_origin(centers, scales, spatial_shape, win, 1_000_000)  # [B, M, 3] (d, h, w)
         s = scales.clamp_min(1e-4)
-        lo, hi = [], []
-        keep = active.clone()
+        ind = []
         for axis, (n, w) in enumerate(zip((D, H, W), win)):
-            a = origin[..., axis, None] + torch.arange(w, device=dev)  # [B, M, w]
+            a = torch.arange(n, device=dev)  # every voxel index along this axis
             q = (2 * a.to(centers.dtype) + 1) / n - 1.0
             k = 2 - axis  # (d, h, w) ↔ (z, y, x)
-            inside = (q - centers[..., k : k + 1]).abs() <= s[..., k : k + 1]  # an interval of the window
-            keep &= inside.any(-1)
-            first = inside.to(torch.uint8).argmax(-1)
-            last = w - 1 - inside.flip(-1).to(torch.uint8).argmax(-1)
-            lo.append(origin[..., axis] + first)
-            hi.append(origin[..., axis] + last + 1)  # exclusive
-        # signed corners of each box in a (D+1)(H+1)(W+1) difference array
-        corners, signs = [], []
-        for cz in (0, 1):
-            for cy in (0, 1):
-                for cx in (0, 1):
-                    z, y, x = (hi[0] if cz else lo[0]), (hi[1] if cy else lo[1]), (hi[2] if cx else lo[2])
-                    corners.append((z * (H + 1) + y) * (W + 1) + x)
-                    signs.append(1 - 2 * ((cz + cy + cx) % 2))
-        idx = torch.stack(corners, -1).reshape(B, M * 8)  # [B, M·8]
-        # float32 (exact: small integers) — its cumulative sums along strided axes are faster than int32's
-        sign = torch.tensor(signs, device=dev, dtype=torch.float32)
-        val = (keep.float()[..., None] * sign).reshape(B, M * 8)
-        diff = torch.zeros(B, (D + 1) * (H + 1) * (W + 1), device=dev)
-        diff.scatter_add_(1, idx, val)
-        cnt = diff.reshape(B, D + 1, H + 1, W + 1).cumsum(1).cumsum(2).cumsum(3)
-        return (cnt[:, None, :D, :H, :W] > 0.5).float()
+            o = origin[..., axis, None]
+            inside = (q - centers[..., k : k + 1]).abs() <= s[..., k : k + 1]  # [B, M, n]
+            ind.append((inside & (a >= o) & (a < o + w)).float())
+        iz, iy, ix = ind
+        izy = (iz * active.float()[..., None]).unsqueeze(-1) * iy.unsqueeze(-2)  # [B, M, D, H]
+        cover = izy.reshape(B, M, D * H).transpose(1, 2) @ ix  # [B, D·H, W] boxes covering each voxel
+        return (cover > 0.5).float().reshape(B, 1, D, H, W)
 
 
 def scatter_windows(

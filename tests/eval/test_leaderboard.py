@@ -9,7 +9,9 @@ from dlp3d.eval.leaderboard import build_leaderboard
 from dlp3d.eval.results import make_result, read_result, result_path, write_result
 
 
-def _write(root, seed, psnr_values, iou_values, method="3d-dlp-vc", paper_method="3D-DLP-VC", preset="cpu"):
+def _write(
+    root, seed, psnr_values, iou_values, method="3d-dlp-vc", paper_method="3D-DLP-VC", preset="cpu", **fields
+):
     rec = make_result(
         protocol="recon",
         table="recon_rgb_voxels",
@@ -25,10 +27,13 @@ def _write(root, seed, psnr_values, iou_values, method="3d-dlp-vc", paper_method
         config={"a": 1},
         config_hash="abc",
         wall_time_s={"total": 1.0},
+        **fields,
     )
     rec["date"] = "2026-12-14"
     rec["git_revision"] = "0123456789abcdef"
     p = result_path(root, "recon", rec["dataset"], method, "", seed, preset)
+    if fields.get("overrides"):
+        p = p.with_name(f"overrides_{p.name}")
     write_result(p, rec)
     return p
 
@@ -91,3 +96,17 @@ def test_leaderboard_cli_and_corrupt(tmp_path):
         )
         == 0
     )
+
+
+def test_results_with_overrides_are_their_own_row(tmp_path):
+    """A run with config overrides is never averaged with plain preset runs; its row names the overrides."""
+    res = tmp_path / "runs"
+    _write(res, 0, [10.0], [0.2])
+    _write(res, 0, [20.0], [0.6], overrides=["model.beta_rec=0.5"])
+    build_leaderboard(res, tmp_path / "lb")
+    md = (tmp_path / "lb" / "recon_rgb_voxels.md").read_text().splitlines()
+    rows = [line for line in md if line.startswith("| GenericShapes | 3D-DLP-VC |")]
+    assert len(rows) == 2
+    plain = next(r for r in rows if "generic-shapes-rgb / cpu |" in r)
+    over = next(r for r in rows if "generic-shapes-rgb / cpu + model.beta_rec=0.5 |" in r)
+    assert "10.00 ± 0.00" in plain and "20.00 ± 0.00" in over

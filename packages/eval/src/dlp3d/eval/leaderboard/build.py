@@ -28,7 +28,7 @@ from dlp3d.core.io import atomic_write_text
 from ..results import iter_results
 from .paper import TABLES, paper_rows, table_info
 
-__all__ = ["build_leaderboard", "aggregate"]
+__all__ = ["build_leaderboard", "aggregate", "preset_label"]
 
 PRESET_ORDER = {"smoke": 0, "cpu": 1, "paper": 2}
 #: A table also shows the rows of these tables whose paper method it lists (3D-DLP-D's RGB-D reconstruction
@@ -66,6 +66,13 @@ def _hw(h: dict[str, Any]) -> str:
     return f"{dev}, {h.get('torch_threads', '?')} threads, torch {h.get('torch', '?')}"
 
 
+def preset_label(r: dict[str, Any]) -> str:
+    """The preset a result ran with, plus its config overrides (``cpu + model.beta_rec=0.03125``): results of
+    one preset with different overrides are different rows, never averaged together."""
+    ov = r.get("overrides") or []
+    return r["preset"] + (" + " + ", ".join(ov) if ov else "")
+
+
 def aggregate(results: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:
     """Groups result records by (table, paper_dataset, paper_method, setting, dataset, method, preset).
 
@@ -81,7 +88,7 @@ def aggregate(results: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:
             r["setting"],
             r["dataset"],
             r["method"],
-            r["preset"],
+            preset_label(r),
         )
         groups[key].setdefault(int(r["seed"]), r)
     out: dict[tuple, dict[str, Any]] = {}

@@ -11,12 +11,23 @@
   K = 27 proposals (a cube, so the SSM ablations run with the same K) and M = 12 particles (GenericShapes has
   3–7 objects plus the table), background CNN 16·(1, 1, 2, 4) (four levels take 32³ to 2³), hidden width
   128, glimpse-CNN stem stride 2 (as in ``paper``: the full-resolution 3-channel first conv is the least
-  efficient layer on CPUs), N_keep 2000 / n_samp 1024 (a 32³ scene has ≈ 8× fewer occupied voxels), batch
-  4, 3000 steps
-  (≈ 0.37 s of CPU per step here, measured single-threaded: ≈ 20 min on an otherwise idle 2-core machine), and
-  Adam lr 3e-4 (the run is ~100× shorter than the paper's, so it needs larger steps; 8e-5 barely moves in
-  3000 steps), a transparency warm-up of 300 steps (without it every particle was switched off within
-  ~250 steps here and the background explained the scene). β and prior values are the paper's.
+  efficient layer on CPUs), batch 4, 3000 steps (≈ 0.28 s of CPU per step here, single-threaded), Adam lr
+  3e-4 (the run is ~100× shorter than the paper's, so it needs larger steps; 8e-5 barely moves in 3000
+  steps), a transparency warm-up of 300 steps (without it every particle was switched off within ~250 steps
+  here and the background explained the scene). Three choices were measured on GenericShapes-RGB here
+  (docs/VOXEL_MODELS.md):
+
+  - N_keep 4000 / n_samp 2048, the paper's values, which at 32³ keep every occupied voxel of a scene
+    (≈ 3000). Scaled down to 2000, the top-N_keep-by-L* rule dropped every object darker than the grey
+    table: only 76 % of the test objects had a K-means proposal (99 % with 4000) and 30 % of the objects
+    ended up in the background.
+  - β_rec = 1/32 = 1/D: the reconstruction sum divided by the grid side, as the authors' code does (the
+    paper writes a plain sum). With the plain sum the KL terms are < 1 % of the loss, the prior is ignored and
+    every scale runs to ``max_scale``.
+  - ``max_scale`` 1.0 (box up to the whole grid side): the workspace is 0.82 × 0.62 × 0.20 m, so a 15 cm tall
+    object spans 1.5 of the 2 normalised units in z; at 0.5 tall objects had to be split.
+
+  β, the prior table and the remaining K-means parameters are the paper's.
 * ``smoke`` — seconds: 16³, K = 8, M = 4, 4 base channels, 4 steps (tests and CI).
 """
 
@@ -101,10 +112,11 @@ def presets(preset: str, dataset: str, variant: str):
             variant=variant,
             num_proposals=27,
             num_particles=12,
-            kmeans_keep=2000,
-            kmeans_samples=1024,
+            kmeans_keep=4000,
+            kmeans_samples=2048,
             anchor_s=0.25,
-            max_scale=0.5,
+            max_scale=1.0,
+            beta_rec=1.0 / 32,
             glimpse_stem_stride=2,
             transparency_warmup=300,
             patch_size=8,

@@ -54,3 +54,18 @@ def test_suites_match_the_paper_tables():
     assert set(PAPER_METHOD.values()) == methods
     sp = get_suite_preset("paper")
     assert sp.seeds == [42, 123, 456] and sp.n_rollouts == 50 and sp.max_steps == 500
+
+
+def test_policy_folder_is_keyed_by_the_representation(tmp_path):
+    from dlp3d.eval.protocols.policy import policy_dir_name
+    from dlp3d.policy.ec_diffuser import get_policy_preset
+
+    mcfg, tcfg = get_policy_preset("smoke", "stack")
+    names = []
+    for run in ("a", "b"):
+        step = tmp_path / run / "checkpoints" / "step_00000010"
+        step.mkdir(parents=True)
+        (step / "config.json").write_text("{}")
+        names.append(policy_dir_name(mcfg, tcfg, str(step)))
+    assert names[0] != names[1] and names[0].startswith(f"{mcfg.hash()}-{tcfg.hash()}-rep")
+    assert policy_dir_name(mcfg, tcfg, str(tmp_path / "a" / "checkpoints" / "step_00000010")) == names[0]

@@ -45,6 +45,7 @@ __all__ = [
     "TEXT_ENCODER_NONE",
     "preset_data_root",
     "representation_run_config",
+    "policy_dir_name",
 ]
 
 SUITES = {
@@ -229,6 +230,16 @@ def _representation(
     ), str(ckpt)
 
 
+def policy_dir_name(mcfg, tcfg, rep_ckpt: str) -> str:
+    """Folder name of a particle policy: its configs' hashes and the representation checkpoint it was trained
+    on (the resolved ``step_*`` directory), so a policy is never reused on another representation's tokens."""
+    from dlp3d.core.io import sha256_bytes
+    from dlp3d.core.train.checkpoint import resolve_checkpoint
+
+    rep = str(resolve_checkpoint(rep_ckpt).resolve())
+    return f"{mcfg.hash()}-{tcfg.hash()}-rep{sha256_bytes(rep.encode())[:8]}"
+
+
 def _result_meta(task, method, seed, preset, suite_table):
     return dict(
         protocol="policy",
@@ -312,7 +323,7 @@ def run_task_method(
         )
         meta.update(representation=rep_ckpt, text_encoder=TEXT_ENCODER_NONE)
         pol = ECDiffuserPolicy(mcfg)
-        pdir = out / "checkpoints" / task / f"policy-{method}" / f"{mcfg.hash()}-{tcfg.hash()}"
+        pdir = out / "checkpoints" / task / f"policy-{method}" / policy_dir_name(mcfg, tcfg, rep_ckpt)
         _log(f"{task}/{method}: policy -> {pdir}")
         res = train_policy(
             pol, WindowSampler(eps, mcfg.horizon), tcfg, pdir, meta=meta, progress=progress, device=device

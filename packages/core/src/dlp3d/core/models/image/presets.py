@@ -21,12 +21,12 @@ steps, lr 4e-4 (5× the paper's 8e-5: the run is ~100× shorter), fp32 and ONE i
 (1.24 M parameters, batch 8): 0.6 s of CPU time per step; on the shared machine (load 10–12 on 2 cores) 1
 thread gave 2.2–3.6 s/step of wall time while 2 threads gave 14–30 s/step (oneDNN threads stall when the
 cores are oversubscribed), and bf16 autocast was no faster at these widths. Override ``train.threads=2`` on
-an idle machine. The paper's β's are kept. Measured run (2026-12-14, load ≈ 11, with the then keypoint KL,
-now ``model.kp_prior=ssm``): 800 steps in 43 min (3.25 s/step); test PSNR 21.9 dB, fg-ARI 0.24 — at this
-budget the particles have not yet separated the small objects from the table (they settle on the table's
-edges); the particles were stuck on fixed patches because that keypoint KL let the prior flatten its
-heatmaps, which the default ``kp_prior=fixed`` removes (not yet re-measured at this preset); longer runs
-(``train.steps``) also help.
+an idle machine. The paper's β's are kept. Measured runs (2026-12-14): with ``model.kp_prior=ssm`` (load ≈ 11)
+800 steps in 43 min, test PSNR 21.9 dB, fg-ARI 0.24; with the default ``kp_prior=fixed`` through
+``dlp3d-eval recon`` (load ≈ 6–7, 1.7–3 s/step) 800 steps in 26.5 min, test PSNR 21.76 dB, SSIM 0.588,
+LPIPS 0.410, depth RMSE 3.1 cm, fg-ARI 0.026 (docs/EVALUATION.md, with the figure). In both the particles
+do NOT find the small objects at this budget: the M selected proposals lock onto the same patches in every
+scene and paint the table in large tiles (diagnosis in docs/EVALUATION.md).
 
 ``smoke``: 32×32 images, K = 16, M = 4, base width 4 — a forward/backward in well under a second; for tests
 (its dataset must be generated at 32×32, or override ``model.image_size``).

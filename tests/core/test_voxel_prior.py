@@ -205,3 +205,24 @@ def test_kept_set_ties_broken_by_raster_order():
     for o in (occ, None):
         p = kmeans_prior_rgb(x, o, 1, n_keep=4, generator=torch.Generator().manual_seed(0))
         assert torch.allclose(p.kp[0, 0], expect, atol=1e-6)
+
+
+def test_compact_and_sync_free_kept_sets_agree():
+    # CPU path (candidates gathered first) and accelerator path (every voxel converted, no host sync): the
+    # same kept voxels in the same raster order, with and without more candidates than N_keep
+    from dlp3d.core.models.voxel.priors import _kept_voxels, _rgb_candidates
+
+    torch.manual_seed(0)
+    x = (torch.rand(2, 3, 12, 12, 12) > 0.6).float() * torch.rand(2, 3, 12, 12, 12)
+    x[0, :, :4] = 0.5  # a slab of equal lightness: ties across the N_keep cut
+    rgb = x.reshape(2, 3, -1)
+    occ = (x.sum(1, keepdim=True) > 0).float()
+    for nk in (100, 5000):
+        for o in (occ, None):
+            cand = _rgb_candidates(rgb, o, nk)
+            a = _kept_voxels(rgb, cand, nk, compact=True)
+            b = _kept_voxels(rgb, cand, nk, compact=False)
+            for i in range(2):
+                va, vb = a[2][i] > -0.5, b[2][i] > -0.5
+                assert torch.equal(a[1][i][va], b[1][i][vb])  # same voxels, same order
+                assert torch.allclose(a[0][i][va], b[0][i][vb], atol=1e-5)

@@ -280,6 +280,50 @@ def _rgb_candidates(rgb: torch.Tensor, occ: torch.Tensor | None, nk: int) -> tor
     return lit | (black & (black.cumsum(1) <= need))
 
 
+def _kept_voxels(
+    rgb: torch.Tensor, cand: torch.Tensor, nk: int, *, compact: bool
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The kept set of the RGB prior: CIELAB ``lab [B, W, 3]``, linear voxel index ``idx [B, W]`` (N for
+    padding) and score ``[B, W]`` (L*, −1 for padding / non-candidates), in raster order, ``W ≤ nk``.
+
+    ``compact=True`` (CPU) converts only the candidates: they are gathered (raster order, per sample) into a
+    padded ``[B, max count]`` layout first — one host sync for that width, free on a CPU. ``compact=False``
+    (accelerators: no host sync in the training step) converts every voxel and scores non-candidates −1.
+    Either way the top-N_keep by L* are kept (equal L*: lower raster index first — a stable sort, so the kept
+    set does not depend on how a top-k kernel breaks ties), back in raster order so that the sampling does not
+    depend on the ranking order (a translated scene then gives translated proposals). Both give the same
+    kept voxels; inert rows (padding or non-candidates, zero weight) sit at the end or in between.
+    """
+    B, _, N = rgb.shape
+    dev = rgb.device
+    if compact:
+        flat = cand.reshape(-1).nonzero().squeeze(1)  # [T], sample-major, raster order within a sample
+        bi = torch.div(flat, N, rounding_mode="floor")
+        vi = flat - bi * N
+        cnt = torch.bincount(bi, minlength=B)  # [B]
+        nc = max(1, int(cnt.max()))  # the padded width (the host sync)
+        slot = torch.arange(flat.numel(), device=dev) - (cnt.cumsum(0) - cnt)[bi]
+        lab_c = rgb_to_lab(rgb[bi, :, vi])  # [T, 3]
+        lab = torch.zeros(B, nc, 3, device=dev)
+        lab[bi, slot] = lab_c
+        idx = torch.full((B, nc), N, dtype=torch.long, device=dev)
+        idx[bi, slot] = vi
+        score = torch.full((B, nc), -1.0, device=dev)
+        score[bi, slot] = lab_c[:, 0]
+    else:
+        nc = N
+        lab = rgb_to_lab(rgb.transpose(1, 2))  # [B, N, 3]
+        idx = torch.arange(N, device=dev).expand(B, N)
+        score = torch.where(cand, lab[..., 0], torch.full_like(lab[..., 0], -1.0))
+    if nc > nk:
+        rank = torch.sort(score, dim=1, descending=True, stable=True).indices[:, :nk]
+        keep = torch.sort(rank, dim=1).values
+        lab = torch.gather(lab, 1, keep.unsqueeze(-1).expand(B, nk, 3))
+        idx = torch.gather(idx, 1, keep)
+        score = torch.gather(score, 1, keep)
+    return lab, idx, score
+
+
 def kmeans_prior_rgb(
     x: torch.Tensor,
     occ: torch.Tensor | None,
@@ -307,30 +351,7 @@ def kmeans_prior_rgb(
         nk = min(n_keep, N)
         rgb = x.reshape(B, 3, N)
         cand = _rgb_candidates(rgb, occ, nk)  # [B, N] bool
-        # Only the candidates are converted to CIELAB: gather them (raster order, per sample) into a padded
-        # [B, Nc] layout (padding: index N, score -1), then keep the top-N_keep by L* (when more than N_keep).
-        flat = cand.reshape(-1).nonzero().squeeze(1)  # [T], sample-major, raster order within a sample
-        bi = torch.div(flat, N, rounding_mode="floor")
-        vi = flat - bi * N
-        cnt = torch.bincount(bi, minlength=B)  # [B]
-        nc = max(1, int(cnt.max()))  # the padded width (the one host sync of the prior)
-        slot = torch.arange(flat.numel(), device=x.device) - (cnt.cumsum(0) - cnt)[bi]
-        lab_c = rgb_to_lab(rgb[bi, :, vi])  # [T, 3]
-        lab = torch.zeros(B, nc, 3, device=x.device)
-        lab[bi, slot] = lab_c
-        idx = torch.full((B, nc), N, dtype=torch.long, device=x.device)
-        idx[bi, slot] = vi
-        score = torch.full((B, nc), -1.0, device=x.device)
-        score[bi, slot] = lab_c[:, 0]
-        if nc > nk:
-            # top-N_keep by L* (equal L*: lower raster index first — a stable sort, so the kept set does not
-            # depend on how a top-k kernel breaks ties), back in canonical (raster) order so that the sampling
-            # does not depend on the ranking order (a translated scene then gives translated proposals)
-            rank = torch.sort(score, dim=1, descending=True, stable=True).indices[:, :nk]
-            keep = torch.sort(rank, dim=1).values
-            lab = torch.gather(lab, 1, keep.unsqueeze(-1).expand(B, nk, 3))
-            idx = torch.gather(idx, 1, keep)
-            score = torch.gather(score, 1, keep)
+        lab, idx, score = _kept_voxels(rgb, cand, nk, compact=x.device.type == "cpu")
         valid = score > -0.5  # padding rows are inert: zero weight, excluded from the whitening statistics
         pos = voxel_positions(idx.clamp(max=N - 1), (D, H, W))
         w = lab[..., 0].clamp_min(0.0) * valid

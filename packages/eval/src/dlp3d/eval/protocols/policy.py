@@ -423,7 +423,12 @@ def run_policy_protocol(
             "RLBench is importable, but training from RLBench demonstration folders goes through the "
             "registered `rlbench` dataset, which this checkout does not provide yet"
         )
-    torch.set_num_threads(max(1, torch.get_num_threads()))
+    # $DLP3D_THREADS for every stage (token extraction, policy training, rollouts), not only inside the
+    # representation trainer: with a given --representation nothing else would set it, and torch's default
+    # (all cores) stalls on a shared, oversubscribed machine
+    n_threads = int(os.environ.get("DLP3D_THREADS", "0") or 0)
+    if n_threads > 0:
+        torch.set_num_threads(n_threads)
     out = Path(out)
     root = _data_root(data_root)
     status = 0

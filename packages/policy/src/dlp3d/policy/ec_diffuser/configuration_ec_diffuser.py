@@ -141,7 +141,7 @@ def get_policy_preset(preset: str, task: str = "stack") -> tuple[ECDiffuserConfi
     - ``smoke``: 2 tiny layers, a few dozen steps: seconds, for tests and CI.
     - ``cpu``: 3 layers of width 128 (MLP ratio 2), batch 16, 1000 steps (≈ 7 passes over the 20 demos'
       ≈ 2200 windows of the ``cpu`` protocol). Measured here (2026-12-14, one thread, machine load ≈ 5 on 2
-      cores, M = 12, H = 16): 1.0 s per step, i.e. ≈ 17 min per task and method; 2000 steps (34 min) did not
+      cores, M = 12, H = 16): 0.85–1.0 s per step (2d-dlp on stack: 14 min); 2000 steps (≈ 30 min) did not
       fit the protocol's one-hour budget for one task × one method next to the representation (15–40 min)
       and the rollouts.
     - ``paper``: 6 layers / 8 heads / width 256, batch 512, lr 1e-4, T = 5, EMA 0.995.

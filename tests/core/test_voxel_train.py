@@ -100,7 +100,7 @@ def test_edit_command_writes_before_after(data_root, tmp_path):
     assert np.allclose(z["z_p_after"][0] - z["z_p_before"][0], [0.25, 0.0, 0.0], atol=1e-6)
     assert np.array_equal(z["z_p_after"][1:], z["z_p_before"][1:])
     assert z["recon_before"].shape == (3, 16, 16, 16) and z["masks_after"].shape[0] == cfg.model.num_particles
-    assert (out / "before.ply").exists() and (out / "after.ply").exists()
+    assert (out / "before.ply").exists() and (out / "after.ply").exists() and (out / "edit.png").exists()
     info = json.loads((out / "edit.json").read_text())
     assert info["particle"] == 0 and info["edit"].startswith("move")
     bad = p.parse_args(

@@ -18,6 +18,7 @@ Writes to --out (default: <checkpoint>/edits/sample<N>_particle<I>_<edit>/):
   before.ply    coloured points of the decoded scene before the edit (voxel models; world coordinates of
   after.ply     the dataset's workspace box; occupied = predicted occupancy: ‖RGB‖₂ > 0.1 for RGB voxels,
                 p > 0.5 for occupancy voxels)
+  edit.png      top views: input, the edited particle's voxels before / after, the voxels that changed
   edit.rrd      rerun recording of both scenes and the moved keypoint (if rerun-sdk is installed)
   edit.json     what was done (checkpoint, sample, particle, edit, particle position/scale before and after)
 Positions are normalised coordinates in [-1, 1] ordered (x, y, z); --move adds (dx, dy, dz) to z_p; --scale
@@ -149,6 +150,18 @@ def run(args: argparse.Namespace) -> int:
         n0 = _ply(out / "before.ply", d0["recon"][0], ds.pmin, ds.pmax)
         n1 = _ply(out / "after.ply", d1["recon"][0], ds.pmin, ds.pmax)
         written += [f"before.ply ({n0} points)", f"after.ply ({n1} points)"]
+        from dlp3d.eval.viz.figures import edit_figure
+
+        edit_figure(
+            out / "edit.png",
+            arrays["x"],
+            arrays["recon_before"],
+            arrays["recon_after"],
+            arrays["masks_before"][args.particle],
+            arrays["masks_after"][args.particle],
+            title=f"{run_cfg.model_name} / {args.split} #{args.sample}: particle {args.particle} {what}",
+        )
+        written.append("edit.png")
     if not args.no_rerun:
         try:
             from dlp3d.core.models.base import ReconOutput

@@ -152,3 +152,43 @@ def comparison_grid(folder: str | os.PathLike, out_png: str | os.PathLike, title
     _save(fig, out_png)
     plt.close(fig)
     return out_png
+
+
+def edit_figure(
+    out_png: str | os.PathLike,
+    x: np.ndarray,
+    recon_before: np.ndarray,
+    recon_after: np.ndarray,
+    mask_before: np.ndarray,
+    mask_after: np.ndarray,
+    title: str = "",
+) -> Path:
+    """Before/after of a latent edit of a voxel scene, as top views: the input, the edited particle's decoded
+    voxels before and after (its mask ≥ 0.5, in the reconstruction's colours; occupancy models are shaded by
+    height), and every voxel whose reconstruction changed by more than 0.05.
+
+    x, recon_*: ``[C, D, H, W]``; mask_*: ``[D, H, W]`` (the edited particle's share of the reconstruction).
+    """
+    plt = _plt()
+
+    def view(vox: np.ndarray, sel: np.ndarray) -> np.ndarray:
+        return project_top(np.clip(vox, 0, 1), sel)
+
+    occ_in = (np.linalg.norm(x, axis=0) > 0.1) if x.shape[0] == 3 else x[0] > 0.5
+    changed = np.abs(recon_after - recon_before).max(0) > 0.05
+    panels = [
+        ("input", view(x, occ_in)),
+        ("particle before", view(recon_before, mask_before >= 0.5)),
+        ("particle after", view(recon_after, mask_after >= 0.5)),
+        (f"changed voxels ({int(changed.sum())})", view(recon_after, changed)),
+    ]
+    fig, axes = plt.subplots(1, len(panels), figsize=(2.2 * len(panels), 2.6))
+    for ax, (name, img) in zip(axes, panels):
+        ax.imshow(img, interpolation="nearest")
+        ax.set_title(name, fontsize=8)
+        ax.axis("off")
+    fig.suptitle(title or "latent edit", fontsize=9)
+    out_png = Path(out_png)
+    _save(fig, out_png)
+    plt.close(fig)
+    return out_png

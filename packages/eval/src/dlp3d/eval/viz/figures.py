@@ -44,6 +44,23 @@ def _save(fig, path: Path) -> None:
         f.write(buf.getvalue())
 
 
+def _panel_figure(panels: list[tuple[str, np.ndarray]], suptitle: str, out_png: Path, decorate=None) -> Path:
+    """One row of titled image panels written to ``out_png``; ``decorate(axes)`` may draw on them first."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(panels), figsize=(2.2 * len(panels), 2.6))
+    axes = np.atleast_1d(axes)
+    for ax, (name, img) in zip(axes, panels):
+        ax.imshow(img, interpolation="nearest")
+        ax.set_title(name, fontsize=8)
+        ax.axis("off")
+    if decorate is not None:
+        decorate(axes)
+    fig.suptitle(suptitle, fontsize=9)
+    _save(fig, out_png)
+    plt.close(fig)
+    return out_png
+
+
 def _images(batch: dict, out, kind: str, i: int):
     x = to_np(batch["x"][i])
     r = np.clip(to_np(out.recon[i]), 0, 1)
@@ -84,7 +101,6 @@ def save_figures(
     prefix: str | os.PathLike, batch: dict, out, *, kind: str, sample: int = 0, title: str = ""
 ) -> list[Path]:
     """Writes ``<prefix>_decomposition.png`` and ``<prefix>.npz``; returns the paths."""
-    plt = _plt()
     prefix = Path(prefix)
     prefix.parent.mkdir(parents=True, exist_ok=True)
     inp, rec, extra, masks = _images(batch, out, kind, sample)
@@ -94,24 +110,23 @@ def save_figures(
     with atomic_write(prefix.with_suffix(".npz")) as f:
         np.savez_compressed(f, **arrays)
     masks = sorted(masks, key=lambda m: -float((m[1] < 0.999).any(-1).sum()))[:_MAX_MASKS]
-    n = 2 + len(extra) + len(masks)
-    fig, axes = plt.subplots(1, n, figsize=(2.2 * n, 2.6))
-    axes = np.atleast_1d(axes)
     kp = to_np(sample_of(out.keypoints, sample))
-    for ax, (name, img) in zip(axes, [("input", inp), ("reconstruction", rec), *extra, *masks]):
-        ax.imshow(img, interpolation="nearest")
-        ax.set_title(name, fontsize=8)
-        ax.axis("off")
-    if kp is not None and len(axes) > 1:
+
+    def keypoints(axes) -> None:
+        if kp is None or len(axes) < 2:
+            return
         h, w = rec.shape[:2]
         # voxel top view: x → column, y → row (flipped); image: (x, y) → (column, row)
         px = (kp[:, 0] + 1) / 2 * w - 0.5
         py = ((1 - (kp[:, 1] + 1) / 2) if kind == "voxels" else (kp[:, 1] + 1) / 2) * h - 0.5
         axes[1].scatter(px, py, s=12, c="red", marker="x", linewidths=1)
-    fig.suptitle(title or "decomposition", fontsize=9)
-    p = Path(str(prefix) + "_decomposition.png")
-    _save(fig, p)
-    plt.close(fig)
+
+    p = _panel_figure(
+        [("input", inp), ("reconstruction", rec), *extra, *masks],
+        title or "decomposition",
+        Path(str(prefix) + "_decomposition.png"),
+        keypoints,
+    )
     return [p, prefix.with_suffix(".npz")]
 
 
@@ -134,24 +149,12 @@ def comparison_grid(folder: str | os.PathLike, out_png: str | os.PathLike, title
     files = sorted(Path(folder).glob("*.npz"))
     if not files:
         return None
-    plt = _plt()
     data = [(f.stem, np.load(f)) for f in files]
-    n = 1 + len(data)
-    fig, axes = plt.subplots(1, n, figsize=(2.2 * n, 2.6))
-    axes = np.atleast_1d(axes)
-    axes[0].imshow(data[0][1]["input"], interpolation="nearest")
-    axes[0].set_title(f"input\nsaturation {mean_saturation(data[0][1]['input']):.2f}", fontsize=8)
-    for ax, (name, d) in zip(axes[1:], data):
+    panels = [(f"input\nsaturation {mean_saturation(data[0][1]['input']):.2f}", data[0][1]["input"])]
+    for name, d in data:
         img = d["recon_on_input"] if "recon_on_input" in d else d["recon"]
-        ax.imshow(img, interpolation="nearest")
-        ax.set_title(f"{name}\nsaturation {mean_saturation(img):.2f}", fontsize=8)
-    for ax in axes:
-        ax.axis("off")
-    fig.suptitle(title or "reconstruction comparison", fontsize=9)
-    out_png = Path(out_png)
-    _save(fig, out_png)
-    plt.close(fig)
-    return out_png
+        panels.append((f"{name}\nsaturation {mean_saturation(img):.2f}", img))
+    return _panel_figure(panels, title or "reconstruction comparison", Path(out_png))
 
 
 def edit_figure(
@@ -169,7 +172,6 @@ def edit_figure(
 
     x, recon_*: ``[C, D, H, W]``; mask_*: ``[D, H, W]`` (the edited particle's share of the reconstruction).
     """
-    plt = _plt()
 
     def view(vox: np.ndarray, sel: np.ndarray) -> np.ndarray:
         return project_top(np.clip(vox, 0, 1), sel)
@@ -182,13 +184,4 @@ def edit_figure(
         ("particle after", view(recon_after, mask_after >= 0.5)),
         (f"changed voxels ({int(changed.sum())})", view(recon_after, changed)),
     ]
-    fig, axes = plt.subplots(1, len(panels), figsize=(2.2 * len(panels), 2.6))
-    for ax, (name, img) in zip(axes, panels):
-        ax.imshow(img, interpolation="nearest")
-        ax.set_title(name, fontsize=8)
-        ax.axis("off")
-    fig.suptitle(title or "latent edit", fontsize=9)
-    out_png = Path(out_png)
-    _save(fig, out_png)
-    plt.close(fig)
-    return out_png
+    return _panel_figure(panels, title or "latent edit", Path(out_png))

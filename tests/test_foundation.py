@@ -102,7 +102,9 @@ def test_sha256_helpers(tmp_path: Path):
 
 def test_cli_help_lists_commands():
     exe = Path(sys.executable).parent / "dlp3d-eval"
-    out = subprocess.run([str(exe), "--help"], capture_output=True, text=True, env={**os.environ}, timeout=120)
+    out = subprocess.run(
+        [str(exe), "--help"], capture_output=True, text=True, env={**os.environ}, timeout=120
+    )
     assert out.returncode == 0, out.stderr
     for cmd in ("data", "train", "recon", "policy", "leaderboard", "view", "edit"):
         assert cmd in out.stdout

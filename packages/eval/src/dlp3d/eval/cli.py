@@ -19,7 +19,10 @@ COMMANDS = [
     ("data", "generate or convert datasets (generic-shapes, demos, frames, external datasets)"),
     ("train", "train one model (3D-DLP-VC/-V/-D, 2D-DLP, AE, VAE, SAVi, SLATE) on one dataset"),
     ("recon", "seeded reconstruction protocol: train/reuse, evaluate, write result files"),
-    ("ablate", "named ablation protocols (prior, chroma, glimpse, particles, occupancy loss, RGB-D encoding)"),
+    (
+        "ablate",
+        "named ablation protocols (prior, chroma, glimpse, particles, occupancy loss, RGB-D encoding)",
+    ),
     ("policy", "imitation-learning protocol: representation + EC-Diffuser/EquiDiff, seeded rollouts"),
     ("leaderboard", "regenerate leaderboard/*.md and *.csv from result files"),
     ("view", "write a rerun recording (.rrd) and PNG figures of a decomposition"),
@@ -60,7 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(
             name,
             help=getattr(mod, "HELP", help_text) if mod else help_text + " [not implemented yet]",
-            description=(getattr(mod, "DESCRIPTION", None) or getattr(mod, "HELP", help_text)) if mod else help_text,
+            description=(
+                (getattr(mod, "DESCRIPTION", None) or getattr(mod, "HELP", help_text)) if mod else help_text
+            ),
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         if mod is not None:

@@ -1,8 +1,8 @@
 """Registry of datasets, by the names the CLI and the protocols use.
 
-A dataset is described by a :class:`DatasetSpec`. Locally generatable datasets have ``generate``; external ones
-(ShapeNet, UW RGB-D Scenes v2, official MimicGen, RLBench) have ``generate=None`` or a converter that needs the
-user's files, and ``instructions`` saying where those files go.
+A dataset is described by a :class:`DatasetSpec`. Locally generatable datasets have ``generate``; external
+ones (ShapeNet, UW RGB-D Scenes v2, official MimicGen, RLBench) have ``generate=None`` or a converter that
+needs the user's files, and ``instructions`` saying where those files go.
 """
 
 from __future__ import annotations

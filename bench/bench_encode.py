@@ -16,7 +16,16 @@ import argparse
 import common  # noqa: F401  (sys.path)
 import torch
 from bench_train_step import paper_config
-from common import TARGETS, peak_rss_gb, print_machine, record, set_threads, timeit
+from common import (
+    TARGETS,
+    add_timing_args,
+    peak_rss_gb,
+    print_machine,
+    record,
+    set_threads,
+    timeit,
+    timing_choice,
+)
 from voxel_model_costs import scene
 
 from dlp3d.core.models.voxel.model import DLP3DVoxel
@@ -25,14 +34,11 @@ from dlp3d.core.models.voxel.model import DLP3DVoxel
 def main(argv: list[str] | None = None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--res", type=int, default=64)
-    ap.add_argument("--threads", default="1,2")
-    ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--particles", type=int, default=24)
-    ap.add_argument("--quick", action="store_true", help="1 thread, 3 repetitions")
+    add_timing_args(ap, "1 thread, 3 repetitions")
     a = ap.parse_args(argv)
     print_machine()
-    threads = [1] if a.quick else [int(s) for s in a.threads.split(",")]
-    reps = 3 if a.quick else a.reps
+    threads, reps = timing_choice(a)
     n = a.res
     torch.manual_seed(0)
     model = DLP3DVoxel(paper_config(n, a.particles), (n, n, n)).eval()

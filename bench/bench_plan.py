@@ -15,7 +15,7 @@ import argparse
 
 import common  # noqa: F401  (sys.path)
 import torch
-from common import print_machine, record, set_threads, timeit
+from common import add_timing_args, print_machine, record, set_threads, timeit, timing_choice
 
 from dlp3d.policy.ec_diffuser.configuration_ec_diffuser import get_policy_preset
 from dlp3d.policy.ec_diffuser.modeling_ec_diffuser import ECDiffuserPolicy
@@ -26,13 +26,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--presets", default="cpu,paper")
     ap.add_argument("--task", default="stack")
     ap.add_argument("--particles", type=int, default=24)
-    ap.add_argument("--threads", default="1,2")
-    ap.add_argument("--reps", type=int, default=5)
-    ap.add_argument("--quick", action="store_true", help="1 thread, 3 repetitions")
+    add_timing_args(ap, "1 thread, 3 repetitions")
     a = ap.parse_args(argv)
     print_machine()
-    threads = [1] if a.quick else [int(s) for s in a.threads.split(",")]
-    reps = 3 if a.quick else a.reps
+    threads, reps = timing_choice(a)
     recs = []
     for preset in a.presets.split(","):
         cfg, _ = get_policy_preset(preset, a.task)

@@ -14,7 +14,16 @@ import argparse
 
 import common  # noqa: F401  (sys.path)
 import torch
-from common import AUTHORS, TARGETS, print_machine, record, set_threads, timeit
+from common import (
+    AUTHORS,
+    TARGETS,
+    add_timing_args,
+    print_machine,
+    record,
+    set_threads,
+    timeit,
+    timing_choice,
+)
 from voxel_model_costs import scene
 
 from dlp3d.core.models.voxel.priors import kmeans_prior_rgb
@@ -24,10 +33,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--res", default="32,64,128")
     ap.add_argument("--batch", type=int, default=4)
-    ap.add_argument("--threads", default="1,2")
-    ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--K", type=int, default=64)
-    ap.add_argument("--quick", action="store_true", help="64^3 only, 1 thread, 3 repetitions")
+    add_timing_args(ap, "64^3 only, 1 thread, 3 repetitions")
     ap.add_argument("--profile", action="store_true", help="top operators of one 64^3 call (1 thread)")
     a = ap.parse_args(argv)
     print_machine()
@@ -44,8 +51,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         )
         return []
     ress = [64] if a.quick else [int(s) for s in a.res.split(",")]
-    threads = [1] if a.quick else [int(s) for s in a.threads.split(",")]
-    reps = 3 if a.quick else a.reps
+    threads, reps = timing_choice(a)
     recs = []
     for res in ress:
         data = scene(a.batch, res)

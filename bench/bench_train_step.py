@@ -64,7 +64,7 @@ def paper_config(res: int, particles: int = 24):
 
 def make_step(res: int, batch: int, bf16: bool, particles: int = 24, proposals: int = 64):
     """(step function, model, batch) of one Adam training step of 3D-DLP-VC at ``res``³."""
-    from voxel_model_costs import scene
+    from voxel_model_costs import adam_step, scene
 
     from dlp3d.core.models.voxel.model import DLP3DVoxel
 
@@ -75,12 +75,7 @@ def make_step(res: int, batch: int, bf16: bool, particles: int = 24, proposals: 
     opt = torch.optim.Adam(model.parameters(), lr=8e-5, eps=1e-6)
 
     def step() -> None:
-        opt.zero_grad(set_to_none=True)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-            out = model(data)
-            loss = model.loss(data, out)["loss"]
-        loss.backward()
-        opt.step()
+        adam_step(model, data, opt, bf16)
 
     return step, model, data
 

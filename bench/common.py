@@ -130,6 +130,20 @@ def conv_flops(by_op: dict[str, float]) -> float:
     return sum(n for op, n in by_op.items() if op.startswith("convolution"))
 
 
+def add_timing_args(ap, quick_help: str, threads: str = "1,2", reps: int = 5) -> None:
+    """``--threads`` (comma list), ``--reps`` and ``--quick`` (1 thread, 3 repetitions) of a benchmark."""
+    ap.add_argument("--threads", default=threads)
+    ap.add_argument("--reps", type=int, default=reps)
+    ap.add_argument("--quick", action="store_true", help=quick_help)
+
+
+def timing_choice(a) -> tuple[list[int], int]:
+    """(thread counts, repetitions) from :func:`add_timing_args`' options: ``--quick`` → ([1], 3)."""
+    if a.quick:
+        return [1], 3
+    return [int(s) for s in a.threads.split(",")], a.reps
+
+
 def set_threads(n: int) -> None:
     tune_malloc()  # as the trainer does (dlp3d.core.allocator; DLP3D_MALLOC=default measures without it)
     torch.set_num_threads(n)

@@ -23,6 +23,16 @@ from dlp3d.core.models.voxel.presets import paper_model_config
 from dlp3d.core.models.voxel.priors import kmeans_prior_rgb
 
 
+def adam_step(model, batch: dict, opt, bf16: bool) -> None:
+    """One training step: zero_grad + forward + loss (bf16 autocast if asked) + backward + optimiser step."""
+    opt.zero_grad(set_to_none=True)
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        out = model(batch)
+        loss = model.loss(batch, out)["loss"]
+    loss.backward()
+    opt.step()
+
+
 def scene(B: int, n: int, seed: int = 0) -> dict:
     """A GenericShapes-like scene: a table slab plus 6 coloured boxes (surface voxels only)."""
     g = torch.Generator().manual_seed(seed)
@@ -91,12 +101,7 @@ def main() -> None:
     opt = torch.optim.Adam(model.parameters(), lr=8e-5, eps=1e-6)
 
     def step(bf16: bool) -> None:
-        opt.zero_grad(set_to_none=True)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-            out = model(batch)
-            loss = model.loss(batch, out)["loss"]
-        loss.backward()
-        opt.step()
+        adam_step(model, batch, opt, bf16)
 
     model.train()
     if "step" in what:

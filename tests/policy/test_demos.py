@@ -23,13 +23,22 @@ def test_scripted_stack_succeeds_on_seeded_episodes(stack_file):
     assert summary["demos"] == 2 and summary["attempts"] == 2  # both seeded episodes succeeded
 
 
-def test_scripted_pick_place_succeeds():
-    env = make_env("pick_place", seed=0, render_cameras=False)
+@pytest.mark.parametrize(
+    "task, seed",
+    [
+        ("pick_place", 1000),
+        # seed 1001: the short turn would end with the hand half turned over the square peg; the demonstrator
+        # then stalled on the way back (elbow on its limit) and never placed the round nut
+        ("nut_assembly", 1001),
+    ],
+)
+def test_scripted_episode_succeeds(task, seed):
+    env = make_env(task, seed=0, render_cameras=False)
     try:
-        res = run_episode(env, "pick_place", 1000, record=False)
+        res = run_episode(env, task, seed, record=False)
     finally:
         env.close()
-    assert res.success, f"pick_place seed 1000 failed after {res.steps} steps"
+    assert res.success, f"{task} seed {seed} failed after {res.steps} steps"
 
 
 def test_hdf5_has_robomimic_layout(stack_file):

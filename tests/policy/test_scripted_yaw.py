@@ -1,11 +1,10 @@
-"""Scripted demonstrators' yaw planning (grasp branch, carry turn, final hand yaw), a NutAssembly episode."""
+"""Scripted demonstrators' yaw planning (grasp branch, carry turn, final hand yaw); the NutAssembly episode
+that needs the half-turn choice is in test_demos.py."""
 
 import numpy as np
 import pytest
 
-from dlp3d.policy.demos import run_episode
 from dlp3d.policy.demos.scripted import WRIST_YAW_RANGE, PickPlaceStep, ScriptedPolicy
-from dlp3d.policy.envs import make_env
 
 
 def _planned(grasp_yaw, obj_yaw, period, rotations=None, yaw_home=0.0):
@@ -52,13 +51,3 @@ def test_carried_object_ends_with_the_hand_near_its_start_yaw_turning_the_long_w
     lo, hi = WRIST_YAW_RANGE
     assert lo <= o <= hi and lo <= f <= hi
 
-
-def test_nut_assembly_episode_with_a_half_turn_choice_succeeds():
-    # seed 1001: the short turn would end with the hand half turned over the square peg; the demonstrator then
-    # stalled on the way back (elbow on its limit) and never placed the round nut
-    env = make_env("nut_assembly", seed=0, render_cameras=False)
-    try:
-        res = run_episode(env, "nut_assembly", 1001, record=False)
-    finally:
-        env.close()
-    assert res.success, f"nut_assembly seed 1001 failed after {res.steps} steps"

@@ -159,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
             arrays["recon_after"],
             arrays["masks_before"][args.particle],
             arrays["masks_after"][args.particle],
+            occ=arrays.get("occ"),
             title=f"{run_cfg.model_name} / {args.split} #{args.sample}: particle {args.particle} {what}",
         )
         written.append("edit.png")

@@ -164,19 +164,25 @@ def edit_figure(
     recon_after: np.ndarray,
     mask_before: np.ndarray,
     mask_after: np.ndarray,
+    occ: np.ndarray | None = None,
     title: str = "",
 ) -> Path:
     """Before/after of a latent edit of a voxel scene, as top views: the input, the edited particle's decoded
     voxels before and after (its mask ≥ 0.5, in the reconstruction's colours; occupancy models are shaded by
     height), and every voxel whose reconstruction changed by more than 0.05.
 
-    x, recon_*: ``[C, D, H, W]``; mask_*: ``[D, H, W]`` (the edited particle's share of the reconstruction).
+    x, recon_*: ``[C, D, H, W]``; mask_*: ``[D, H, W]`` (the edited particle's share of the reconstruction);
+    occ ``[1, D, H, W]``: the input's occupancy channel when the dataset has one (RGB voxels are otherwise
+    occupied where ‖RGB‖ > 0.1, occupancy voxels where x > 0.5).
     """
 
     def view(vox: np.ndarray, sel: np.ndarray) -> np.ndarray:
         return project_top(np.clip(vox, 0, 1), sel)
 
-    occ_in = (np.linalg.norm(x, axis=0) > 0.1) if x.shape[0] == 3 else x[0] > 0.5
+    if occ is not None:
+        occ_in = occ[0] > 0.5
+    else:
+        occ_in = (np.linalg.norm(x, axis=0) > 0.1) if x.shape[0] == 3 else x[0] > 0.5
     changed = np.abs(recon_after - recon_before).max(0) > 0.05
     panels = [
         ("input", view(x, occ_in)),

@@ -80,7 +80,13 @@ def test_registered_with_presets():
         )
     # the baselines train on the same budget as the 3D-DLP model of their modality
     assert get_run_config("ae", "generic-shapes-rgb", "paper").train.steps == 18000
-    assert get_run_config("savi", "generic-shapes-rgbd", "cpu").train.steps == 1500
+    for preset in ("cpu", "paper"):
+        for base, ours, dataset in [
+            ("savi", "3d-dlp-d", "generic-shapes-rgbd"),
+            ("ae", "3d-dlp-vc", "generic-shapes-occ"),
+        ]:
+            b, o = get_run_config(base, dataset, preset).train, get_run_config(ours, dataset, preset).train
+            assert (b.steps, b.batch_size) == (o.steps, o.batch_size)
     from dlp3d.baselines.presets import VAE_BETA  # the swept β (docs/BASELINES.md) reaches the presets
 
     for dataset, modality in [
@@ -104,7 +110,7 @@ def test_registered_with_presets():
     ],
 )
 def test_train_checkpoint_resume_reconstruct(tmp_path, model, dataset):
-    cfg = get_run_config(model, dataset, "smoke", ["train.threads=1", "train.device=cpu"])
+    cfg = get_run_config(model, dataset, "smoke", ["train.threads=1", "train.device=cpu", "train.steps=4"])
     res = train(cfg, tmp_path, progress=False)
     assert res.step == 4 and res.checkpoint is not None and res.val_losses is not None
     rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]

@@ -3,7 +3,7 @@
 Choices (see docs/BASELINES.md for the measured costs):
 
 * ``smoke`` — seconds: 16³ grids, 8-channel networks, 4 steps (tests, CI).
-* ``cpu``   — 15–30 min on 2 CPU cores: 32³ grids (the 3D-DLP cpu preset's resolution), the dataset's native
+* ``cpu``   — 15–40 min on 2 CPU cores: 32³ grids (the 3D-DLP cpu preset's resolution), the dataset's native
   RGB-D size, networks about a quarter of the paper width.
 * ``paper`` — 64³ grids / 64×64 images, widths comparable to the 3D-DLP paper models (base CNN channels 32).
 
@@ -33,17 +33,24 @@ def _check(preset: str) -> None:
         raise ConfigError(f"unknown preset {preset!r}; available: {', '.join(VOXEL_RESOLUTION)}")
 
 
-# Training budgets: identical to the 3D-DLP model of the same modality at the same preset (fair comparison):
-# voxels = 3D-DLP-VC/-V (cpu: 2500 steps, batch 8; paper: 18000 steps, batch 32, lr 8e-5), RGB-D = 3D-DLP-D
-# (cpu: 1500 steps, batch 8; paper: 20000 steps, batch 32). The cpu preset uses bf16 autocast (AMX) for speed.
-_BUDGET = {
-    "voxels": {"smoke": (4, 2), "cpu": (2500, 8), "paper": (18000, 32)},
-    "rgbd": {"smoke": (4, 2), "cpu": (1500, 8), "paper": (20000, 32)},
+# Training budgets (steps, batch size): read from the 3D-DLP model of the same modality at the same preset
+# (3D-DLP-VC for voxels, 3D-DLP-D for RGB-D), so a baseline sees exactly as many training samples as ours.
+_REFERENCE_MODEL = {
+    "voxels": ("3d-dlp-vc", "generic-shapes-rgb"),
+    "rgbd": ("3d-dlp-d", "generic-shapes-rgbd"),
 }
 
 
+def _budget(preset: str, kind: str) -> tuple[int, int]:
+    from dlp3d.core.models.registry import get_model_entry
+
+    name, dataset = _REFERENCE_MODEL[kind]
+    train = get_model_entry(name).presets(preset, dataset).train
+    return train.steps, train.batch_size
+
+
 def _train(preset: str, kind: str, lr: dict[str, float]) -> TrainConfig:
-    steps, batch = _BUDGET[kind][preset]
+    steps, batch = _budget(preset, kind)
     if preset == "smoke":
         return TrainConfig(
             steps=steps,
@@ -187,7 +194,7 @@ _SLATE_NETS = {
         mlp_hidden=128,
         tf_layers=2,
         tf_heads=4,
-        tau_steps=750,
+        tau_steps=400,  # anneal over half of the cpu budget (800 steps, the 3D-DLP-D cpu preset)
     ),
     "paper": dict(tau_steps=10000),  # anneal over half of the 20000 steps
 }

@@ -249,3 +249,30 @@ def test_keypoint_chamfer_kl_hand_computed_and_fixed_prior():
     assert torch.equal(model.loss(_batch(), out)["kl_kp"], model.loss(_batch(), out2)["kl_kp"])
     ssm = DLP3DD(_cfg(kp_prior="ssm"))
     assert not torch.equal(ssm.loss(_batch(), out)["kl_kp"], ssm.loss(_batch(), out2)["kl_kp"])
+
+
+def test_selection_is_most_certain_first_and_explores_only_with_a_temperature():
+    from dlp3d.core.models.image.encoder import select_particles
+
+    prop_var = torch.tensor([[[0.04, 0.04], [0.01, 0.01], [0.03, 0.03], [0.02, 0.02]]])
+    off = torch.full((1, 4, 2), -20.0)  # negligible offset variance
+    assert select_particles(prop_var, off, 2).tolist() == [[1, 3]]
+    assert select_particles(prop_var, off, 2, temperature=0.0).tolist() == [[1, 3]]
+    # τ > 0: Gumbel-top-M; with M = 1 the first pick has probability ∝ u^(−1/τ) (u = 0.08, 0.02, 0.06, 0.04)
+    g = torch.Generator().manual_seed(0)
+    n = 20000
+    picks = torch.cat(
+        [select_particles(prop_var.expand(n, -1, -1), off.expand(n, -1, -1), 1, 1.0, g) for _ in range(2)]
+    )
+    freq = torch.bincount(picks.flatten(), minlength=4).float() / picks.numel()
+    u = torch.tensor([0.08, 0.02, 0.06, 0.04])
+    assert torch.allclose(freq, (1 / u) / (1 / u).sum(), atol=0.01)
+    cfg = _cfg(selection_temperature=1.0)
+    model = DLP3DD(cfg).eval()  # eval mode: deterministic rule whatever τ
+    x = torch.rand(2, 4, 32, 32)
+    torch.manual_seed(1)
+    a = model.encode(x).z_p
+    torch.manual_seed(2)
+    assert torch.equal(a, model.encode(x).z_p)
+    with pytest.raises(Exception, match="selection_temperature"):
+        _cfg(selection_temperature=-1.0).validate()

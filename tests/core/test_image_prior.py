@@ -66,3 +66,20 @@ def test_prior_maps_patch_keypoints_to_global_coordinates():
     # every proposal stays inside its own patch
     centres = patch_centres(4, 4)
     assert ((mu[0] - centres).abs() <= 1 / 4 + 1e-6).all()
+
+
+def test_uniform_patch_is_the_least_certain_proposal_whatever_the_weights():
+    """Replicate padding: a uniform patch gives an exactly flat heatmap (the maximal unimodal variance) for
+    any CNN weights; a patch holding an object is more certain. (With zero padding the border alone makes
+    a uniform patch look certain — the failure of our first 3D-DLP-D cpu run.)"""
+    torch.manual_seed(0)
+    prior = PatchSSMPrior(4, 8, 8)
+    img = torch.full((1, 4, 16, 16), 0.3)
+    img[0, :3, 2:5, 10:13] = torch.tensor([0.9, 0.1, 0.8])[:, None, None]  # a small object in patch (0, 1)
+    img[0, 3, 2:5, 10:13] = 0.2
+    with torch.no_grad():
+        _, var = prior(img)
+    flat = (8 * 8 - 1) / (3 * 8 * 8) / 2**2
+    for k in (0, 2, 3):
+        assert torch.allclose(var[0, k], torch.full((2,), flat), rtol=1e-4)
+    assert var[0, 1].sum() < var[0, 0].sum()

@@ -50,4 +50,3 @@ def test_carried_object_ends_with_the_hand_near_its_start_yaw_turning_the_long_w
     # and the choice still respects the wrist range at the grasp and after the turn
     lo, hi = WRIST_YAW_RANGE
     assert lo <= o <= hi and lo <= f <= hi
-

@@ -194,7 +194,7 @@ _SLATE_NETS = {
         mlp_hidden=128,
         tf_layers=2,
         tf_heads=4,
-        tau_steps=400,  # anneal over half of the cpu budget (800 steps, the 3D-DLP-D cpu preset)
+        tau_steps=1000,  # anneal over half of the cpu budget (2000 steps, the 3D-DLP-D cpu preset)
     ),
     "paper": dict(tau_steps=10000),  # anneal over half of the 20000 steps
 }

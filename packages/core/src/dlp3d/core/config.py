@@ -182,9 +182,7 @@ def _from_dict(cls: type[T], data: dict[str, Any], where: str) -> T:
     known = {f.name: f for f in fields(cls) if f.init}
     unknown = sorted(set(data) - set(known))
     if unknown:
-        raise ConfigError(
-            f"{where}: unknown field(s) {unknown}; valid fields are {sorted(known)}"
-        )
+        raise ConfigError(f"{where}: unknown field(s) {unknown}; valid fields are {sorted(known)}")
     kwargs = {}
     for name, f in known.items():
         if name in data:
@@ -234,8 +232,10 @@ def describe(cls: type, indent: str = "") -> str:
     lines = []
     hints = get_type_hints(cls)
     for f in fields(cls):
-        default = f.default if f.default is not MISSING else (
-            f.default_factory() if f.default_factory is not MISSING else "<required>"
+        default = (
+            f.default
+            if f.default is not MISSING
+            else (f.default_factory() if f.default_factory is not MISSING else "<required>")
         )
         tp = hints.get(f.name)
         if isinstance(tp, type) and dataclasses.is_dataclass(tp):

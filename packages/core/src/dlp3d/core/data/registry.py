@@ -81,8 +81,6 @@ def load_dataset(name: str, split: str, root: str | os.PathLike | None = None, *
     spec = get_dataset_spec(name)
     r = data_root(root)
     if not spec.is_available(r):
-        how = (
-            f"generate it with `dlp3d-eval data {name}`" if spec.generate is not None else spec.instructions
-        )
+        how = f"generate it with `dlp3d-eval data {name}`" if spec.generate is not None else spec.instructions
         raise DatasetUnavailableError(f"dataset {name!r} is not present under {r}: {how}")
     return spec.load(r, split, **options)

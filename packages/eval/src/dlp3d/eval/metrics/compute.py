@@ -74,8 +74,11 @@ def compute_metrics(batch: dict, out, kind: str) -> dict[str, torch.Tensor]:
     """
     x = batch["x"]
     rec = out.recon.to(x.device).float()
-    rgb_only = kind == "rgbd" and rec.shape[-3] == 3 and rec.shape[:-3] == x.shape[:-3] and (
-        rec.shape[-2:] == x.shape[-2:]
+    rgb_only = (
+        kind == "rgbd"
+        and rec.shape[-3] == 3
+        and rec.shape[:-3] == x.shape[:-3]
+        and (rec.shape[-2:] == x.shape[-2:])
     )  # an RGB-only model (2D-DLP) on RGB-D data: scored on colour, no depth metrics
     if rec.shape != x.shape and not rgb_only:
         raise ValueError(f"reconstruction shape {tuple(rec.shape)} differs from the input x {tuple(x.shape)}")

@@ -281,8 +281,7 @@ def segment_scene(cloud: PointCloud, cfg: UWScenesConfig, rng: np.random.Generat
     tables = [
         int(lv)
         for lv, c in zip(ulab, counts)
-        if c >= cfg.table_min_points
-        and cfg.table_span_min <= spans[int(lv)][0] <= cfg.table_span_max
+        if c >= cfg.table_min_points and cfg.table_span_min <= spans[int(lv)][0] <= cfg.table_span_max
     ]
     if not tables:
         raise ValueError(

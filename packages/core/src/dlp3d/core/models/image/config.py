@@ -45,6 +45,11 @@ class ImageDLPConfig(Config):
     interaction_dim: int = doc(256, "token width of the interaction encoder (transformer)")
     interaction_layers: int = doc(1, "transformer layers of the interaction encoder")
     interaction_heads: int = doc(1, "attention heads of the interaction encoder")
+    selection_temperature: float = doc(
+        0.0,
+        "τ of the Gumbel-top-M particle selection in training (0 = the deterministic most-certain rule, "
+        "always used in eval mode); see encoder.select_particles",
+    )
     bg_mask_threshold: float = doc(
         0.2, "particles with z_t above this are masked out of the background input"
     )
@@ -139,7 +144,7 @@ class ImageDLPConfig(Config):
                 raise ConfigError(f"{name}.{f}: must be > 0, got {getattr(self, f)}")
         if min(self.transparency_prior) <= 0:
             raise ConfigError(f"{name}.transparency_prior: Beta concentrations must be > 0")
-        for f in ("beta_rec", "beta_kl", "beta_f", "beta_obj"):
+        for f in ("beta_rec", "beta_kl", "beta_f", "beta_obj", "selection_temperature"):
             if getattr(self, f) < 0:
                 raise ConfigError(f"{name}.{f}: must be >= 0, got {getattr(self, f)}")
 

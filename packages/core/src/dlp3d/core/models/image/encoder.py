@@ -2,7 +2,8 @@
 
 - :class:`AttributeEncoder`: a glimpse CNN over all K proposals' glimpses → Gaussian position offset
   (μ = tanh, log σ²), Gaussian scale in logit space around ``logit(0.75 · glimpse_ratio)``, Beta transparency.
-- :func:`select_particles`: keeps the M most certain proposals (smallest proposal variance + offset variance).
+- :func:`select_particles`: keeps the M most certain proposals (smallest proposal variance + offset variance),
+  with optional Gumbel-top-M exploration during training.
 - :class:`GlimpseEncoder`: appearance encoder on the glimpse at the posterior position/scale → z̄_f.
 - :class:`BackgroundEncoder`: CNN on the image with the active particles' boxes masked out → z̄_bg.
 - :class:`InteractionEncoder`: a transformer over particle tokens, the background token and a learned global
@@ -73,15 +74,30 @@ class AttributeEncoder(nn.Module):
         }
 
 
-def select_particles(proposal_var: torch.Tensor, offset_logvar: torch.Tensor, m: int) -> torch.Tensor:
+def select_particles(
+    proposal_var: torch.Tensor,
+    offset_logvar: torch.Tensor,
+    m: int,
+    temperature: float = 0.0,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
     """Indices ``[B, M]`` of the M proposals with the smallest uncertainty
-    Σ_axes (var_prop + exp(offset_logvar)).
+    u = Σ_axes (var_prop + exp(offset_logvar)).
 
     proposal_var, offset_logvar ``[B, K, 2]``. Hard selection (no gradient); ties broken by proposal index,
-    and the selected indices are returned in increasing certainty rank.
+    and the selected indices are returned in increasing uncertainty (most certain first).
+
+    temperature τ > 0 (training only): Gumbel-top-M, i.e. the M largest of −log u + τ·g with g ~ Gumbel(0, 1)
+    i.i.d. — M proposals drawn without replacement with probabilities ∝ u^(−1/τ). τ = 0 is the deterministic
+    rule. Without this exploration the offset variances are trained only for proposals that are already
+    selected, so the first selection is self-reinforcing (docs/EVALUATION.md, 3D-DLP-D).
     """
     u = proposal_var.detach().float().sum(-1) + offset_logvar.detach().float().exp().sum(-1)
-    return torch.topk(u, m, dim=1, largest=False, sorted=True).indices
+    score = -torch.log(u)
+    if temperature > 0:
+        e = torch.empty_like(score).exponential_(generator=generator)  # −log(Exp(1)) ~ Gumbel(0, 1)
+        score = score - temperature * torch.log(e)
+    return torch.topk(score, m, dim=1, largest=True, sorted=True).indices
 
 
 class GlimpseEncoder(nn.Module):

@@ -163,7 +163,8 @@ class ImageDLP(nn.Module):
         anchor = torch.full_like(proposals, cfg.glimpse_ratio)
         att = self.attributes(extract_glimpses(x, proposals, anchor, g).flatten(0, 1))
         att = {key: v.reshape(b, k, *v.shape[1:]) for key, v in att.items()}
-        idx = select_particles(proposal_var, att["offset_logvar"], m)  # [B, M]
+        tau = cfg.selection_temperature if self.training else 0.0
+        idx = select_particles(proposal_var, att["offset_logvar"], m, tau)  # [B, M]
         att = {key: _gather(v, idx) for key, v in att.items()}
         base = _gather(proposals, idx)
 

@@ -14,9 +14,12 @@ def _gn(c: int) -> nn.GroupNorm:
     return nn.GroupNorm(math.gcd(c, 8), c)
 
 
-def conv_block(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
-    """3×3 conv (stride 1 or 2) → GroupNorm → GELU. ``[N, c_in, h, w] -> [N, c_out, h/stride, w/stride]``."""
-    return nn.Sequential(nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1), _gn(c_out), nn.GELU())
+def conv_block(c_in: int, c_out: int, stride: int = 1, padding_mode: str = "zeros") -> nn.Sequential:
+    """3×3 conv (stride 1 or 2) → GroupNorm → GELU. ``[N, c_in, h, w] -> [N, c_out, h/stride, w/stride]``.
+
+    padding_mode: as ``nn.Conv2d`` ('zeros', 'replicate', ...)."""
+    conv = nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, padding_mode=padding_mode)
+    return nn.Sequential(conv, _gn(c_out), nn.GELU())
 
 
 def mlp(d_in: int, hidden: int, d_out: int) -> nn.Sequential:

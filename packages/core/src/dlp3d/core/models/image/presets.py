@@ -135,6 +135,7 @@ def _model_fields(preset: str, dataset: str) -> dict:
             "interaction_dim": 64,
             "d_obj": 4,
             "d_bg": 4,
+            "selection_temperature": 1.0,
         }
     if preset == "smoke":
         return {
@@ -160,7 +161,7 @@ def _train(preset: str) -> TrainConfig:
         return TrainConfig(steps=20000, batch_size=32, lr=8e-5, eval_every=2000, ckpt_every=2000)
     if preset == "cpu":
         return TrainConfig(
-            steps=800,
+            steps=2000,
             batch_size=8,
             lr=4e-4,
             eval_every=500,

@@ -10,6 +10,11 @@ patch-local normalised coordinates, which are then mapped to global image coordi
 
 where ``c_patch`` is the patch centre (align_corners=False pixel-centre convention, (x, y) order).
 Proposals are ordered row-major over patches (patch row i = image y, patch column j = image x).
+
+The CNN pads by replication, so a uniform patch (empty space, a plain table top) gives an exactly flat
+heatmap — the largest variance, i.e. the least certain proposal — whatever the weights. With zero padding
+the patch border alone makes a peaked heatmap on a uniform patch, and in our cpu-preset run the selection
+settled on such empty patches in every scene (docs/EVALUATION.md, 3D-DLP-D).
 """
 
 from __future__ import annotations
@@ -72,9 +77,9 @@ class PatchSSMPrior(nn.Module):
         super().__init__()
         self.patch_size = patch_size
         self.cnn = nn.Sequential(
-            conv_block(in_channels, channels),
-            conv_block(channels, channels),
-            conv_block(channels, channels),
+            conv_block(in_channels, channels, padding_mode="replicate"),
+            conv_block(channels, channels, padding_mode="replicate"),
+            conv_block(channels, channels, padding_mode="replicate"),
             nn.Conv2d(channels, 1, 1),
         )
 

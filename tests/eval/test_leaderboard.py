@@ -110,3 +110,22 @@ def test_results_with_overrides_are_their_own_row(tmp_path):
     plain = next(r for r in rows if "generic-shapes-rgb / cpu |" in r)
     over = next(r for r in rows if "generic-shapes-rgb / cpu + model.beta_rec=0.5 |" in r)
     assert "10.00 ± 0.00" in plain and "20.00 ± 0.00" in over
+
+
+def test_a_run_of_an_older_preset_is_labelled_with_what_it_trained_with():
+    """The label compares the recorded config with today's preset: a run made before the preset changed is
+    its own row (``cpu + train.steps=...``); the seed and runtime settings (threads, data root) do not count."""
+    from dlp3d.core.presets import get_run_config
+    from dlp3d.eval.leaderboard.build import config_drift, preset_label
+
+    cur = get_run_config("3d-dlp-vc", "generic-shapes-rgb", "cpu")
+    rec = {"preset": "cpu", "dataset": "generic-shapes-rgb", "overrides": ["train.seed=3"]}
+    same = get_run_config(
+        "3d-dlp-vc", "generic-shapes-rgb", "cpu", ["train.seed=3", "train.threads=1", "data.root=/elsewhere"]
+    )
+    assert preset_label({**rec, "config": same.to_dict()}) == "cpu"
+    old = get_run_config("3d-dlp-vc", "generic-shapes-rgb", "cpu", [f"train.steps={cur.train.steps + 500}"])
+    assert preset_label({**rec, "config": old.to_dict()}) == f"cpu + train.steps={cur.train.steps + 500}"
+    # no current preset to compare against (a foreign config): the recorded overrides label the row
+    assert config_drift({**rec, "config": {"a": 1}}) is None
+    assert preset_label({**rec, "config": {"a": 1}}) == "cpu + train.seed=3"

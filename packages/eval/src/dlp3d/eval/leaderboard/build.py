@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import os
 from collections import defaultdict
@@ -66,10 +67,57 @@ def _hw(h: dict[str, Any]) -> str:
     return f"{dev}, {h.get('torch_threads', '?')} threads, torch {h.get('torch', '?')}"
 
 
+# Settings that change how a run is executed or logged, not what it trains (and the seed, which is the
+# axis results are aggregated over).
+_RUNTIME_KEYS = frozenset(
+    {
+        "train.seed",
+        "train.threads",
+        "train.device",
+        "train.num_workers",
+        "train.log_every",
+        "train.ckpt_every",
+        "train.keep_last",
+        "data.root",
+    }
+)
+
+
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(d, dict):
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: d}
+
+
+def config_drift(r: dict[str, Any]) -> list[str] | None:
+    """``key=value`` (the result's values) for every training-relevant field where the result's recorded
+    config differs from what its preset gives today, or None when the current preset cannot be built (an
+    unregistered model or dataset, a foreign config). A run made before a preset changed is then labelled
+    with what it actually trained with, instead of being averaged with runs of the new preset."""
+    cfg = r.get("config")
+    if not isinstance(cfg, dict) or "model_name" not in cfg or "train" not in cfg:
+        return None
+    try:
+        from dlp3d.core.presets import get_run_config
+
+        now = get_run_config(cfg["model_name"], r["dataset"], r["preset"]).to_dict()
+    except Exception:  # noqa: BLE001 — any failure means "no current preset to compare against"
+        return None
+    was, cur = _flatten(json.loads(json.dumps(cfg))), _flatten(json.loads(json.dumps(now)))
+    keys = sorted((set(was) | set(cur)) - _RUNTIME_KEYS)
+    return [f"{k}={json.dumps(was.get(k))}" for k in keys if was.get(k) != cur.get(k)]
+
+
 def preset_label(r: dict[str, Any]) -> str:
-    """The preset a result ran with, plus its config overrides (``cpu + model.beta_rec=0.03125``): results of
-    one preset with different overrides are different rows, never averaged together."""
-    ov = r.get("overrides") or []
+    """The preset a result ran with, plus how its config differs from that preset today
+    (:func:`config_drift`; ``cpu + model.beta_rec=0.03125``), or its recorded overrides when the current
+    preset cannot be built. Results of one preset with different configs are different rows, never averaged
+    together."""
+    drift = config_drift(r)
+    ov = drift if drift is not None else (r.get("overrides") or [])
     return r["preset"] + (" + " + ", ".join(ov) if ov else "")
 
 

@@ -87,6 +87,9 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "command", None):
         parser.print_help()
         return 0
+    from dlp3d.core.train.checkpoint import git_revision
+
+    git_revision()  # pinned now (cached): results and checkpoints name the code this command started with
     return int(args._run(args) or 0)
 
 

@@ -92,7 +92,10 @@ class CheckpointData:
 
 @functools.cache
 def git_revision() -> str | None:
-    """The git commit of the dlp3d source tree (with ``-dirty`` if modified), or None outside a checkout."""
+    """The git commit of the dlp3d source tree (with ``-dirty`` if modified), or None outside a checkout.
+
+    Cached for the life of the process: the first call pins it (``dlp3d-eval`` calls it at start-up, so a
+    commit made while a long run is going does not relabel that run's checkpoints and results)."""
     here = Path(__file__).resolve().parent
     try:
         rev = subprocess.run(

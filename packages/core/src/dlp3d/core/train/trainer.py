@@ -48,6 +48,7 @@ from dlp3d.core.train import ddp
 from dlp3d.core.train.checkpoint import (
     capture_rng_state,
     find_resume_checkpoint,
+    git_revision,
     list_checkpoints,
     load_checkpoint,
     resolve_checkpoint,
@@ -379,6 +380,7 @@ def train(
     from dlp3d.core.models.registry import get_model_entry
 
     t0 = time.time()
+    git_revision()  # pin the revision this training started with (cached; see checkpoint.git_revision)
     cfg = run_cfg
     tc = cfg.train
     out = Path(out_dir)

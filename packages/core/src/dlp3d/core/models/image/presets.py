@@ -16,17 +16,14 @@ architecture 3D-DLP-D extends) on the RGB channels.
 
 ``cpu`` (GenericShapes-RGB-D, 64×64, measured here on the shared 2-core machine): the paper's structure with
 narrower networks — base width 16, FG mult (1, 2, 4), BG mult (1, 1, 2, 2, 4), prior CNN 16, MLP 128,
-interaction width 64 — M = 12 particles (the scenes hold 3–7 objects) of K = 64 proposals, batch 8, 800
-steps, lr 4e-4 (5× the paper's 8e-5: the run is ~100× shorter), fp32 and ONE intra-op thread. Measured here
-(1.24 M parameters, batch 8): 0.6 s of CPU time per step; on the shared machine (load 10–12 on 2 cores) 1
-thread gave 2.2–3.6 s/step of wall time while 2 threads gave 14–30 s/step (oneDNN threads stall when the
-cores are oversubscribed), and bf16 autocast was no faster at these widths. Override ``train.threads=2`` on
-an idle machine. The paper's β's are kept. Measured runs (2026-12-14): with ``model.kp_prior=ssm`` (load ≈ 11)
-800 steps in 43 min, test PSNR 21.9 dB, fg-ARI 0.24; with the default ``kp_prior=fixed`` through
-``dlp3d-eval recon`` (load ≈ 6–7, 1.7–3 s/step) 800 steps in 26.5 min, test PSNR 21.76 dB, SSIM 0.588,
-LPIPS 0.410, depth RMSE 3.1 cm, fg-ARI 0.026 (docs/EVALUATION.md, with the figure). In both the particles
-do NOT find the small objects at this budget: the M selected proposals lock onto the same patches in every
-scene and paint the table in large tiles (diagnosis in docs/EVALUATION.md).
+interaction width 64 — M = 12 particles (the scenes hold 3–7 objects) of K = 64 proposals, batch 8, 2000
+steps, lr 4e-4 (5× the paper's 8e-5 for a run of 10× fewer steps), fp32 and ONE intra-op thread (oneDNN threads
+stall when the shared cores are oversubscribed; override ``train.threads=2`` on an idle machine), and a
+Gumbel-top-M selection temperature of 1 (``selection_temperature``; the paper's rule is the τ = 0 limit,
+which ``paper`` keeps). The paper's β's are kept. 2000 steps take 15–16 min here with two other runs on the
+two cores (0.45 s/step). What each choice changed is measured in docs/EVALUATION.md (3D-DLP-D): at 800
+steps with zero-padded prior and τ = 0 the particles locked onto the same patches in every scene (FG-ARI
+0.026); with the replicate-padded prior, τ = 1 and 2000 steps FG-ARI 0.19.
 
 ``smoke``: 32×32 images, K = 16, M = 4, base width 4 — a forward/backward in well under a second; for tests
 (its dataset must be generated at 32×32, or override ``model.image_size``).

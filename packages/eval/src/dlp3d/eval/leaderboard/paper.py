@@ -52,6 +52,11 @@ TABLES: dict[str, TableInfo] = {
         TableInfo(
             "ablation_rgbd_encoding", "RGB-D encoding: split vs unified (3D-DLP-D)", "appendix ablation"
         ),
+        TableInfo(
+            "ablation_rgbd_selection",
+            "3D-DLP-D particle selection temperature (dlp3d, not in the paper)",
+            "not in the paper: the fix for particles locking onto fixed patches (docs/EVALUATION.md)",
+        ),
         TableInfo("policy_mimicgen12", "Imitation learning on 12 MimicGen tasks (success %)", "main text"),
         TableInfo("policy_rlbench10", "Imitation learning on 10 RLBench tasks (success %)", "main text"),
     ]

@@ -13,6 +13,7 @@ paper's table id and setting name (``paper_results.csv``), so the leaderboard pu
 | ``particles`` | 3d-dlp-vc | M=8, M=16, M=24, M=40 (``ablation_num_particles``) |
 | ``occ-loss`` | 3d-dlp-v | bce_dice, mse (``ablation_occupancy_loss``) |
 | ``rgbd-encoding`` | 3d-dlp-d | split, unified (``ablation_rgbd_encoding``) |
+| ``selection`` | 3d-dlp-d | full (τ = 1), tau_0 (``ablation_rgbd_selection``, not in the paper) |
 
 The paper runs them on MimicGen (stack) / ShapeNetScenes; here the default dataset is the first of
 ``datasets`` that is present or generatable (override with ``--dataset``).
@@ -103,6 +104,17 @@ ABLATIONS: dict[str, Ablation] = {
             ("mimicgen-rgbd", "generic-shapes-rgbd"),
             "RGB-D appearance encoding split vs unified",
             {"MimicGen": "MimicGen-stack"},
+        ),
+        Ablation(
+            "selection",
+            "3d-dlp-d",
+            "ablation_rgbd_selection",
+            (
+                ("full", ("model.selection_temperature=1.0",)),
+                ("tau_0", ("model.selection_temperature=0.0",)),
+            ),
+            ("generic-shapes-rgbd",),
+            "particle selection: Gumbel-top-M exploration in training (τ = 1) vs the deterministic τ = 0",
         ),
     ]
 }

@@ -17,9 +17,9 @@ architecture 3D-DLP-D extends) on the RGB channels.
 ``cpu`` (GenericShapes-RGB-D, 64×64, measured here on the shared 2-core machine): the paper's structure with
 narrower networks — base width 16, FG mult (1, 2, 4), BG mult (1, 1, 2, 2, 4), prior CNN 16, MLP 128,
 interaction width 64 — M = 12 particles (the scenes hold 3–7 objects) of K = 64 proposals, batch 8, 2000
-steps, lr 4e-4 (5× the paper's 8e-5 for a run of 10× fewer steps), fp32 and ONE intra-op thread (oneDNN threads
-stall when the shared cores are oversubscribed; override ``train.threads=2`` on an idle machine), and a
-Gumbel-top-M selection temperature of 1 (``selection_temperature``; the paper's rule is the τ = 0 limit,
+steps, lr 4e-4 (5× the paper's 8e-5 for a run of 10× fewer steps), fp32 and ONE intra-op thread (oneDNN
+threads stall when the shared cores are oversubscribed; override ``train.threads=2`` on an idle machine),
+and a Gumbel-top-M selection temperature of 1 (``selection_temperature``; the paper's rule is the τ = 0 limit,
 which ``paper`` keeps). The paper's β's are kept. 2000 steps take 15–16 min here with two other runs on the
 two cores (0.45 s/step). What each choice changed is measured in docs/EVALUATION.md (3D-DLP-D): at 800
 steps with zero-padded prior and τ = 0 the particles locked onto the same patches in every scene (FG-ARI

@@ -39,7 +39,21 @@ def test_ablation_settings_are_overrides_and_share_the_default_checkpoint(tmp_pa
     h = run_config_for(recon.jobs[0]).hash()
     assert by[("ablate/prior", "full")].hash() == h and by[("ablate/chroma", "full")].hash() == h
     assert by[("ablate/chroma", "no_chroma")].hash() != h
-    assert set(ABLATIONS) == {"prior", "chroma", "glimpse", "particles", "occ-loss", "rgbd-encoding"}
+    assert set(ABLATIONS) == {
+        "prior",
+        "chroma",
+        "glimpse",
+        "particles",
+        "occ-loss",
+        "rgbd-encoding",
+        "selection",
+    }
+    # the selection ablation's 'full' setting is the 3D-DLP-D cpu preset itself (reuses the recon checkpoint)
+    from dlp3d.core.presets import get_run_config
+
+    d = get_run_config("3d-dlp-d", "generic-shapes-rgbd", "cpu")
+    full = dict(ABLATIONS["selection"].settings)["full"]
+    assert get_run_config("3d-dlp-d", "generic-shapes-rgbd", "cpu", list(full)).to_dict() == d.to_dict()
 
 
 def test_ablation_runs_end_to_end(tmp_path):

@@ -257,3 +257,24 @@ def test_cli_generates_generic_shapes(tmp_path):
     )
     assert (args.count, args.image_size, args.views, args.seed) == (5, 128, 2, 3)
     assert args._dataset == "generic-shapes-rgbd"
+
+
+def test_closer_camera_makes_the_objects_larger(tmp_path):
+    """``camera_distance`` / ``camera_elevation`` reach the renderer and the manifest; a closer camera gives
+    the objects a larger share of the pixels (the framing experiment of docs/EVALUATION.md)."""
+    import json
+
+    import numpy as np
+
+    from dlp3d.core.data.registry import get_dataset_spec, load_dataset
+
+    spec = get_dataset_spec("generic-shapes-rgbd")
+    share = {}
+    for name, kw in [("far", {}), ("close", {"camera_distance": 0.62, "camera_elevation": 62.0})]:
+        root = tmp_path / name
+        spec.generate(root, count=10, seed=0, image_size=32, progress=False, **kw)
+        manifest = json.loads((root / "generic-shapes-rgbd" / "manifest.json").read_text())
+        assert f'"distance": {kw.get("camera_distance", 1.0)}' in json.dumps(manifest)
+        ds = load_dataset("generic-shapes-rgbd", "train", root=root)
+        share[name] = np.mean([float((ds[i]["labels"] >= 1).float().mean()) for i in range(len(ds))])
+    assert share["close"] > 1.5 * share["far"]

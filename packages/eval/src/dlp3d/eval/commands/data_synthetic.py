@@ -77,6 +77,8 @@ def _run_rgbd(args: argparse.Namespace) -> int:
         seed=args.seed,
         image_size=args.image_size,
         n_views=args.views,
+        camera_distance=args.camera_distance,
+        camera_elevation=args.camera_elevation,
         overwrite=args.overwrite,
         progress=args.progress,
         workers=args.workers,
@@ -135,4 +137,19 @@ def register(subparsers) -> None:
         _common(q, 1000)
         q.add_argument("--image-size", type=int, default=64, help="square image side in pixels (default 64)")
         q.add_argument("--views", type=int, default=1, help="cameras per scene (default 1)")
+        q.add_argument(
+            "--camera-distance",
+            type=float,
+            default=None,
+            metavar="M",
+            help="camera distance to the table centre in m (default: the dataset's, 1.0 for "
+            "generic-shapes-rgbd); closer framing makes the objects larger in the image",
+        )
+        q.add_argument(
+            "--camera-elevation",
+            type=float,
+            default=None,
+            metavar="DEG",
+            help="camera elevation above the table plane in degrees (default: the dataset's)",
+        )
         q.set_defaults(_data_run=_run_rgbd, _dataset=name)

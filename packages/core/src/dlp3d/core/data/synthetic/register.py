@@ -16,7 +16,8 @@ not on disk yet is added by re-voxelising the stored PLY files; False raises
 ``workers``.
 RGB-D ``load``: ``views`` ("all", "each", an int or a list), ``resolution`` (expected image side; a
 mismatch raises MissingResolutionError), ``verify``. RGB-D ``generate``: ``count``, ``seed``, ``image_size``
-(default: ``resolution`` if given, else 64), ``n_views``, ``overwrite``, ``progress``, ``workers``.
+(default: ``resolution`` if given, else 64), ``n_views``, ``camera_distance`` / ``camera_elevation`` (m /
+degrees; default: the dataset's camera), ``overwrite``, ``progress``, ``workers``.
 """
 
 from __future__ import annotations
@@ -101,19 +102,30 @@ def _generate_rgbd(kind: str):
         image_size: int | None = None,
         resolution: int | None = None,
         n_views: int = 1,
+        camera_distance: float | None = None,
+        camera_elevation: float | None = None,
         overwrite: bool = False,
         progress: bool = True,
         workers: int = 1,
     ) -> Path:
         image_size = int(image_size or resolution or 64)  # image_size wins: protocols pass both keys
+
+        def set_camera(cam) -> None:
+            cam.image_size, cam.n_views = int(image_size), int(n_views)
+            if camera_distance is not None:
+                cam.distance = float(camera_distance)
+            if camera_elevation is not None:
+                cam.elevation = float(camera_elevation)
+            cam.validate()
+
         if kind == "generic":
             cfg = gsr.GenericShapesRGBDConfig(count=count, seed=seed)
-            cfg.camera.image_size, cfg.camera.n_views = int(image_size), int(n_views)
+            set_camera(cfg.camera)
             return gsr.generate_generic_shapes_rgbd(
                 Path(root) / RGBD_DIR, cfg, overwrite=overwrite, progress=progress, workers=workers
             )
         cfg2 = s2d.Shapes2DConfig(count=count, seed=seed)
-        cfg2.camera.image_size, cfg2.camera.n_views = int(image_size), int(n_views)
+        set_camera(cfg2.camera)
         return s2d.generate_2d_generic_shapes(
             Path(root) / SHAPES2D_DIR, cfg2, overwrite=overwrite, progress=progress, workers=workers
         )

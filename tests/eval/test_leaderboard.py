@@ -114,7 +114,7 @@ def test_results_with_overrides_are_their_own_row(tmp_path):
 
 def test_a_run_of_an_older_preset_is_labelled_with_what_it_trained_with():
     """The label compares the recorded config with today's preset: a run made before the preset changed is
-    its own row (``cpu + train.steps=...``); the seed and runtime settings (threads, data root) don't count."""
+    its own row (``cpu + train.steps=...``); seed and runtime settings (threads, data root) don't count."""
     from dlp3d.core.presets import get_run_config
     from dlp3d.eval.leaderboard.build import config_drift, preset_label
 

@@ -20,8 +20,8 @@ interaction width 64 — M = 12 particles (the scenes hold 3–7 objects) of K =
 steps, lr 4e-4 (5× the paper's 8e-5 for a run of 10× fewer steps), fp32 and ONE intra-op thread (oneDNN
 threads stall when the shared cores are oversubscribed; override ``train.threads=2`` on an idle machine),
 and a Gumbel-top-M selection temperature of 1 (``selection_temperature``; the paper's rule is the τ = 0 limit,
-which ``paper`` keeps). The paper's β's are kept. 2000 steps take 15–16 min here with two other runs on the
-two cores (0.45 s/step). What each choice changed is measured in docs/EVALUATION.md (3D-DLP-D): at 800
+which ``paper`` keeps). The paper's β's are kept. 2000 steps took 16 min here with one other run on the two
+cores (0.45 s/step) and 22 min with two. What each choice changed is measured in docs/EVALUATION.md (3D-DLP-D): at 800
 steps with zero-padded prior and τ = 0 the particles locked onto the same patches in every scene (FG-ARI
 0.026); with the replicate-padded prior, τ = 1 and 2000 steps FG-ARI 0.19.
 

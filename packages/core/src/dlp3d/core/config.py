@@ -34,6 +34,8 @@ __all__ = [
     "from_dict",
     "to_dict",
     "config_hash",
+    "flatten_config",
+    "config_diff",
     "apply_overrides",
     "describe",
 ]
@@ -86,6 +88,28 @@ def config_hash(cfg: Any, n: int = 12) -> str:
     """Stable short hash of a config's canonical JSON (sorted keys)."""
     blob = json.dumps(to_dict(cfg), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:n]
+
+
+def flatten_config(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested config dict → ``{"train.steps": 100, ...}``; ``*.options`` dicts and empty dicts stay leaves."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and v and not key.endswith("options"):
+            out.update(flatten_config(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def config_diff(
+    a: dict[str, Any], b: dict[str, Any], ignore: frozenset[str] = frozenset()
+) -> dict[str, tuple[Any, Any]]:
+    """``{dotted key: (value in a, value in b)}`` for every field (not in ``ignore``) where the two nested
+    config dicts differ, in key order; a field missing on one side has the value None there."""
+    fa, fb = flatten_config(a), flatten_config(b)
+    keys = sorted((set(fa) | set(fb)) - ignore)
+    return {k: (fa.get(k), fb.get(k)) for k in keys if fa.get(k) != fb.get(k)}
 
 
 def _type_name(tp: Any) -> str:

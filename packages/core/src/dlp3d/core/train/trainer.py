@@ -42,7 +42,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, Sampler, default_collate
 
 from dlp3d.core.allocator import tune_malloc
-from dlp3d.core.config import ConfigError, to_dict
+from dlp3d.core.config import ConfigError, config_diff, to_dict
 from dlp3d.core.io import CorruptFileError, atomic_write_json, atomic_write_text
 from dlp3d.core.train import ddp
 from dlp3d.core.train.checkpoint import (
@@ -286,22 +286,11 @@ def dataset_info_of(name: str, dataset: Dataset) -> DatasetInfo:
     return DatasetInfo(name, spec.kind, int(channels), tuple(int(s) for s in spatial), views, n)
 
 
-def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict) and v and not key.endswith("options"):
-            out.update(_flatten(v, key + "."))
-        else:
-            out[key] = v
-    return out
-
-
 def _check_resumable(saved: dict[str, Any], current: dict[str, Any], ckpt: Path) -> None:
-    a, b = _flatten(saved), _flatten(current)
-    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in RESUMABLE_CHANGES)
+    changed = config_diff(saved, current, RESUMABLE_CHANGES)
+    diff = list(changed)
     if diff:
-        shown = "; ".join(f"{k}: checkpoint {a.get(k)!r} vs now {b.get(k)!r}" for k in diff[:8])
+        shown = "; ".join(f"{k}: checkpoint {a!r} vs now {b!r}" for k, (a, b) in list(changed.items())[:8])
         raise ResumeMismatchError(
             f"cannot resume from {ckpt}: the run config differs in {diff} ({shown}). Use a new output "
             "directory, or --no-resume (resume=False) to discard the old checkpoints and start over"

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from dlp3d.core.config import config_diff
 from dlp3d.core.io import atomic_write_text
 
 from ..results import iter_results
@@ -83,15 +84,6 @@ _RUNTIME_KEYS = frozenset(
 )
 
 
-def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(d, dict):
-        out: dict[str, Any] = {}
-        for k, v in d.items():
-            out.update(_flatten(v, f"{prefix}{k}."))
-        return out
-    return {prefix[:-1]: d}
-
-
 def config_drift(r: dict[str, Any]) -> list[str] | None:
     """``key=value`` (the result's values) for every training-relevant field where the result's recorded
     config differs from what its preset gives today, or None when the current preset cannot be built (an
@@ -106,9 +98,8 @@ def config_drift(r: dict[str, Any]) -> list[str] | None:
         now = get_run_config(cfg["model_name"], r["dataset"], r["preset"]).to_dict()
     except Exception:  # noqa: BLE001 — any failure means "no current preset to compare against"
         return None
-    was, cur = _flatten(json.loads(json.dumps(cfg))), _flatten(json.loads(json.dumps(now)))
-    keys = sorted((set(was) | set(cur)) - _RUNTIME_KEYS)
-    return [f"{k}={json.dumps(was.get(k))}" for k in keys if was.get(k) != cur.get(k)]
+    changed = config_diff(json.loads(json.dumps(cfg)), json.loads(json.dumps(now)), _RUNTIME_KEYS)
+    return [f"{k}={json.dumps(was)}" for k, (was, _) in changed.items()]
 
 
 def preset_label(r: dict[str, Any]) -> str:

@@ -29,7 +29,7 @@ def main() -> None:
     from torch.utils.data import DataLoader, Subset
 
     from dlp3d.core.data.registry import load_dataset
-    from dlp3d.core.models.image.stn2d import box_masks, extract_glimpses
+    from dlp3d.core.models.image.stn2d import box_masks
     from dlp3d.core.train import load_trained
     from dlp3d.eval.metrics.compute import compute_metrics
 
@@ -43,10 +43,6 @@ def main() -> None:
     with torch.no_grad():
         x = model._input(b["x"])
         enc = model._encode(x)
-        pr, g = enc["proposals"], model.cfg.glimpse_size
-        att = model.attributes(
-            extract_glimpses(x, pr, torch.full_like(pr, model.cfg.glimpse_ratio), g).flatten(0, 1)
-        )
     lab = b["labels"].reshape(n, *x.shape[-2:])
     hh, ww = lab.shape[-2:]
     p = model.cfg.patch_size
@@ -56,7 +52,7 @@ def main() -> None:
     kinds["empty"] = ~kinds["object"] & ~kinds["table"]
     sel = torch.zeros(lp.shape[:2], dtype=torch.bool)
     sel.scatter_(1, enc["selected"], True)
-    u = enc["proposal_var"].sum(-1) + att["offset_logvar"].exp().sum(-1).reshape(n, -1)
+    u = enc["proposal_var"].sum(-1) + enc["proposal_offset_logvar"].exp().sum(-1)
     rank = u.argsort(1).argsort(1).float()
     report: dict = {"checkpoint": str(args.checkpoint), "scenes": n, "patches": {}}
     for name, m in kinds.items():

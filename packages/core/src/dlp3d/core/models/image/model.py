@@ -164,7 +164,8 @@ class ImageDLP(nn.Module):
         att = self.attributes(extract_glimpses(x, proposals, anchor, g).flatten(0, 1))
         att = {key: v.reshape(b, k, *v.shape[1:]) for key, v in att.items()}
         tau = cfg.selection_temperature if self.training else 0.0
-        idx = select_particles(proposal_var, att["offset_logvar"], m, tau)  # [B, M]
+        offset_logvar_all = att["offset_logvar"]  # [B, K, 2]: the selection's offset part, every proposal
+        idx = select_particles(proposal_var, offset_logvar_all, m, tau)  # [B, M]
         att = {key: _gather(v, idx) for key, v in att.items()}
         base = _gather(proposals, idx)
 
@@ -212,6 +213,7 @@ class ImageDLP(nn.Module):
         return {
             "proposals": proposals,
             "proposal_var": proposal_var,
+            "proposal_offset_logvar": offset_logvar_all,
             "selected": idx,
             "z_p": z_p,
             "z_p_mu": base + att["offset_mu"],

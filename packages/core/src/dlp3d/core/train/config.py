@@ -14,7 +14,19 @@ from typing import Any
 
 from dlp3d.core.config import Config, ConfigError, _from_dict, doc, to_dict
 
-__all__ = ["TrainConfig", "DataConfig", "RunConfig", "DatasetInfo", "explain"]
+__all__ = ["TrainConfig", "DataConfig", "RunConfig", "DatasetInfo", "explain", "EXECUTION_FIELDS"]
+
+# RunConfig fields (dotted) that change how a run executes or logs, not the model it trains.
+EXECUTION_FIELDS = frozenset(
+    {
+        "train.ckpt_every",
+        "train.keep_last",
+        "train.log_every",
+        "train.num_workers",
+        "train.threads",
+        "train.device",
+    }
+)
 
 
 @dataclass

@@ -56,7 +56,7 @@ from dlp3d.core.train.checkpoint import (
     save_checkpoint,
     unflatten_optimizer,
 )
-from dlp3d.core.train.config import DatasetInfo, RunConfig
+from dlp3d.core.train.config import EXECUTION_FIELDS, DatasetInfo, RunConfig
 
 __all__ = [
     "train",
@@ -73,20 +73,7 @@ __all__ = [
 ]
 
 # Train-config fields that may change between a run and its resumption without changing its trajectory.
-RESUMABLE_CHANGES = frozenset(
-    {
-        "preset",
-        "train.steps",
-        "train.eval_every",
-        "train.val_batches",
-        "train.ckpt_every",
-        "train.keep_last",
-        "train.log_every",
-        "train.num_workers",
-        "train.threads",
-        "train.device",
-    }
-)
+RESUMABLE_CHANGES = EXECUTION_FIELDS | {"preset", "train.steps", "train.eval_every", "train.val_batches"}
 
 
 class NonFiniteError(FloatingPointError):

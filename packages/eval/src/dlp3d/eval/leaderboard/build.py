@@ -26,6 +26,7 @@ import numpy as np
 
 from dlp3d.core.config import config_diff
 from dlp3d.core.io import atomic_write_text
+from dlp3d.core.train.config import EXECUTION_FIELDS
 
 from ..results import iter_results
 from .paper import TABLES, paper_rows, table_info
@@ -68,20 +69,9 @@ def _hw(h: dict[str, Any]) -> str:
     return f"{dev}, {h.get('torch_threads', '?')} threads, torch {h.get('torch', '?')}"
 
 
-# Settings that change how a run is executed or logged, not what it trains (and the seed, which is the
-# axis results are aggregated over).
-_RUNTIME_KEYS = frozenset(
-    {
-        "train.seed",
-        "train.threads",
-        "train.device",
-        "train.num_workers",
-        "train.log_every",
-        "train.ckpt_every",
-        "train.keep_last",
-        "data.root",
-    }
-)
+# Not compared: how a run executed (core's EXECUTION_FIELDS), where its data lives, and the seed (the axis
+# results are aggregated over).
+_RUNTIME_KEYS = EXECUTION_FIELDS | {"train.seed", "data.root"}
 
 
 def config_drift(r: dict[str, Any]) -> list[str] | None:

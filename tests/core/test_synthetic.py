@@ -261,7 +261,8 @@ def test_cli_generates_generic_shapes(tmp_path):
 
 def test_closer_camera_makes_the_objects_larger(tmp_path):
     """``camera_distance`` / ``camera_elevation`` reach the renderer and the manifest; a closer camera gives
-    the objects a larger share of the pixels (the framing experiment of docs/EVALUATION.md)."""
+    the objects a larger share of the pixels (the framing experiment of docs/EVALUATION.md, whose close
+    framing, 0.62 m at 62 degrees, is the default)."""
     import json
 
     import numpy as np
@@ -270,11 +271,11 @@ def test_closer_camera_makes_the_objects_larger(tmp_path):
 
     spec = get_dataset_spec("generic-shapes-rgbd")
     share = {}
-    for name, kw in [("far", {}), ("close", {"camera_distance": 0.62, "camera_elevation": 62.0})]:
+    for name, kw in [("far", {"camera_distance": 1.0, "camera_elevation": 50.0}), ("close", {})]:
         root = tmp_path / name
         spec.generate(root, count=10, seed=0, image_size=32, progress=False, **kw)
         manifest = json.loads((root / "generic-shapes-rgbd" / "manifest.json").read_text())
-        assert f'"distance": {kw.get("camera_distance", 1.0)}' in json.dumps(manifest)
+        assert f'"distance": {kw.get("camera_distance", 0.62)}' in json.dumps(manifest)
         ds = load_dataset("generic-shapes-rgbd", "train", root=root)
         share[name] = np.mean([float((ds[i]["labels"] >= 1).float().mean()) for i in range(len(ds))])
     assert share["close"] > 1.5 * share["far"]

@@ -87,3 +87,27 @@ def test_ae_baseline_trains_and_reconstructs(data_root, tmp_path):
         out = model.reconstruct(batch)
     assert isinstance(out, ReconOutput) and out.recon.shape == (1, 3, 16, 16, 16)
     assert torch.isfinite(out.recon).all()
+
+
+def test_a_run_does_not_resume_on_regenerated_data(data_root, tmp_path, capsys):
+    """The checkpoint records the data's manifest checksum; the same data root regenerated with other
+    settings (here another generator seed) is refused with a message naming the checksum, and the
+    checkpoints are left as they were."""
+    import shutil
+
+    from dlp3d.core.train.checkpoint import load_checkpoint
+
+    root = tmp_path / "data"
+    shutil.copytree(data_root, root)
+    assert _run("ae", tmp_path / "ae", 2, root) == 0
+    ck = load_checkpoint(tmp_path / "ae" / "checkpoints" / "step_00000002")
+    checksum = json.loads((root / "generic-shapes" / "manifest.json").read_text())["checksum"]
+    assert ck.meta["dataset_info"]["data_checksum"] == checksum
+    before = sorted(p.name for p in (tmp_path / "ae" / "checkpoints").iterdir())
+    shutil.rmtree(root / "generic-shapes")
+    args = ["data", "generic-shapes", "--n", "12", "--resolution", "16", "--seed", "1", "--no-progress"]
+    assert cli([*args, "--root", str(root)]) == 0
+    capsys.readouterr()
+    assert _run("ae", tmp_path / "ae", 3, root) == 1
+    assert f"manifest checksum {checksum[:12]}" in capsys.readouterr().err
+    assert sorted(p.name for p in (tmp_path / "ae" / "checkpoints").iterdir()) == before

@@ -112,6 +112,25 @@ def test_results_with_overrides_are_their_own_row(tmp_path):
     assert "10.00 ± 0.00" in plain and "20.00 ± 0.00" in over
 
 
+def test_results_on_differently_generated_data_are_their_own_rows(tmp_path):
+    """Seeds on the same data average; a run on regenerated data (another manifest checksum) is a separate
+    row, and only then do the rows show the checksum."""
+    res = tmp_path / "runs"
+    _write(res, 0, [10.0], [0.2], data_checksum="aaaa1111" * 8)
+    _write(res, 1, [12.0], [0.2], data_checksum="aaaa1111" * 8)
+    build_leaderboard(res, tmp_path / "lb")
+    md = (tmp_path / "lb" / "recon_rgb_voxels.md").read_text()
+    row = next(line for line in md.splitlines() if line.startswith("| GenericShapes | 3D-DLP-VC |"))
+    assert "11.00 ± 1.41" in row and "generic-shapes-rgb / cpu |" in row
+    _write(res, 2, [30.0], [0.2], data_checksum="bbbb2222" * 8)
+    build_leaderboard(res, tmp_path / "lb")
+    md = (tmp_path / "lb" / "recon_rgb_voxels.md").read_text().splitlines()
+    rows = [line for line in md if line.startswith("| GenericShapes | 3D-DLP-VC |")]
+    assert len(rows) == 2
+    assert any("generic-shapes-rgb @aaaa1111 / cpu" in r and "11.00 ± 1.41" in r for r in rows)
+    assert any("generic-shapes-rgb @bbbb2222 / cpu" in r and "30.00 ± 0.00" in r for r in rows)
+
+
 def test_a_run_of_an_older_preset_is_labelled_with_what_it_trained_with():
     """The label compares the recorded config with today's preset: a run made before the preset changed is
     its own row (``cpu + train.steps=...``); seed and runtime settings (threads, data root) don't count."""

@@ -20,6 +20,7 @@ leaderboard is regenerated from these files only. Schema (``format_version`` 1):
       "higher_is_better": {"<name>": bool},
       "split": "test", "num_samples": int,
       "config": {...},  "config_hash": "…",          # the full run config and its hash
+      "data_checksum": "…" | null,                   # manifest checksum of the evaluated data (null: none)
       "checkpoint": "…",                             # checkpoint directory, relative to the result root
       "git_revision": "…", "hardware": {...},         # see hardware_info()
       "wall_time_s": {"train": float, "eval": float, "total": float},

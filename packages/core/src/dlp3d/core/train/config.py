@@ -149,6 +149,8 @@ class DatasetInfo:
     spatial_shape: spatial shape of one sample's ``x`` — (D, H, W) for voxels, (H, W) for images
     views:         number of views V for multi-view RGB-D datasets (``x [V, 4, H, W]``), else None
     num_train:     number of samples in the training split
+    data_checksum: the dataset folder's manifest checksum (same files, same checksum), or None for data
+                   without a manifest; a run never resumes on data with another checksum
 
     Also readable as a mapping (``info["kind"]``).
     """
@@ -159,6 +161,7 @@ class DatasetInfo:
     spatial_shape: tuple[int, ...]
     views: int | None = None
     num_train: int = 0
+    data_checksum: str | None = None
 
     def __getitem__(self, key: str) -> Any:
         return getattr(self, key)

@@ -270,7 +270,9 @@ def dataset_info_of(name: str, dataset: Dataset) -> DatasetInfo:
         raise ValueError(
             f"dataset {name!r}: sample x has {channels} channels, the registry says {spec.channels}"
         )
-    return DatasetInfo(name, spec.kind, int(channels), tuple(int(s) for s in spatial), views, n)
+    manifest = getattr(dataset, "manifest", None)
+    checksum = manifest.get("checksum") if isinstance(manifest, dict) else None
+    return DatasetInfo(name, spec.kind, int(channels), tuple(int(s) for s in spatial), views, n, checksum)
 
 
 def _check_resumable(saved: dict[str, Any], current: dict[str, Any], ckpt: Path) -> None:
@@ -517,6 +519,14 @@ def _train(
         ck = load_checkpoint(found)
         _check_resumable(ck.meta["run_config"], run_dict, ck.path)
         st = ck.trainer_state
+        was = ck.meta.get("dataset_info", {}).get("data_checksum")
+        if was and info.data_checksum and was != info.data_checksum:
+            raise ResumeMismatchError(
+                f"cannot resume from {ck.path}: it was trained on {cfg.data.dataset!r} data with manifest "
+                f"checksum {was[:12]}, the data in {cfg.data.root or 'the default data root'} has "
+                f"{info.data_checksum[:12]} (regenerated with other settings?). Use a new output directory, "
+                "point data.root at the original data, or --no-resume"
+            )
         order = st.get("data_order", {})
         if order.get("num_samples") != info.num_train:
             raise ResumeMismatchError(

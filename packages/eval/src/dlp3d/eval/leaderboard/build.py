@@ -103,7 +103,8 @@ def preset_label(r: dict[str, Any]) -> str:
 
 
 def aggregate(results: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:
-    """Groups result records by (table, paper_dataset, paper_method, setting, dataset, method, preset).
+    """Groups result records by (table, paper_dataset, paper_method, setting, dataset, method, preset,
+    data checksum): runs on differently generated data (another camera, another seed) are never averaged.
 
     Returns ``{key: {"seeds": [...], "metrics": {m: (mean, std, n)}, "hardware": [...], "dates": [...],
     "git": [...]}}``; a (key, seed) present twice keeps the first record in path order.
@@ -118,6 +119,7 @@ def aggregate(results: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:
             r["dataset"],
             r["method"],
             preset_label(r),
+            r.get("data_checksum") or "",
         )
         groups[key].setdefault(int(r["seed"]), r)
     out: dict[tuple, dict[str, Any]] = {}
@@ -181,14 +183,20 @@ def _render(
     for pk in paper_keys:
         matches = sorted(
             (k for k in ours if (k[1], k[2], k[3]) == pk),
-            key=lambda k: (k[4], k[5], PRESET_ORDER.get(k[6], 9), k[6]),
+            key=lambda k: (k[4], k[5], PRESET_ORDER.get(k[6], 9), k[6], k[7]),
         )
         rows += [(pk, k) for k in matches] or [(pk, None)]
     rest = sorted(
         (k for k in ours if (k[1], k[2], k[3]) not in set(paper_keys)),
-        key=lambda k: (k[1], k[2], k[3], k[4], k[5], PRESET_ORDER.get(k[6], 9), k[6]),
+        key=lambda k: (k[1], k[2], k[3], k[4], k[5], PRESET_ORDER.get(k[6], 9), k[6], k[7]),
     )
     rows += [((k[1], k[2], k[3]), k) for k in rest]
+    checksums: dict[str, set[str]] = defaultdict(set)
+    for k in ours:
+        checksums[k[4]].add(k[7])
+
+    def data_cell(k: tuple) -> str:  # the data checksum is shown only where a table mixes two versions
+        return k[4] + (f" @{k[7][:8] or '?'}" if len(checksums[k[4]]) > 1 else "")
 
     head = ["Dataset", "Method"] + (["Setting"] if has_setting else []) + ["Ours: data / preset", "Seeds"]
     for m in pm:
@@ -231,7 +239,7 @@ def _render(
     for (pds, pmeth, setting), k in rows:
         g = ours.get(k) if k else None
         cells = [pds, pmeth] + ([setting or "—"] if has_setting else [])
-        cells += [f"{k[4]} / {k[6]}" if k else "—", str(len(g["seeds"])) if g else "0"]
+        cells += [f"{data_cell(k)} / {k[6]}" if k else "—", str(len(g["seeds"])) if g else "0"]
         for m in pm + extra:
             if g and m in g["metrics"] and g["metrics"][m][0] is not None:
                 mean, std, _ = g["metrics"][m]
@@ -249,7 +257,7 @@ def _render(
                         pds,
                         pmeth,
                         setting,
-                        k[4] if k else "",
+                        data_cell(k) if k else "",
                         k[5] if k else "",
                         k[6] if k else "",
                         len(g["seeds"]) if g else 0,

@@ -146,7 +146,8 @@ def _evaluate(model, cfg, job: Job, device) -> tuple[dict[str, list[float]], int
                 first_batch = (batch, out)
             for k, v in compute_metrics(batch, out, spec.kind).items():
                 per.setdefault(k, []).extend(v.tolist())
-    return per, len(test), {"spec": spec, "first": first_batch}
+    checksum = getattr(test, "manifest", {}).get("checksum")
+    return per, len(test), {"spec": spec, "first": first_batch, "data_checksum": checksum}
 
 
 def run_job(job: Job) -> JobOutcome:
@@ -210,6 +211,7 @@ def _run(job: Job, t0: float) -> JobOutcome:
         num_samples=n,
         config=cfg.to_dict(),
         config_hash=cfg.hash(),
+        data_checksum=ctx["data_checksum"],
         overrides=list(job.overrides),
         checkpoint=str(Path(tr.checkpoint).resolve().relative_to(Path(job.out).resolve()))
         if Path(tr.checkpoint).resolve().is_relative_to(Path(job.out).resolve())

@@ -37,6 +37,15 @@ __all__ = [
 NAME = "generic-shapes-rgbd"
 
 
+def _default_camera() -> CameraConfig:
+    """One camera 0.62 m from the table centre at 62 degrees elevation.
+
+    From there the objects cover about 13 % of a frame (6 % from the renderer's generic 1.0 m / 50
+    degrees), which is what 3D-DLP-D needs to find them at 64 x 64; see docs/EVALUATION.md.
+    """
+    return CameraConfig(distance=0.62, elevation=62.0)
+
+
 @dataclass
 class GenericShapesRGBDConfig(Config):
     """What ``dlp3d-eval data generic-shapes-rgbd`` generates."""
@@ -46,7 +55,9 @@ class GenericShapesRGBDConfig(Config):
     scene: SceneConfig = doc(
         SceneConfig, "scene layout (the point-sampling fields are unused here)", factory=True
     )
-    camera: CameraConfig = doc(CameraConfig, "cameras, image size, depth normalisation planes", factory=True)
+    camera: CameraConfig = doc(
+        _default_camera, "cameras, image size, depth normalisation planes", factory=True
+    )
     min_visible_pixels: int = doc(1, "redraw a scene if an object covers fewer pixels than this (all views)")
     max_redraws: int = doc(50, "give up (error) after this many redraws of one scene")
 

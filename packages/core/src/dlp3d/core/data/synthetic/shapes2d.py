@@ -2,10 +2,12 @@
 
 The paper's 2DGenericShapes is "formed by placing flat shapes in 3D and rendering RGB+depth". Here each scene
 has 3-7 flat shapes — disc, ellipse, square, rectangle, triangle, hexagon — cut as thin plates (4 mm), each
-with a random colour, a nominal size (circumscribed diameter) of 5-15 cm, a random in-plane rotation and a
+with a random colour, a nominal size (circumscribed diameter) of 8-18 cm, a random in-plane rotation and a
 random height above the table (0-10 cm), parallel to the table top, with non-overlapping footprints; the
 table (0.8 x 0.6 m, random muted colour) is the background surface. A steep camera (default: one view,
-elevation 75 degrees) sees the shapes as 2D silhouettes, while the depth channel carries their heights.
+elevation 75 degrees, 0.6 m from the table centre) sees the shapes as 2D silhouettes, while the depth channel
+carries their heights. The shapes then cover about 13 % of a 64 x 64 frame (from 1 m with 5-15 cm shapes,
+the first version, 4 %: too little for 3D-DLP-D's particles to find them; see docs/EVALUATION.md).
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ SHAPES_2D = ("disc", "ellipse", "square", "rectangle", "triangle", "hexagon")
 
 
 def _default_camera() -> CameraConfig:
-    return CameraConfig(elevation=75.0, distance=1.0, fovy=50.0, target=[0.0, 0.0, 0.0])
+    return CameraConfig(elevation=75.0, distance=0.6, fovy=50.0, target=[0.0, 0.0, 0.0])
 
 
 @dataclass
@@ -42,8 +44,8 @@ class Shapes2DConfig(Config):
     n_objects_min: int = doc(3, "fewest shapes per scene")
     n_objects_max: int = doc(7, "most shapes per scene (inclusive)")
     shapes: list[str] = doc(lambda: list(SHAPES_2D), "shape types to draw from", factory=True)
-    size_min: float = doc(0.05, "smallest circumscribed diameter (m)")
-    size_max: float = doc(0.15, "largest circumscribed diameter (m)")
+    size_min: float = doc(0.08, "smallest circumscribed diameter (m)")
+    size_max: float = doc(0.18, "largest circumscribed diameter (m)")
     aspect_min: float = doc(0.5, "smallest minor/major axis ratio of ellipses and rectangles")
     thickness: float = doc(0.004, "plate thickness (m)")
     height_min: float = doc(0.0, "lowest plate bottom above the table (m)")

@@ -11,6 +11,7 @@ from dlp3d.policy.ec_diffuser import (
     PINTDenoiser,
     PolicyTrainConfig,
     WindowSampler,
+    action_fit,
     cosine_beta_schedule,
     get_policy_preset,
     horizon_for_task,
@@ -185,6 +186,8 @@ def test_tiny_overfit_reproduces_demo_actions(tmp_path):
     cfg = _cfg(bg_dim=0, horizon=4, n_exe_steps=2, hidden_dim=64, n_layers=2, n_heads=4)
     windows = WindowSampler(eps, cfg.horizon)
     pol = ECDiffuserPolicy(cfg)
+    untrained = ECDiffuserPolicy(cfg).eval()
+    untrained.normalizer.fit(windows.episodes())
     tcfg = PolicyTrainConfig(
         batch_size=16, lr=2e-3, steps=250, ema_start=10**9, log_every=50, ckpt_every=250, seed=0
     )
@@ -202,6 +205,11 @@ def test_tiny_overfit_reproduces_demo_actions(tmp_path):
         base.append((all_a.mean(0) - want).abs().mean())
     err, baseline = torch.stack(errs).mean(), torch.stack(base).mean()
     assert err < 0.25 * baseline, (err, baseline)
+    # the offline check used by the policy protocol says the same; an untrained policy does not fit
+    fit, before = action_fit(pol, windows, n_windows=40), action_fit(untrained, windows, n_windows=40)
+    assert fit["ratio"] < 0.3 and fit["gripper_sign_agreement"] > 0.9, fit
+    assert before["ratio"] > 0.8 and fit["mean_action_l1"] == pytest.approx(before["mean_action_l1"])
+    assert len(fit["per_dim_l1"]) == 7 and fit["n_windows"] == 40
     # the checkpoint reloads to the same plans
     pol2, conf = load_policy(tmp_path / "ckpt")
     obs = {"particles": eps[0]["particles"][:2], "proprio": eps[0]["proprio"][:2]}

@@ -307,8 +307,15 @@ def run_task_method(
             pol, VoxelWindows(eps, mcfg.horizon), tcfg, pdir, meta=meta, progress=progress, device=device
         )
         agent, rep_ckpt, rep = VoxelAgent(pol, sp.resolution), None, None
+        fit = None
     else:
-        from dlp3d.policy.ec_diffuser import ECDiffuserPolicy, WindowSampler, get_policy_preset, train_policy
+        from dlp3d.policy.ec_diffuser import (
+            ECDiffuserPolicy,
+            WindowSampler,
+            action_fit,
+            get_policy_preset,
+            train_policy,
+        )
         from dlp3d.policy.tokens_dataset import build_token_episodes
 
         rep, rep_ckpt = _representation(
@@ -326,8 +333,12 @@ def run_task_method(
         pol = ECDiffuserPolicy(mcfg)
         pdir = out / "checkpoints" / task / f"policy-{method}" / policy_dir_name(mcfg, tcfg, rep_ckpt)
         _log(f"{task}/{method}: policy -> {pdir}")
-        res = train_policy(
-            pol, WindowSampler(eps, mcfg.horizon), tcfg, pdir, meta=meta, progress=progress, device=device
+        windows = WindowSampler(eps, mcfg.horizon)
+        res = train_policy(pol, windows, tcfg, pdir, meta=meta, progress=progress, device=device)
+        fit = action_fit(pol, windows)
+        _log(
+            f"{task}/{method}: planned vs demo actions on training windows: L1 {fit['action_l1']:.3f} vs "
+            f"{fit['mean_action_l1']:.3f} for the mean action (ratio {fit['ratio']:.2f})"
         )
         agent = ParticleAgent(rep, pol)
     t_train = time.time() - t0
@@ -359,6 +370,7 @@ def run_task_method(
                 "episode_seeds": [r.seed * 10_000 + i for i in range(len(r.successes))],
                 "recording": str(rec_path) if record else None,
                 "scripted_help": False,
+                "action_fit": fit,  # dlp3d.policy.ec_diffuser.action_fit on the training windows
             },
         )
         written.append(write_result(files[r.seed], rec))

@@ -11,6 +11,7 @@ from .configuration_ec_diffuser import (
     get_policy_preset,
     horizon_for_task,
 )
+from .evaluation import action_fit
 from .modeling_ec_diffuser import ECDiffuserPolicy, PINTDenoiser, Plan, cosine_beta_schedule
 from .normalization import TokenNormalizer
 from .training import KIND, PolicyTrainResult, load_policy, read_meta, save_policy, train_policy
@@ -25,6 +26,7 @@ __all__ = [
     "horizon_for_task",
     "ECDiffuserPolicy",
     "PINTDenoiser",
+    "action_fit",
     "Plan",
     "cosine_beta_schedule",
     "TokenNormalizer",

@@ -50,7 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     eps = build_token_episodes(rep, store, cache_dir=args.cache, progress=False)
     fit = action_fit(policy, WindowSampler(eps, policy.cfg.horizon), n_windows=args.windows, seed=args.seed)
-    report = {"policy": str(Path(args.policy)), **{k: meta[k] for k in ("task", "method") if k in meta}, **fit}
+    names = {k: meta[k] for k in ("task", "method") if k in meta}
+    report = {"policy": str(Path(args.policy)), **names, **fit}
     text = json.dumps(report, indent=2)
     print(text)
     if args.out:

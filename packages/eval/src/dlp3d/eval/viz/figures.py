@@ -120,6 +120,9 @@ def save_figures(
         px = (kp[:, 0] + 1) / 2 * w - 0.5
         py = ((1 - (kp[:, 1] + 1) / 2) if kind == "voxels" else (kp[:, 1] + 1) / 2) * h - 0.5
         axes[1].scatter(px, py, s=12, c="red", marker="x", linewidths=1)
+        # keypoints may lie outside the frame: keep the panel at the image's extent, like the others
+        axes[1].set_xlim(-0.5, w - 0.5)
+        axes[1].set_ylim(h - 0.5, -0.5)
 
     p = _panel_figure(
         [("input", inp), ("reconstruction", rec), *extra, *masks],

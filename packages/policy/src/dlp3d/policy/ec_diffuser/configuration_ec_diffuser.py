@@ -139,11 +139,11 @@ def get_policy_preset(preset: str, task: str = "stack") -> tuple[ECDiffuserConfi
     """Model + training config of a named preset for one task (horizon/exe from :data:`TASK_HORIZONS`).
 
     - ``smoke``: 2 tiny layers, a few dozen steps: seconds, for tests and CI.
-    - ``cpu``: 3 layers of width 128 (MLP ratio 2), batch 16, 1000 steps (≈ 7 passes over the 20 demos'
-      ≈ 2200 windows of the ``cpu`` protocol). Measured here (2026-12-14, one thread, machine load ≈ 5 on 2
-      cores, M = 12, H = 16): 0.85–1.0 s per step (2d-dlp on stack: 14 min); 2000 steps (≈ 30 min) did not
-      fit the protocol's one-hour budget for one task × one method next to the representation (15–40 min)
-      and the rollouts.
+    - ``cpu``: 3 layers of width 128 (MLP ratio 2), batch 16, lr 1e-3, 2000 steps (≈ 15 passes over the
+      20 demos' ≈ 2200 windows of the ``cpu`` protocol). 0.85–1.2 s per step here (one thread, loaded
+      2-core machine; M = 12, H = 16). Chosen by :func:`action_fit` on the 3d-dlp ``stack`` tokens (planned /
+      mean-action L1 on the training windows, 1 = no better than the mean action): lr 3e-4 × 1000 steps
+      (the first cpu preset) 0.89; lr 1e-3: 0.89 / 0.81 / 0.69 / 0.59 after 500 / 1000 / 1500 / 2000.
     - ``paper``: 6 layers / 8 heads / width 256, batch 512, lr 1e-4, T = 5, EMA 0.995.
     """
     h, exe = horizon_for_task(task)
@@ -160,7 +160,7 @@ def get_policy_preset(preset: str, task: str = "stack") -> tuple[ECDiffuserConfi
                 horizon=h, n_exe_steps=exe, hidden_dim=128, n_layers=3, n_heads=4, mlp_ratio=2.0
             ),
             PolicyTrainConfig(
-                batch_size=16, lr=3e-4, steps=1000, ema_start=200, log_every=50, ckpt_every=250
+                batch_size=16, lr=1e-3, steps=2000, ema_start=200, log_every=50, ckpt_every=500
             ),
         )
     if preset == "paper":

@@ -148,3 +148,21 @@ def test_a_run_of_an_older_preset_is_labelled_with_what_it_trained_with():
     # no current preset to compare against (a foreign config): the recorded overrides label the row
     assert config_drift({**rec, "config": {"a": 1}}) is None
     assert preset_label({**rec, "config": {"a": 1}}) == "cpu + train.seed=3"
+
+
+def test_a_policy_result_of_an_older_policy_preset_is_labelled():
+    """Policy results compare the policy's training config and the suite preset with today's; the
+    checkpoint cadence does not count."""
+    from dlp3d.eval.leaderboard.build import preset_label
+    from dlp3d.eval.protocols.policy import get_suite_preset
+    from dlp3d.policy.ec_diffuser import get_policy_preset
+
+    _, train = get_policy_preset("cpu", "stack")
+    suite = get_suite_preset("cpu").to_dict()
+    rec = {"protocol": "policy", "preset": "cpu", "dataset": "stack"}
+    now = {"train": {**train.to_dict(), "ckpt_every": 7}, "suite_preset": suite, "policy": {}}
+    assert preset_label({**rec, "config": now}) == "cpu"
+    old = {**now, "train": {**train.to_dict(), "steps": train.steps // 2}}
+    assert preset_label({**rec, "config": old}) == f"cpu + train.steps={train.steps // 2}"
+    fewer = {**now, "suite_preset": {**suite, "n_demos": 3}}
+    assert preset_label({**rec, "config": fewer}) == "cpu + suite_preset.n_demos=3"

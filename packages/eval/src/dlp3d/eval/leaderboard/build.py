@@ -80,7 +80,11 @@ def config_drift(r: dict[str, Any]) -> list[str] | None:
     unregistered model or dataset, a foreign config). A run made before a preset changed is then labelled
     with what it actually trained with, instead of being averaged with runs of the new preset."""
     cfg = r.get("config")
-    if not isinstance(cfg, dict) or "model_name" not in cfg or "train" not in cfg:
+    if not isinstance(cfg, dict) or "train" not in cfg:
+        return None
+    if r.get("protocol") == "policy":
+        return _policy_drift(r, cfg)
+    if "model_name" not in cfg:
         return None
     try:
         from dlp3d.core.presets import get_run_config
@@ -90,6 +94,28 @@ def config_drift(r: dict[str, Any]) -> list[str] | None:
         return None
     changed = config_diff(json.loads(json.dumps(cfg)), json.loads(json.dumps(now)), _RUNTIME_KEYS)
     return [f"{k}={json.dumps(was)}" for k, (was, _) in changed.items()]
+
+
+# Policy results: the policy's training config and the protocol's suite preset are compared (the model
+# config's widths come from the token data); checkpoint/log cadence and loader workers do not change a run.
+_POLICY_RUNTIME_KEYS = {"train.ckpt_every", "train.log_every", "train.num_workers"}
+
+
+def _policy_drift(r: dict[str, Any], cfg: dict[str, Any]) -> list[str] | None:
+    try:
+        from dlp3d.policy.ec_diffuser import get_policy_preset
+
+        from ..protocols.policy import get_suite_preset
+
+        now = {
+            "train": get_policy_preset(r["preset"], r["dataset"])[1].to_dict(),
+            "suite_preset": get_suite_preset(r["preset"]).to_dict(),
+        }
+    except Exception:  # noqa: BLE001 — no current preset to compare against
+        return None
+    was = {k: cfg[k] for k in now if k in cfg}
+    changed = config_diff(json.loads(json.dumps(was)), json.loads(json.dumps(now)), _POLICY_RUNTIME_KEYS)
+    return [f"{k}={json.dumps(v)}" for k, (v, _) in changed.items()]
 
 
 def preset_label(r: dict[str, Any]) -> str:

@@ -187,6 +187,7 @@ def test_trained_run_checkpoint_verifies_and_records_dataset_info(tmp_path):
         "spatial_shape": [4, 4, 4],
         "views": None,
         "num_train": 16,
+        "data_checksum": None,  # the test dataset has no manifest
     }
     assert meta["model_name"] == "test-tiny-ae"
     st = json.loads((res.checkpoint / "trainer_state.json").read_text())

@@ -142,8 +142,8 @@ def register(subparsers) -> None:
             type=float,
             default=None,
             metavar="M",
-            help="camera distance to the table centre in m (default: the dataset's, 1.0 for "
-            "generic-shapes-rgbd); closer framing makes the objects larger in the image",
+            help="camera distance to the table centre in m (default: the dataset's, 0.62 for "
+            "generic-shapes-rgbd, 0.6 for 2d-generic-shapes); closer framing makes the objects larger",
         )
         q.add_argument(
             "--camera-elevation",

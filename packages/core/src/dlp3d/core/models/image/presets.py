@@ -24,8 +24,8 @@ which ``paper`` keeps). The paper's β's are kept. 2000 steps took 16 min here w
 two cores (0.45 s/step) and 22 min with two. What each choice changed is measured in docs/EVALUATION.md
 (3D-DLP-D). At 800 steps with a zero-padded prior and τ = 0, the particles locked onto the same patches in
 every scene (FG-ARI 0.026). With the replicate-padded prior, τ = 1 and 2000 steps, FG-ARI is 0.187 / 0.003 /
-0.000 over seeds 0–2 on the default framing, where the objects are 6 % of the pixels. On a closer framing
-(``--camera-distance 0.62 --camera-elevation 62``, 13 %) it is 0.371 ± 0.041.
+0.000 over seeds 0–2 on the first framing (camera at 1 m, objects 6 % of the pixels) and 0.371 ± 0.041 on
+the current default framing (0.62 m, 62°, 13 %).
 
 ``smoke``: 32×32 images, K = 16, M = 4, base width 4 — a forward/backward in well under a second; for tests
 (its dataset must be generated at 32×32, or override ``model.image_size``).

@@ -50,6 +50,7 @@ __all__ = [
     "read_rgbd_sample",
     "write_manifest",
     "read_manifest",
+    "dataset_checksum",
     "verify_dataset",
 ]
 
@@ -329,6 +330,13 @@ def read_rgbd_sample(path: str | os.PathLike, *, expected_sha256: str | None = N
 
 
 # ----------------------------------------------------------------------------------------------- manifest
+def dataset_checksum(dataset: Any) -> str | None:
+    """The manifest checksum of a loaded dataset (readers keep their ``manifest``), or None for datasets
+    without one. Same files, same checksum: it identifies the data a run trained or was evaluated on."""
+    manifest = getattr(dataset, "manifest", None)
+    return manifest.get("checksum") if isinstance(manifest, dict) else None
+
+
 def _manifest_checksum(manifest: dict[str, Any]) -> str:
     body = {k: v for k, v in manifest.items() if k != "checksum"}
     return sha256_bytes(json.dumps(body, sort_keys=True, separators=(",", ":")).encode())

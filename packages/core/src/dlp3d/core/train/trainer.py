@@ -243,6 +243,7 @@ def _set_threads(cfg_threads: int) -> None:
 
 def dataset_info_of(name: str, dataset: Dataset) -> DatasetInfo:
     """Kind, channels and spatial shape of a registered dataset, checked against its first sample."""
+    from dlp3d.core.data.format import dataset_checksum
     from dlp3d.core.data.registry import get_dataset_spec
 
     spec = get_dataset_spec(name)
@@ -270,8 +271,7 @@ def dataset_info_of(name: str, dataset: Dataset) -> DatasetInfo:
         raise ValueError(
             f"dataset {name!r}: sample x has {channels} channels, the registry says {spec.channels}"
         )
-    manifest = getattr(dataset, "manifest", None)
-    checksum = manifest.get("checksum") if isinstance(manifest, dict) else None
+    checksum = dataset_checksum(dataset)
     return DatasetInfo(name, spec.kind, int(channels), tuple(int(s) for s in spatial), views, n, checksum)
 
 

@@ -97,8 +97,8 @@ def config_drift(r: dict[str, Any]) -> list[str] | None:
 
 
 # Policy results: the policy's training config and the protocol's suite preset are compared (the model
-# config's widths come from the token data); checkpoint/log cadence and loader workers do not change a run.
-_POLICY_RUNTIME_KEYS = {"train.ckpt_every", "train.log_every", "train.num_workers"}
+# config's widths come from the token data); the same execution-only fields as for RunConfig are skipped
+# (PolicyTrainConfig has ckpt_every, log_every and num_workers of them).
 
 
 def _policy_drift(r: dict[str, Any], cfg: dict[str, Any]) -> list[str] | None:
@@ -114,7 +114,7 @@ def _policy_drift(r: dict[str, Any], cfg: dict[str, Any]) -> list[str] | None:
     except Exception:  # noqa: BLE001 — no current preset to compare against
         return None
     was = {k: cfg[k] for k in now if k in cfg}
-    changed = config_diff(json.loads(json.dumps(was)), json.loads(json.dumps(now)), _POLICY_RUNTIME_KEYS)
+    changed = config_diff(json.loads(json.dumps(was)), json.loads(json.dumps(now)), EXECUTION_FIELDS)
     return [f"{k}={json.dumps(v)}" for k, (v, _) in changed.items()]
 
 

@@ -116,6 +116,7 @@ def _evaluate(model, cfg, job: Job, device) -> tuple[dict[str, list[float]], int
     from torch.utils.data._utils.collate import default_collate
     from tqdm.auto import tqdm
 
+    from dlp3d.core.data.format import dataset_checksum
     from dlp3d.core.data.registry import get_dataset_spec, load_dataset
     from dlp3d.core.train.trainer import _to_device
 
@@ -146,8 +147,7 @@ def _evaluate(model, cfg, job: Job, device) -> tuple[dict[str, list[float]], int
                 first_batch = (batch, out)
             for k, v in compute_metrics(batch, out, spec.kind).items():
                 per.setdefault(k, []).extend(v.tolist())
-    checksum = getattr(test, "manifest", {}).get("checksum")
-    return per, len(test), {"spec": spec, "first": first_batch, "data_checksum": checksum}
+    return per, len(test), {"spec": spec, "first": first_batch, "data_checksum": dataset_checksum(test)}
 
 
 def run_job(job: Job) -> JobOutcome:

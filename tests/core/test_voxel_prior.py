@@ -186,10 +186,29 @@ def test_ssm_raw_hand_value_and_learned_gradient():
     xr = torch.rand(2, 3, 8, 8, 8)
     learned(xr).kp.sum().backward()
     assert all(q.grad is not None for q in learned.parameters())
-    with pytest.raises(ValueError, match="divisible"):
-        SSMPrior(1, 8, raw=True)(torch.zeros(1, 1, 9, 8, 8))
+    with pytest.raises(ValueError, match="too small"):
+        SSMPrior(1, 27, raw=True)(torch.zeros(1, 1, 2, 9, 9))  # 3 patches of ceil(2/3) = 1: the last is empty
     with pytest.raises(ValueError, match="cube"):
         SSMPrior(1, 10, raw=True)
+
+
+def test_ssm_uneven_tiling_ignores_padding():
+    # 9 x 8 x 8 with k = 2: z splits 5 + 4. A uniform heatmap puts each patch's keypoint at the centre of its
+    # real voxels; the padded 10th z-plane takes no weight (it would pull the second z-patch's centre to 7.5).
+    x = torch.zeros(1, 1, 9, 8, 8)
+    p = SSMPrior(1, 8, raw=True)(x)
+    zc = [(2 * torch.arange(0, 5).float() + 1) / 9 - 1, (2 * torch.arange(5, 9).float() + 1) / 9 - 1]
+    assert torch.allclose(p.kp[0, 0], torch.tensor([-0.5, -0.5, zc[0].mean().item()]), atol=1e-5)
+    assert torch.allclose(p.kp[0, 4], torch.tensor([-0.5, -0.5, zc[1].mean().item()]), atol=1e-5)
+    assert torch.allclose(p.cov[0, 4, 2, 2], ((zc[1] - zc[1].mean()) ** 2).mean() + 1e-4, atol=1e-6)
+    # a hot voxel in the last, shorter patch of a 32³ grid with k = 3 (11 + 11 + 10)
+    x = torch.zeros(1, 1, 32, 32, 32)
+    x[0, 0, 31, 31, 31] = 50.0
+    q = SSMPrior(1, 27, raw=True)(x)
+    corner = (2 * 31 + 1) / 32 - 1
+    assert torch.allclose(q.kp[0, 26], torch.full((3,), corner), atol=1e-4)
+    learned = SSMPrior(3, 27, raw=False, base_channels=4)
+    assert torch.isfinite(learned(torch.rand(1, 3, 32, 32, 32)).cov).all()
 
 
 def test_kept_set_ties_broken_by_raster_order():

@@ -38,6 +38,7 @@ import math
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from dlp3d.core.models.common.blocks import ConvBlock
@@ -417,7 +418,10 @@ class SSMPrior(nn.Module):
 
     ``raw=True``: the heatmap is the channel mean of the raw voxels ("SSM raw"); ``raw=False``: a small 3D CNN
     (shared by all patches, applied to each patch independently) predicts it ("SSM"). Each grid side must be
-    divisible by k. Output :class:`Proposals` with the softmax mean and covariance (+ ridge) per patch.
+    split into k near-equal parts: patches are ``ceil(side / k)`` voxels, the last one along an axis may be
+    shorter, and the padding that makes the sides multiples of k takes no part in the softmax (so 32³ with
+    k = 3 tiles into 11 + 11 + 10 per axis). Output :class:`Proposals` with the softmax mean and covariance
+    (+ ridge) per patch.
     """
 
     def __init__(self, in_channels: int, K: int, *, raw: bool, base_channels: int = 32, ridge: float = 1e-4):
@@ -436,9 +440,13 @@ class SSMPrior(nn.Module):
         _check_volume(x, self.in_channels, "SSMPrior: x")
         B, C, D, H, W = x.shape
         k = self.k
-        if D % k or H % k or W % k:
-            raise ValueError(f"SSMPrior: grid {(D, H, W)} must be divisible by k={k} along every axis")
-        pd, ph, pw = D // k, H // k, W // k
+        pd, ph, pw = -(-D // k), -(-H // k), -(-W // k)  # ceil: patch side per axis
+        if min(D - (k - 1) * pd, H - (k - 1) * ph, W - (k - 1) * pw) <= 0:
+            raise ValueError(f"SSMPrior: grid {(D, H, W)} is too small to tile into {k} patches per axis")
+        pad = (0, k * pw - W, 0, k * ph - H, 0, k * pd - D)
+        padded = any(pad)
+        if padded:
+            x = F.pad(x, pad)
         patches = x.reshape(B, C, k, pd, k, ph, k, pw).permute(0, 2, 4, 6, 1, 3, 5, 7)
         patches = patches.reshape(B * self.K, C, pd, ph, pw)
         if self.raw:
@@ -446,10 +454,16 @@ class SSMPrior(nn.Module):
         else:
             heat = self.net(patches).float().squeeze(1)
         with torch.autocast(x.device.type, enabled=False):
-            prob = torch.softmax(heat.reshape(B, self.K, -1).float(), dim=-1)  # [B, K, P]
-            dz = torch.arange(D, device=x.device).reshape(k, pd)
-            dy = torch.arange(H, device=x.device).reshape(k, ph)
-            dx = torch.arange(W, device=x.device).reshape(k, pw)
+            heat = heat.reshape(B, self.K, -1).float()
+            if padded:
+                real = torch.zeros(k * pd, k * ph, k * pw, dtype=torch.bool, device=x.device)
+                real[:D, :H, :W] = True
+                real = real.reshape(k, pd, k, ph, k, pw).permute(0, 2, 4, 1, 3, 5).reshape(self.K, -1)
+                heat = heat.masked_fill(~real, float("-inf"))
+            prob = torch.softmax(heat, dim=-1)  # [B, K, P]
+            dz = torch.arange(k * pd, device=x.device).reshape(k, pd)
+            dy = torch.arange(k * ph, device=x.device).reshape(k, ph)
+            dx = torch.arange(k * pw, device=x.device).reshape(k, pw)
             zi = dz[:, None, None, :, None, None].expand(k, k, k, pd, ph, pw)
             yi = dy[None, :, None, None, :, None].expand(k, k, k, pd, ph, pw)
             xi = dx[None, None, :, None, None, :].expand(k, k, k, pd, ph, pw)

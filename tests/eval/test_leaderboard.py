@@ -98,6 +98,16 @@ def test_leaderboard_cli_and_corrupt(tmp_path):
     )
 
 
+def test_git_column_names_the_training_revision(tmp_path):
+    # a re-evaluated result: evaluated at 0123456789, trained at fedcba9876 -> the table names the trainer
+    _write(tmp_path / "runs", 0, [10.0], [0.2], train_git_revision="fedcba9876543210")
+    _write(tmp_path / "runs", 1, [12.0], [0.4])  # no training revision recorded: the evaluating one
+    build_leaderboard(tmp_path / "runs", tmp_path / "lb")
+    md = (tmp_path / "lb" / "recon_rgb_voxels.md").read_text()
+    row = next(line for line in md.splitlines() if line.startswith("| GenericShapes | 3D-DLP-VC |"))
+    assert row.rstrip().endswith("| 0123456789 fedcba9876 |"), row
+
+
 def test_results_with_overrides_are_their_own_row(tmp_path):
     """A run with config overrides is never averaged with plain preset runs; its row names the overrides."""
     res = tmp_path / "runs"

@@ -1,6 +1,7 @@
 """The reconstruction protocol end to end on the eval fixture: skips, result files, resume after a kill
 (between jobs and mid-training: nothing duplicated or lost), and the submitit local executor."""
 
+import json
 import os
 import signal
 import subprocess
@@ -49,6 +50,8 @@ def test_recon_protocol_skips_results_and_rerun(tmp_path):
     assert set(rec["metrics"]) == {"masked_psnr", "iou", "fg_ari"}
     assert rec["table"] == "recon_rgb_voxels" and rec["config"]["train"]["seed"] == 0
     assert rec["hardware"]["torch"] and rec["wall_time_s"]["total"] > 0 and rec["preset"] == "smoke"
+    ck_meta = json.loads((out / rec["checkpoint"] / "config.json").read_text())
+    assert "train_git_revision" in rec and rec["train_git_revision"] == ck_meta["git_revision"]
     rrd = out / "recordings" / "recon" / "smoke" / "test-eval-blobs" / f"{M}.rrd"
     assert rrd.exists() and (rrd.parent / f"{M}_decomposition.png").exists()
     assert (rrd.parent / "comparison.png").exists()

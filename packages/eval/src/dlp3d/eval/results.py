@@ -22,7 +22,9 @@ leaderboard is regenerated from these files only. Schema (``format_version`` 1):
       "config": {...},  "config_hash": "…",          # the full run config and its hash
       "data_checksum": "…" | null,                   # manifest checksum of the evaluated data (null: none)
       "checkpoint": "…",                             # checkpoint directory, relative to the result root
-      "git_revision": "…", "hardware": {...},         # see hardware_info()
+      "git_revision": "…", "hardware": {...},         # the evaluating code's revision; see hardware_info()
+      "train_git_revision": "…" | null,              # the revision that wrote the checkpoint (optional;
+                                                     # differs from git_revision when a result re-evaluates)
       "wall_time_s": {"train": float, "eval": float, "total": float},
       "date": "YYYY-MM-DD",                          # UTC day the result was produced
       "extra": {...},                                # protocol-specific (e.g. the recording path)
@@ -60,6 +62,7 @@ __all__ = [
     "iter_results",
     "hardware_info",
     "git_revision",
+    "checkpoint_revision",
     "today",
 ]
 
@@ -146,6 +149,13 @@ def git_revision() -> str | None:
 
 def today() -> str:
     return datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d")
+
+
+def checkpoint_revision(checkpoint: str | os.PathLike) -> str | None:
+    """The git revision recorded in a checkpoint's ``config.json`` (the code that trained it), or None."""
+    from dlp3d.core.train.checkpoint import verify_checkpoint
+
+    return verify_checkpoint(checkpoint).get("git_revision")
 
 
 def make_result(

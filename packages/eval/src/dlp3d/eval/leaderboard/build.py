@@ -4,7 +4,8 @@ For every paper table (``paper_results.csv``'s ``table`` column) and every furth
 result files, writes ``<out>/<table>.md`` and ``<out>/<table>.csv``, plus ``<out>/README.md`` (an index).
 Each row is one (paper dataset, our dataset, method, setting, preset): our mean ± std **over seeds** of each
 seed's test-set mean (``std`` with ``ddof=1``; ``± 0`` with one seed, and the seed count is printed) next to
-the paper's published mean ± std, with the hardware, dates and git revisions of the runs that produced it.
+the paper's published mean ± std, with the hardware, dates and git revisions of the runs that produced it
+(the revision that trained each checkpoint where the result file records it, else the evaluating one).
 Paper rows we have not reproduced are listed with "—" for ours.
 
 The output depends only on the result files' content: rows and columns are sorted, nothing about the time of
@@ -166,7 +167,7 @@ def aggregate(results: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:
             "metrics": metrics,
             "hardware": sorted({_hw(r.get("hardware", {})) for r in recs}),
             "dates": sorted({r.get("date", "?") for r in recs}),
-            "git": sorted({_short_rev(r.get("git_revision")) for r in recs}),
+            "git": sorted({_short_rev(r.get("train_git_revision") or r.get("git_revision")) for r in recs}),
             "higher_is_better": {
                 m: r.get("higher_is_better", {}).get(m, True) for r in recs for m in r["metrics"]
             },

@@ -271,7 +271,7 @@ def run_task_method(
     suite_preset: PolicySuitePreset | None = None,
 ) -> list[Path]:
     """One (task, method) of the protocol; returns the result files (one per seed)."""
-    from dlp3d.eval.results import make_result, read_result, result_path, write_result
+    from dlp3d.eval.results import checkpoint_revision, make_result, read_result, result_path, write_result
     from dlp3d.policy.envs import make_env
     from dlp3d.policy.rollout import ParticleAgent, RolloutConfig, RolloutRecorder, VoxelAgent, evaluate_seeds
 
@@ -350,6 +350,7 @@ def run_task_method(
     env = make_env(task, seed=0, image_size=sp.image_size)
     written: list[Path] = [files[s] for s in done]
     cfg_dict = {"suite_preset": sp.to_dict(), "policy": mcfg.to_dict(), "train": tcfg.to_dict()}
+    train_rev = checkpoint_revision(res.checkpoint)
 
     def on_seed(r) -> None:
         rec = make_result(
@@ -361,6 +362,7 @@ def run_task_method(
             config=cfg_dict,
             config_hash=f"{mcfg.hash()}-{tcfg.hash()}",
             checkpoint=os.path.relpath(res.checkpoint, out),
+            train_git_revision=train_rev,
             wall_time_s={"train": t_train, "eval": r.seconds, "total": t_train + r.seconds},
             extra={
                 "representation_checkpoint": rep_ckpt,

@@ -179,7 +179,7 @@ def _run(job: Job, t0: float) -> JobOutcome:
     from dlp3d.core.train.trainer import resolve_device
 
     from ..metrics import HIGHER_IS_BETTER
-    from ..results import hardware_info, make_result, write_result
+    from ..results import checkpoint_revision, hardware_info, make_result, write_result
 
     cfg = run_config_for(job)
     ckdir = checkpoint_dir(job, cfg)
@@ -212,6 +212,7 @@ def _run(job: Job, t0: float) -> JobOutcome:
         config=cfg.to_dict(),
         config_hash=cfg.hash(),
         data_checksum=ctx["data_checksum"],
+        train_git_revision=checkpoint_revision(tr.checkpoint),
         overrides=list(job.overrides),
         checkpoint=str(Path(tr.checkpoint).resolve().relative_to(Path(job.out).resolve()))
         if Path(tr.checkpoint).resolve().is_relative_to(Path(job.out).resolve())

@@ -27,7 +27,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=None, help="also write the JSON here")
     args = ap.parse_args(argv)
 
-    from dlp3d.core.train import load_trained
     from dlp3d.policy.ec_diffuser import WindowSampler, action_fit, load_policy, read_meta
     from dlp3d.policy.frames.store import FrameStore
     from dlp3d.policy.tokens_dataset import Representation, build_token_episodes
@@ -38,15 +37,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.policy}: the policy's metadata lacks {missing} (not a protocol run?)", file=sys.stderr)
         return 2
     policy, _ = load_policy(args.policy)
-    model, run_cfg = load_trained(meta["representation"])
     store = FrameStore(meta["frames"])
-    rep = Representation(
-        meta["method"],
-        model,
-        resolution=args.resolution,
-        image_size=int(getattr(run_cfg.model, "image_size", 0) or 0),
-        cameras=tuple(store.cameras),
-        checkpoint=str(meta["representation"]),
+    rep = Representation.load(
+        meta["method"], meta["representation"], resolution=args.resolution, cameras=tuple(store.cameras)
     )
     eps = build_token_episodes(rep, store, cache_dir=args.cache, progress=False)
     fit = action_fit(policy, WindowSampler(eps, policy.cfg.horizon), n_windows=args.windows, seed=args.seed)

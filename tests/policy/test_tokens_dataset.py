@@ -78,3 +78,26 @@ def test_token_episodes_3d(store):
     # imagined-plan decoding: tokens of 5 slots back to voxel grids
     dec = rep.decode_tokens(eps[0]["particles"][:5], eps[0]["bg"][:5])
     assert dec["recon"].shape == (5, 3, 8, 8, 8) and torch.isfinite(dec["recon"]).all()
+
+
+def test_representation_load_reads_the_trained_run(store, tmp_path):
+    # the protocol's representation run (smoke, 1 step) on the test frames, loaded the way rollouts and
+    # scripts/policy_action_fit.py load it: the image side comes from the run's config
+    from dlp3d.core.train import load_trained, train
+    from dlp3d.eval.protocols.policy import get_suite_preset, representation_run_config
+
+    data = tmp_path / "data"
+    (data / "mimicgen" / "stack").mkdir(parents=True)
+    (data / "mimicgen" / "stack" / "frames").symlink_to(store.root)  # the data root layout the protocol uses
+    cfg = representation_run_config(
+        "2d-dlp", "stack", "smoke", get_suite_preset("smoke"), store.root, data, ["train.steps=1"]
+    )
+    res = train(cfg, tmp_path / "rep", progress=False)
+    rep = Representation.load("2d-dlp", tmp_path / "rep", cameras=tuple(store.cameras), device="cpu")
+    assert rep.image_size == cfg.model.image_size and rep.checkpoint == str(tmp_path / "rep")
+    assert not rep.model.training and rep.cameras == tuple(store.cameras)
+    ref, _ = load_trained(res.checkpoint, device="cpu")
+    for (k, a), (_, b) in zip(rep.model.state_dict().items(), ref.state_dict().items(), strict=True):
+        assert torch.equal(a, b), k
+    with pytest.raises(ValueError, match="resolution"):
+        Representation.load("3d-dlp", tmp_path / "rep", device="cpu")  # 3d-dlp needs the grid side

@@ -113,6 +113,33 @@ class Representation:
             raise ValueError(f"Representation.image_size: {self.method} needs the model's image side")
         self.model.eval()
 
+    @classmethod
+    def load(
+        cls,
+        method: str,
+        checkpoint: str | Path,
+        *,
+        resolution: int = 0,
+        cameras: tuple[str, ...] = ("agentview", "sideview"),
+        device: str | None = None,
+    ) -> Representation:
+        """The frozen representation of a trained run folder or ``step_*`` checkpoint; the image side of the
+        2d methods comes from the run's config. ``device``: default CUDA when available, else CPU."""
+        from dlp3d.core.train import load_trained
+
+        if device is None:
+            device = "cuda" if torch.cuda.is_available() else "cpu"
+        model, run_cfg = load_trained(checkpoint, device=device)
+        image_size = int(getattr(run_cfg.model, "image_size", 0) or 0)
+        return cls(
+            method,
+            model,
+            resolution=resolution,
+            image_size=image_size,
+            cameras=tuple(cameras),
+            checkpoint=str(checkpoint),
+        )
+
     @property
     def views(self) -> list[int]:
         """Camera indices the representation sees: the first camera (``agentview`` / RLBench ``front``)

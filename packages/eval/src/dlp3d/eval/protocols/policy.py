@@ -208,7 +208,7 @@ def _representation(
     data_root: Path,
     progress: bool,
 ):
-    from dlp3d.core.train import load_trained, train
+    from dlp3d.core.train import train
     from dlp3d.policy.tokens_dataset import REPRESENTATION_MODEL, Representation
 
     model_name = REPRESENTATION_MODEL[method]
@@ -219,16 +219,8 @@ def _representation(
         ckpt = out / "checkpoints" / task / model_name / cfg.hash()
         _log(f"{task}/{method}: representation {model_name} -> {ckpt}")
         train(cfg, ckpt, resume=True, progress=progress)
-    model, run_cfg = load_trained(ckpt, device="cuda" if torch.cuda.is_available() else "cpu")
-    image_size = int(getattr(run_cfg.model, "image_size", 0) or 0)
-    return Representation(
-        method,
-        model,
-        resolution=sp.resolution,
-        image_size=image_size,
-        cameras=tuple(store.cameras),
-        checkpoint=str(ckpt),
-    ), str(ckpt)
+    rep = Representation.load(method, ckpt, resolution=sp.resolution, cameras=tuple(store.cameras))
+    return rep, str(ckpt)
 
 
 def policy_dir_name(mcfg, tcfg, rep_ckpt: str) -> str:

@@ -213,3 +213,34 @@ def test_check_checkpoint_kind_names_the_mismatch(tmp_path):
     assert check_checkpoint_kind(ck, "equidiff", "x") is ck
     with pytest.raises(CorruptFileError, match="holds a 'equidiff' checkpoint, not 'ec-diffuser'"):
         check_checkpoint_kind(ck, "ec-diffuser", "point at an EC-Diffuser policy run directory")
+
+
+def test_revision_is_dirty_only_for_code_edits(tmp_path):
+    import subprocess
+
+    from dlp3d.core.train.checkpoint import revision_of
+
+    def git(*a):
+        subprocess.run(["git", "-C", str(tmp_path), *a], check=True, capture_output=True)
+
+    assert revision_of(tmp_path) is None  # not a checkout
+    git("init", "-q")
+    git("config", "user.email", "t@t")
+    git("config", "user.name", "t")
+    (tmp_path / "packages").mkdir()
+    (tmp_path / "packages" / "m.py").write_text("x = 1\n")
+    (tmp_path / "README.md").write_text("hi\n")
+    git("add", "-A")
+    git("commit", "-qm", "c")
+    head = subprocess.run(["git", "-C", str(tmp_path), "rev-parse", "HEAD"], capture_output=True, text=True)
+    clean = head.stdout.strip()
+    sub = tmp_path / "packages"
+    assert revision_of(sub) == clean
+    (tmp_path / "README.md").write_text("edited docs\n")  # not code: still clean
+    (tmp_path / "results.json").write_text("{}\n")
+    assert revision_of(sub) == clean
+    (tmp_path / "packages" / "new.py").write_text("y = 2\n")  # an untracked module can be imported: dirty
+    assert revision_of(sub) == clean + "-dirty"
+    (tmp_path / "packages" / "new.py").unlink()
+    (tmp_path / "packages" / "m.py").write_text("x = 2\n")
+    assert revision_of(sub) == clean + "-dirty"

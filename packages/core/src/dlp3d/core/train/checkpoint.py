@@ -90,21 +90,33 @@ class CheckpointData:
 # ----------------------------------------------------------------------------------------------- provenance
 
 
+#: top-level paths whose edits change what a run executes; edits elsewhere (docs, results, leaderboard
+#: tables) do not mark a run's revision ``-dirty``
+CODE_PATHS = ("packages", "scripts", "bench")
+
+
 @functools.cache
 def git_revision() -> str | None:
-    """The git commit of the dlp3d source tree (with ``-dirty`` if modified), or None outside a checkout.
+    """The git commit of the dlp3d source tree (with ``-dirty`` if its code is modified), or None outside a
+    checkout. See :func:`revision_of`.
 
     Cached for the life of the process: the first call pins it (``dlp3d-eval`` calls it at start-up, so a
     commit made while a long run is going does not relabel that run's checkpoints and results)."""
-    here = Path(__file__).resolve().parent
+    return revision_of(Path(__file__).resolve().parent)
+
+
+def revision_of(path: str | os.PathLike) -> str | None:
+    """``HEAD`` of the checkout containing ``path``, with ``-dirty`` when a tracked file under
+    :data:`CODE_PATHS` is modified or a file there is untracked (and not ignored); None outside a checkout."""
+    here = str(path)
     try:
         rev = subprocess.run(
-            ["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
+            ["git", "-C", here, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
         )
         if rev.returncode != 0:
             return None
         dirty = subprocess.run(
-            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+            ["git", "-C", here, "status", "--porcelain", "--", *(f":/{p}" for p in CODE_PATHS)],
             capture_output=True,
             text=True,
             timeout=5,

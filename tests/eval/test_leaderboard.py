@@ -176,3 +176,28 @@ def test_a_policy_result_of_an_older_policy_preset_is_labelled():
     assert preset_label({**rec, "config": old}) == f"cpu + train.steps={train.steps // 2}"
     fewer = {**now, "suite_preset": {**suite, "n_demos": 3}}
     assert preset_label({**rec, "config": fewer}) == "cpu + suite_preset.n_demos=3"
+
+
+def test_policy_table_shows_stage_progress_columns(tmp_path):
+    # two seeds of stack: success 0 %, reach+grasp stage maxima 0.3 / 0.5 (mean of seeds 0.400 ± 0.141)
+    for seed, rg in ((42, [0.2, 0.4]), (123, [0.5, 0.5])):
+        rec = make_result(
+            protocol="policy",
+            table="policy_mimicgen12",
+            dataset="stack",
+            paper_dataset="stack",
+            method="3d-dlp",
+            paper_method="3D-DLP",
+            setting="",
+            seed=seed,
+            preset="smoke",
+            per_sample={"success_rate_pct": [0.0, 0.0], "episode_steps": [500, 500], "stage_reach_grasp": rg},
+            higher_is_better={"episode_steps": False},
+            config={},
+        )
+        write_result(result_path(tmp_path / "runs", "policy", "stack", "3d-dlp", "", seed, "smoke"), rec)
+    build_leaderboard(tmp_path / "runs", tmp_path / "lb")
+    md = (tmp_path / "lb" / "policy_mimicgen12.md").read_text()
+    assert "| reach_grasp stage max ↑ (ours) |" in md
+    row = next(line for line in md.splitlines() if line.startswith("| stack | 3D-DLP |"))
+    assert "0.400 ± 0.141" in row and "0.0 ± 0.0" in row.replace("0.00", "0.0")

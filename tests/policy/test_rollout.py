@@ -117,3 +117,14 @@ def test_live_rollout_equidiff_and_seeded_protocol(env):
     res = evaluate_seeds(env, agent, cfg, progress=False)
     assert [r.seed for r in res] == [42, 123] and all(r.steps == [2] for r in res)
     assert all(r.rate_pct == 0.0 for r in res)
+    # progress beside success: Stack's staged rewards, episode maxima, named by the task
+    from dlp3d.eval.protocols.policy import stage_progress
+
+    for r in res:
+        sm = r.episodes[0]["stage_max"]
+        assert len(sm) == 3 and 0.0 < sm[0] <= 0.5 and sm[1] == 0.0 and sm[2] == 0.0  # 2 steps: no lift
+        prog = stage_progress("stack", r.episodes)
+        assert set(prog) == {"stage_reach_grasp", "stage_lift_align", "stage_stack"}
+        assert prog["stage_reach_grasp"] == [sm[0]]
+    assert stage_progress("stack", [{"stage_max": [0.1, 0.0]}]) == {}  # names do not match: nothing
+    assert stage_progress("coffee", [{"stage_max": None}]) == {}

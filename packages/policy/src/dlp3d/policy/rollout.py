@@ -222,13 +222,16 @@ def run_episode(
     env, agent, seed: int, max_steps: int, recorder: RolloutRecorder | None = None, episode: int = 0
 ) -> dict[str, Any]:
     """One closed-loop episode from episode seed ``seed`` (env re-seeded and reset). Returns ``success``,
-    ``steps``, ``plans`` and timing."""
+    ``steps``, ``plans``, timing, and ``stage_max``: the episode maximum of each value of the environment's
+    ``staged_rewards()`` after every step (robosuite's shaped-reward stages; None where the env has none)."""
     from .envs import seed_env
 
     seed_env(env, seed)
     g = torch.Generator().manual_seed(int(seed))
     steps, plans, success = 0, 0, False
     t_obs = t_plan = t_env = 0.0
+    staged = getattr(env, "staged_rewards", None)
+    stage_max: list[float] | None = None
     while steps < max_steps and not success:
         t0 = time.perf_counter()
         obs, ctx = agent.observe(env)
@@ -253,6 +256,11 @@ def run_episode(
             env.step(np.clip(a, -1.0, 1.0))
             t_env += time.perf_counter() - t3
             steps += 1
+            if staged is not None:
+                now = [float(v) for v in staged()]
+                stage_max = (
+                    now if stage_max is None else [max(a, b) for a, b in zip(stage_max, now, strict=True)]
+                )
             if env._check_success():
                 success = True
                 break
@@ -263,6 +271,7 @@ def run_episode(
         "steps": steps,
         "plans": plans,
         "seconds": {"observe": t_obs, "plan": t_plan, "env": t_env},
+        "stage_max": stage_max,
     }
 
 

@@ -53,6 +53,14 @@ METRIC_LABEL = {
 }
 
 
+def _label(metric: str) -> str:
+    """Column label; ``stage_<name>`` (a policy rollout's episode maximum of the env's staged reward
+    ``<name>``, see ``dlp3d.eval.protocols.policy.stage_progress``) reads ``<name> stage max ↑``."""
+    if metric.startswith("stage_") and metric not in METRIC_LABEL:
+        return f"{metric[len('stage_') :]} stage max ↑"
+    return METRIC_LABEL.get(metric, metric)
+
+
 def _fmt(x: float | None, metric: str) -> str:
     if x is None or not math.isfinite(x):
         return "—"
@@ -227,8 +235,8 @@ def _render(
 
     head = ["Dataset", "Method"] + (["Setting"] if has_setting else []) + ["Ours: data / preset", "Seeds"]
     for m in pm:
-        head += [f"{METRIC_LABEL.get(m, m)} (ours)", f"{METRIC_LABEL.get(m, m)} (paper)"]
-    head += [f"{METRIC_LABEL.get(m, m)} (ours)" for m in extra]
+        head += [f"{_label(m)} (ours)", f"{_label(m)} (paper)"]
+    head += [f"{_label(m)} (ours)" for m in extra]
     head += ["Hardware", "Date", "Git"]
     md = [
         f"# {info.title}",

@@ -46,6 +46,7 @@ __all__ = [
     "preset_data_root",
     "representation_run_config",
     "policy_dir_name",
+    "stage_progress",
 ]
 
 SUITES = {
@@ -345,10 +346,12 @@ def run_task_method(
     train_rev = checkpoint_revision(res.checkpoint)
 
     def on_seed(r) -> None:
+        per = {"success_rate_pct": [100.0 * s for s in r.successes], "episode_steps": r.steps}
+        per.update(stage_progress(task, r.episodes))
         rec = make_result(
             **_result_meta(task, method, r.seed, preset, table),
-            per_sample={"success_rate_pct": [100.0 * s for s in r.successes], "episode_steps": r.steps},
-            higher_is_better={"success_rate_pct": True, "episode_steps": False},
+            per_sample=per,
+            higher_is_better={k: k != "episode_steps" for k in per},
             split="rollouts",
             num_samples=len(r.successes),
             config=cfg_dict,
@@ -380,6 +383,20 @@ def run_task_method(
         if recorder is not None:
             recorder.close()
     return written
+
+
+def stage_progress(task: str, episodes: list[dict]) -> dict[str, list[float]]:
+    """Per-rollout progress beside success: ``stage_<name>`` = the episode maximum of each value of the
+    environment's ``staged_rewards()`` (names from the task's ``TaskSpec.stages``), e.g. for ``stack``
+    ``stage_reach_grasp`` > 0.25 means cube A was grasped and ``stage_lift_align`` ≥ 1 that it was lifted.
+    Empty when the environment has no stages or the names do not match its output."""
+    from dlp3d.policy.envs import get_task
+
+    names = get_task(task).stages
+    rows = [e.get("stage_max") for e in episodes]
+    if not names or not rows or any(r is None or len(r) != len(names) for r in rows):
+        return {}
+    return {f"stage_{n}": [float(r[i]) for r in rows] for i, n in enumerate(names)}
 
 
 def _horizon(task: str) -> tuple[int, int]:

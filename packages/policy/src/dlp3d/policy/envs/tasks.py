@@ -31,6 +31,9 @@ class TaskSpec:
         horizon: maximum environment steps of a policy rollout (the paper's protocol uses 500).
         env_kwargs: extra keyword arguments for ``robosuite.make`` (variant choices, documented per task).
         description: one line.
+        stages: names of the values the environment's own ``staged_rewards()`` returns, in order (robosuite's
+            shaped-reward stages, e.g. Stack's reach + grasp / lift + align / stack); rollouts record the
+            episode maximum of each as a progress measure beside success. Empty: none recorded.
     """
 
     name: str
@@ -43,6 +46,7 @@ class TaskSpec:
     horizon: int = 500
     env_kwargs: tuple[tuple[str, object], ...] = ()
     description: str = ""
+    stages: tuple[str, ...] = ()
 
     @property
     def built_here(self) -> bool:
@@ -62,6 +66,9 @@ TASKS: dict[str, TaskSpec] = {
             *_TABLE_BOX,
             0.80,
             description="stack the red cube on the green cube",
+            # robosuite Stack.staged_rewards: reach (1 - tanh(10 d)) * 0.25, + 0.25 while cube A is grasped;
+            # lift 1 when cube A is 4 cm above the table, + 0.5 (1 - tanh(horizontal distance to B)); stack 2
+            stages=("reach_grasp", "lift_align", "stack"),
         ),
         TaskSpec(
             "stack_three",
@@ -71,6 +78,7 @@ TASKS: dict[str, TaskSpec] = {
             *_TABLE_BOX,
             0.80,
             description="stack the red cube on the green cube, then the blue cube on the red one",
+            stages=("first_stack", "second_stack"),  # StackThree.staged_rewards
         ),
         TaskSpec(
             "square",
@@ -81,6 +89,7 @@ TASKS: dict[str, TaskSpec] = {
             (0.3, 0.3, 1.41),
             0.82,
             description="put the square nut on the square peg",
+            stages=("reach", "grasp", "lift", "hover"),  # robosuite NutAssembly.staged_rewards
         ),
         TaskSpec(
             "nut_assembly",
@@ -92,6 +101,7 @@ TASKS: dict[str, TaskSpec] = {
             0.82,
             horizon=700,
             description="put the square nut on the square peg and the round nut on the round peg",
+            stages=("reach", "grasp", "lift", "hover"),
         ),
         # PickPlace variant: robosuite's PickPlaceCan (one can, from the left bin into its compartment of the
         # right bin; the robomimic "can" task) plus the sideview camera the bins arena lacks
@@ -107,6 +117,7 @@ TASKS: dict[str, TaskSpec] = {
             (0.4, 0.55, 1.19),
             0.80,
             description="move the can from the left bin into its compartment of the right bin (PickPlaceCan)",
+            stages=("reach", "grasp", "lift", "hover"),  # robosuite PickPlace.staged_rewards
         ),
         TaskSpec(
             "coffee",

@@ -56,6 +56,32 @@ def test_ablation_settings_are_overrides_and_share_the_default_checkpoint(tmp_pa
     assert get_run_config("3d-dlp-d", "generic-shapes-rgbd", "cpu", list(full)).to_dict() == d.to_dict()
 
 
+def test_setting_filter_and_the_leaderboard_label_of_an_ablation_row(tmp_path):
+    _entry_or_skip("3d-dlp-vc")
+    kw = dict(data_root=str(tmp_path / "data"), progress=False, plugins=("eval_fixture",))
+    plan = plan_ablation(
+        ["particles"], ["test-eval-blobs"], 1, "smoke", str(tmp_path), settings=["M=8", "M=99"], **kw
+    )
+    assert [j.setting for j in plan.jobs] == ["M=8"]
+    assert [(s.what, s.name) for s in plan.skipped if s.what == "setting"] == [("setting", "M=99")]
+    # an ablation result is compared with its preset plus its setting: the row is not relabelled with the
+    # setting's own override (it is in the Setting column already); a real drift still is
+    from dlp3d.core.presets import get_run_config
+    from dlp3d.eval.leaderboard.build import preset_label
+
+    ov = ["model.chroma=false"]
+    cfg = get_run_config("3d-dlp-vc", "generic-shapes-rgb", "cpu", ov).to_dict()
+    rec = {
+        "protocol": "ablate/chroma",
+        "setting": "no_chroma",
+        "dataset": "generic-shapes-rgb",
+        "preset": "cpu",
+    }
+    assert preset_label({**rec, "config": cfg}) == "cpu"
+    cfg["train"]["lr"] = 0.5
+    assert preset_label({**rec, "config": cfg}) == "cpu + train.lr=0.5"
+
+
 def test_ablation_runs_end_to_end(tmp_path):
     _entry_or_skip("3d-dlp-v")
     plan = plan_ablation(

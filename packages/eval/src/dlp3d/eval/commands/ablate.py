@@ -26,6 +26,7 @@ def _description() -> str:
         "",
         "examples:",
         "  dlp3d-eval ablate --ablation prior chroma --preset smoke --seeds 1",
+        "  dlp3d-eval ablate --ablation particles --setting M=8 M=16 --preset cpu --out runs/cpu",
         "  dlp3d-eval ablate --ablation all --preset cpu --out runs/cpu   # same --out as recon: shared "
         "checkpoints",
     ]
@@ -39,6 +40,7 @@ DESCRIPTION = _description()
 _NAME_FLAGS = (
     ("--ablation", ["all"], "ablation names (listed above) or 'all'"),
     ("--dataset", None, "dataset(s) to ablate on (default: each ablation's default)"),
+    ("--setting", None, "only these settings (names listed above, e.g. M=8 M=16; default: all)"),
 )
 
 
@@ -50,6 +52,9 @@ def run(args: argparse.Namespace) -> int:
     from ..protocols.ablate import plan_ablation
 
     plan = plan_ablation(
-        split_names(args.ablation) or ["all"], split_names(args.dataset), *protocol_args(args)
+        split_names(args.ablation) or ["all"],
+        split_names(args.dataset),
+        *protocol_args(args),
+        settings=split_names(args.setting),
     )
     return execute(plan, args)

@@ -83,6 +83,20 @@ def _hw(h: dict[str, Any]) -> str:
 _RUNTIME_KEYS = EXECUTION_FIELDS | {"train.seed", "data.root"}
 
 
+def _setting_overrides(r: dict[str, Any]) -> list[str]:
+    """An ablation result's setting overrides (it is compared with its preset *and* its setting, so the row
+    reads ``cpu`` rather than repeating the setting column); [] for other protocols or unknown settings."""
+    proto = str(r.get("protocol", ""))
+    if not proto.startswith("ablate/"):
+        return []
+    from ..protocols.ablate import setting_overrides
+
+    try:
+        return list(setting_overrides(proto.split("/", 1)[1], r["setting"], r["dataset"], r["preset"]))
+    except KeyError:
+        return []
+
+
 def config_drift(r: dict[str, Any]) -> list[str] | None:
     """``key=value`` (the result's values) for every training-relevant field where the result's recorded
     config differs from what its preset gives today, or None when the current preset cannot be built (an
@@ -98,7 +112,7 @@ def config_drift(r: dict[str, Any]) -> list[str] | None:
     try:
         from dlp3d.core.presets import get_run_config
 
-        now = get_run_config(cfg["model_name"], r["dataset"], r["preset"]).to_dict()
+        now = get_run_config(cfg["model_name"], r["dataset"], r["preset"], _setting_overrides(r)).to_dict()
     except Exception:  # noqa: BLE001 — any failure means "no current preset to compare against"
         return None
     changed = config_diff(json.loads(json.dumps(cfg)), json.loads(json.dumps(now)), _RUNTIME_KEYS)

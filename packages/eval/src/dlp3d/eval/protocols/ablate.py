@@ -27,7 +27,7 @@ from typing import Any
 from .naming import paper_dataset
 from .recon import Plan, Planner, ProtocolOptions, protocol_options
 
-__all__ = ["Ablation", "ABLATIONS", "plan_ablation"]
+__all__ = ["Ablation", "ABLATIONS", "plan_ablation", "setting_overrides"]
 
 
 @dataclass(frozen=True)
@@ -120,14 +120,20 @@ ABLATIONS: dict[str, Ablation] = {
 }
 
 
-def _fit_proposals(ab: Ablation, ds: str, preset: str, ov: tuple[str, ...], overrides: tuple[str, ...]):
-    """Particles ablation: M must not exceed the K proposals; raise K to M where the preset's K is smaller."""
+def setting_overrides(
+    name: str, setting: str, dataset: str, preset: str, overrides: tuple[str, ...] = ()
+) -> tuple[str, ...]:
+    """The config overrides ablation ``name``'s ``setting`` applies on ``dataset`` at ``preset`` (KeyError for
+    an unknown ablation or setting). The particles ablation also raises K to M where the preset's K is
+    smaller, since M must not exceed the K proposals; ``overrides`` are the run's further ``--set`` values."""
+    ab = ABLATIONS[name]
+    ov = dict(ab.settings)[setting]
     if ab.name != "particles":
         return ov
     from dlp3d.core.presets import get_run_config
 
     m = int(ov[0].split("=", 1)[1])
-    base = get_run_config(ab.method, ds, preset, list(overrides))
+    base = get_run_config(ab.method, dataset, preset, list(overrides))
     k = getattr(base.model, "num_proposals", m)
     return ov if k >= m else (*ov, f"model.num_proposals={m}")
 
@@ -155,10 +161,13 @@ def plan_ablation(
     preset: str,
     out: str,
     options: ProtocolOptions | None = None,
+    settings: list[str] | None = None,
     **kw: Any,
 ) -> Plan:
     """Jobs of the named ablations (``["all"]`` = every one) × settings × seeds: the reconstruction
     protocol's planning (:class:`~dlp3d.eval.protocols.recon.Planner`) with each setting's overrides.
+    ``settings``: only these setting names (e.g. ``["M=8", "M=16"]``; default all); a name that none of the
+    planned ablations has is listed as skipped.
 
     ``options`` and/or keyword arguments named like its fields (``data_root=``, ``record=False``, ...) set
     the :class:`~dlp3d.eval.protocols.recon.ProtocolOptions`."""
@@ -166,6 +175,7 @@ def plan_ablation(
 
     p = Planner.start(seeds, preset, out, protocol_options(options, kw, "plan_ablation"))
     registered = set(list_datasets())
+    wanted = set(settings or ())
     for name in list(ABLATIONS) if "all" in names else names:
         ab = ABLATIONS.get(name)
         if ab is None:
@@ -179,7 +189,9 @@ def plan_ablation(
             continue
         for ds in p.datasets(cands):
             pd = paper_dataset(ds, tuple(get_dataset_spec(ds).tags))
-            for setting, ov in ab.settings:
+            for setting, _ in ab.settings:
+                if wanted and setting not in wanted:
+                    continue
                 p.add_seed_jobs(
                     ("setting", f"{name}/{ds}/{setting}"),
                     f"ablate/{name}",
@@ -187,7 +199,15 @@ def plan_ablation(
                     ab.method,
                     ab.table,
                     setting=setting,
-                    overrides=_fit_proposals(ab, ds, preset, ov, p.options.overrides),
+                    overrides=setting_overrides(name, setting, ds, preset, p.options.overrides),
                     paper_dataset=ab.paper_names.get(pd, pd),
                 )
+    planned = {
+        s
+        for n in (list(ABLATIONS) if "all" in names else names)
+        if n in ABLATIONS
+        for s, _ in ABLATIONS[n].settings
+    }
+    for s in sorted(wanted - planned):
+        p.skip("setting", s, f"no such setting in {', '.join(names)}")
     return p.plan

@@ -38,7 +38,7 @@ PRESET_ORDER = {"smoke": 0, "cpu": 1, "paper": 2}
 #: A table also shows the rows of these tables whose paper method it lists (3D-DLP-D's RGB-D reconstruction
 #: results appear in the slot-comparison table too).
 ALSO_FROM = {"slot_comparison_rgbd": ("recon_rgbd",)}
-DECIMALS = {"masked_psnr": 2, "psnr": 2, "psnr_depth": 2, "success_rate_pct": 1}
+DECIMALS = {"masked_psnr": 2, "psnr": 2, "psnr_depth": 2, "success_rate_pct": 1, "episode_steps": 0}
 METRIC_LABEL = {
     "masked_psnr": "Masked PSNR ↑",
     "iou": "IoU ↑",
@@ -50,6 +50,7 @@ METRIC_LABEL = {
     "depth_rmse_m": "depth RMSE m ↓",
     "depth_mae_m": "depth MAE m ↓",
     "success_rate_pct": "success % ↑",
+    "episode_steps": "episode steps ↓",
 }
 
 

@@ -69,3 +69,61 @@ def test_policy_folder_is_keyed_by_the_representation(tmp_path):
         names.append(policy_dir_name(mcfg, tcfg, str(step)))
     assert names[0] != names[1] and names[0].startswith(f"{mcfg.hash()}-{tcfg.hash()}-rep")
     assert policy_dir_name(mcfg, tcfg, str(tmp_path / "a" / "checkpoints" / "step_00000010")) == names[0]
+
+
+def test_a_policy_result_of_another_config_or_representation_is_stale():
+    from dlp3d.eval.protocols.policy import get_suite_preset, policy_result_drift
+    from dlp3d.policy.ec_diffuser import get_policy_preset
+
+    _, train = get_policy_preset("cpu", "stack")
+    sp = get_suite_preset("cpu")
+    rec = {
+        "method": "3d-dlp",
+        "config": {"train": {**train.to_dict(), "log_every": 3}, "suite_preset": sp.to_dict(), "policy": {}},
+        "extra": {"representation_checkpoint": "runs/a/step_00001000"},
+    }
+    assert policy_result_drift(rec, "cpu", "stack", "3d-dlp", sp, None) == []
+    assert policy_result_drift(rec, "cpu", "stack", "3d-dlp", sp, "runs/a/step_00001000") == []
+    assert policy_result_drift(rec, "cpu", "stack", "3d-dlp", sp, "runs/b") == [
+        "representation runs/a/step_00001000"
+    ]
+    old = {**rec, "config": {**rec["config"], "train": {**train.to_dict(), "lr": 3e-4}}}
+    assert policy_result_drift(old, "cpu", "stack", "3d-dlp", sp, None) == ["train.lr=0.0003"]
+    small = sp.replace(n_rollouts=1)  # a custom suite preset (tests) compares with itself
+    mine = {**rec, "config": {**rec["config"], "suite_preset": small.to_dict()}}
+    assert policy_result_drift(mine, "cpu", "stack", "3d-dlp", small, None) == []
+    assert policy_result_drift(mine, "cpu", "stack", "3d-dlp", sp, None) == ["suite_preset.n_rollouts=1"]
+
+
+def test_policy_protocol_end_to_end_smoke_resumes_and_supersedes(tmp_path):
+    """Demos → frames → 3D-DLP-VC → tokens → EC-Diffuser → live rollouts (smoke sizes, ~40 s); a rerun
+    finds every seed done, also when the representation it used is given explicitly (policy_result_drift is
+    unit-tested above for the stale cases)."""
+    pytest.importorskip("robosuite")
+    import json
+
+    from dlp3d.eval.results import iter_results, read_result
+
+    kw = dict(out=tmp_path / "out", data_root=tmp_path / "data", progress=False)
+    assert run_policy_protocol("mimicgen12", ["stack"], ["3d-dlp"], "smoke", **kw) == 0
+    files = sorted(p for p, _ in iter_results(tmp_path / "out" / "results"))
+    assert len(files) == 3
+    rec = read_result(files[0])
+    assert rec["protocol"] == "policy" and rec["extra"]["scripted_help"] is False
+    assert {"success_rate_pct", "episode_steps", "stage_reach_grasp", "stage_lift_align"} <= set(
+        rec["per_sample"]
+    )
+    assert rec["train_git_revision"] == rec["git_revision"]  # trained and evaluated by this process
+    before = {p: p.read_bytes() for p in files}
+    assert run_policy_protocol("mimicgen12", ["stack"], ["3d-dlp"], "smoke", **kw) == 0
+    assert {p: p.read_bytes() for p in files} == before  # all seeds done: nothing rerun
+    # the same policy through --representation of the checkpoint it used: still done
+    rep = rec["extra"]["representation_checkpoint"]
+    assert (
+        run_policy_protocol(
+            "mimicgen12", ["stack"], ["3d-dlp"], "smoke", representation={"3d-dlp": rep}, **kw
+        )
+        == 0
+    )
+    assert {p: p.read_bytes() for p in files} == before
+    assert json.loads(files[0].read_text())["extra"]["representation_checkpoint"] == rep

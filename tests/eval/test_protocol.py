@@ -194,3 +194,27 @@ def test_protocol_options_object_equals_keywords_and_rejects_bad_input(tmp_path)
         plan_ablation(["occ-loss"], ["test-eval-occ"], 1, "smoke", str(tmp_path), seeds_offset=1)
     with pytest.raises(ValueError, match="seeds: expected a whole number >= 1, got 0"):
         plan_recon(["test-eval-occ"], [M], 0, "smoke", str(tmp_path), opts)
+
+
+def test_a_result_of_another_config_is_stale_kept_and_recomputed(tmp_path):
+    from dlp3d.eval.protocols.runner import result_state
+
+    out, data = tmp_path / "out", tmp_path / "data"
+    first = _plan(out, data, ["test-eval-blobs"], seeds=1, overrides=("train.steps=2",))
+    assert run_protocol(first, out=str(out)) == 0
+    job = first.jobs[0]
+    assert result_state(job) == ("done", "")
+    old = job.result_file().read_bytes()
+    # the same job path under a changed config (a preset edit looks the same): stale, with the reason
+    again = _plan(out, data, ["test-eval-blobs"], seeds=1, overrides=("train.steps=3",))
+    state, detail = result_state(again.jobs[0])
+    assert state == "stale" and "train.steps: 2 → 3" in detail
+    # how a run executed does not make it stale
+    threads = _plan(out, data, ["test-eval-blobs"], seeds=1, overrides=("train.steps=2", "train.threads=1"))
+    assert result_state(threads.jobs[0])[0] == "done"
+    outcomes = run_jobs(again.jobs)
+    assert [o.status for o in outcomes] == ["done"]
+    assert read_result(job.result_file())["config"]["train"]["steps"] == 3
+    kept = list(job.result_file().parent.glob("seed0.json.superseded-*"))
+    assert len(kept) == 1 and kept[0].read_bytes() == old  # nothing lost
+    assert len(list(iter_results(out / "results"))) == 1  # the leaderboard reads the new one only

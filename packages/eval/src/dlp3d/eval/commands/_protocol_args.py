@@ -110,13 +110,15 @@ def common_kwargs(args: argparse.Namespace) -> dict:
 
 def execute(plan, args: argparse.Namespace) -> int:
     from ..protocols.recon import run_protocol
+    from ..protocols.runner import import_plugins, result_state
 
     if args.dry_run:
         for s in plan.skipped:
             print(f"skip {s.what} {s.name}: {s.reason}")
         for j in plan.jobs:
-            state = "done" if j.result_file().exists() else "todo"
-            print(f"job  {j.protocol} {j.label} [{j.preset}] {state}")
+            import_plugins(j.plugins)
+            state, detail = result_state(j)
+            print(f"job  {j.protocol} {j.label} [{j.preset}] {state}" + (f" ({detail})" if detail else ""))
         return 0
     return run_protocol(
         plan,

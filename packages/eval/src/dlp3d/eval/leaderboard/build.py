@@ -120,26 +120,12 @@ def config_drift(r: dict[str, Any]) -> list[str] | None:
     return [f"{k}={json.dumps(was)}" for k, (was, _) in changed.items()]
 
 
-# Policy results: the policy's training config and the protocol's suite preset are compared (the model
-# config's widths come from the token data); the same execution-only fields as for RunConfig are skipped
-# (PolicyTrainConfig has ckpt_every, log_every and num_workers of them).
-
-
 def _policy_drift(r: dict[str, Any], cfg: dict[str, Any]) -> list[str] | None:
-    try:
-        from dlp3d.policy.ec_diffuser import get_policy_preset
+    """Policy results: the policy's training config and the protocol's suite preset are compared with
+    today's (:func:`dlp3d.eval.protocols.policy.policy_config_drift`; execution-only fields skipped)."""
+    from ..protocols.policy import policy_config_drift
 
-        from ..protocols.policy import get_suite_preset
-
-        now = {
-            "train": get_policy_preset(r["preset"], r["dataset"])[1].to_dict(),
-            "suite_preset": get_suite_preset(r["preset"]).to_dict(),
-        }
-    except Exception:  # noqa: BLE001 — no current preset to compare against
-        return None
-    was = {k: cfg[k] for k in now if k in cfg}
-    changed = config_diff(json.loads(json.dumps(was)), json.loads(json.dumps(now)), EXECUTION_FIELDS)
-    return [f"{k}={json.dumps(v)}" for k, (v, _) in changed.items()]
+    return policy_config_drift({**r, "config": cfg}, r["preset"], r["dataset"])
 
 
 def preset_label(r: dict[str, Any]) -> str:

@@ -24,6 +24,7 @@ work, with the install instructions (:data:`dlp3d.policy.rlbench.INSTALL`).
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from dataclasses import dataclass
@@ -47,6 +48,8 @@ __all__ = [
     "representation_run_config",
     "policy_dir_name",
     "stage_progress",
+    "policy_config_drift",
+    "policy_result_drift",
 ]
 
 SUITES = {
@@ -272,10 +275,17 @@ def run_task_method(
     sp = suite_preset or get_suite_preset(preset)
     files = {s: result_path(out, "policy", task, method, "", s, preset) for s in sp.seeds}
     done = []
+    given_rep = (representation or {}).get(method)
     for s, f in files.items():
         if f.exists():
-            read_result(f)  # verifies; a corrupt file raises with the remedy
-            done.append(s)
+            why = policy_result_drift(read_result(f), preset, task, method, sp, given_rep)  # verifies
+            if not why:
+                done.append(s)
+                continue
+            from .runner import supersede
+
+            moved = supersede(f)
+            _log(f"{task}/{method} seed {s}: result made with {', '.join(why)}; kept as {moved.name}, rerun")
     if len(done) == len(files):
         _log(f"{task}/{method}: all seeds done")
         return list(files.values())
@@ -383,6 +393,49 @@ def run_task_method(
         if recorder is not None:
             recorder.close()
     return written
+
+
+def policy_config_drift(rec: dict[str, Any], preset: str, task: str) -> list[str] | None:
+    """``key=value`` (the result's values) where a policy result's training config or suite preset differs
+    from what ``preset`` gives today (execution-only fields such as ``ckpt_every`` ignored), or None when
+    today's preset cannot be built. Used by the protocol (stale results) and the leaderboard (row labels)."""
+    from dlp3d.core.config import config_diff
+    from dlp3d.core.train.config import EXECUTION_FIELDS
+
+    cfg = rec.get("config")
+    if not isinstance(cfg, dict):
+        return None
+    try:
+        if rec.get("method") == "equidiff":
+            from dlp3d.baselines.equidiff import get_equidiff_preset
+
+            train_now = get_equidiff_preset(preset, *_horizon(task))[1]
+        else:
+            from dlp3d.policy.ec_diffuser import get_policy_preset
+
+            train_now = get_policy_preset(preset, task)[1]
+        now = {"train": train_now.to_dict(), "suite_preset": get_suite_preset(preset).to_dict()}
+    except Exception:  # noqa: BLE001 — no current preset to compare against
+        return None
+    was = {k: cfg[k] for k in now if k in cfg}
+    changed = config_diff(json.loads(json.dumps(was)), json.loads(json.dumps(now)), EXECUTION_FIELDS)
+    return [f"{k}={json.dumps(v)}" for k, (v, _) in changed.items()]
+
+
+def policy_result_drift(
+    rec: dict[str, Any], preset: str, task: str, method: str, sp: PolicySuitePreset, given_rep: str | None
+) -> list[str]:
+    """Why an existing policy result is not this run's (empty: it is): another training config or suite
+    preset (:func:`policy_config_drift`; a run with a custom ``suite_preset`` compares with that), or
+    another representation checkpoint than the one given with ``--representation``."""
+    why = list(policy_config_drift(rec, preset, task) or [])
+    cfg = rec.get("config") or {}
+    if sp != get_suite_preset(preset) and cfg.get("suite_preset") == sp.to_dict():
+        why = [w for w in why if not w.startswith("suite_preset.")]
+    was_rep = (rec.get("extra") or {}).get("representation_checkpoint")
+    if given_rep is not None and method != "equidiff" and was_rep != str(given_rep):
+        why.append(f"representation {was_rep}")
+    return why
 
 
 def stage_progress(task: str, episodes: list[dict]) -> dict[str, list[float]]:

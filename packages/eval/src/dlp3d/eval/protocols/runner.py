@@ -3,7 +3,10 @@
 A :class:`Job` is one (protocol, dataset, method, setting, seed, preset). :func:`run_job` is idempotent and
 resumable:
 
-1. if the job's result file exists and verifies, it is left alone (``"skipped"``);
+1. if the job's result file exists, verifies, and was made with the job's current config (ignoring how it
+   executed: :data:`~dlp3d.core.train.config.EXECUTION_FIELDS` and ``data.root``), it is left alone
+   (``"skipped"``); a result of another config (the preset changed since) is *stale*: it is renamed to
+   ``seed<N>.json.superseded-<hash>`` (kept, no longer read by the leaderboard) and the job runs again;
 2. the run config is ``get_run_config(method, dataset, preset, overrides + ["train.seed=<seed>"])``; the
    checkpoint folder is keyed by the config's hash (``<out>/checkpoints/<dataset>/<method>/<hash>/``), so an
    identical config — from any protocol — reuses the same checkpoint, and an interrupted training resumes
@@ -30,7 +33,7 @@ from typing import Any
 from .naming import paper_dataset as _paper_dataset
 from .naming import paper_method as _paper_method
 
-__all__ = ["Job", "JobOutcome", "run_job", "run_jobs", "import_plugins"]
+__all__ = ["Job", "JobOutcome", "run_job", "run_jobs", "import_plugins", "result_state", "supersede"]
 
 
 @dataclass(frozen=True)
@@ -150,19 +153,60 @@ def _evaluate(model, cfg, job: Job, device) -> tuple[dict[str, list[float]], int
     return per, len(test), {"spec": spec, "first": first_batch, "data_checksum": dataset_checksum(test)}
 
 
+def result_state(job: Job) -> tuple[str, str]:
+    """``(state, detail)`` of the job's result file: ``"todo"`` (none), ``"done"`` (verifies and matches the
+    job's config), ``"stale"`` (made with another config; detail: the first differing keys, ``key: was →
+    now``) or ``"corrupt"`` (detail: why). A result without a recorded config counts as done."""
+    from dlp3d.core.config import config_diff
+    from dlp3d.core.train.config import EXECUTION_FIELDS
+
+    from ..results import read_result
+
+    f = job.result_file()
+    if not f.exists():
+        return "todo", ""
+    try:
+        rec = read_result(f)
+    except Exception as e:  # noqa: BLE001 — any unreadable file is recomputed
+        return "corrupt", str(e)
+    was = rec.get("config")
+    if not isinstance(was, dict):
+        return "done", ""
+    now = run_config_for(job).to_dict()
+    diff = config_diff(was, now, EXECUTION_FIELDS | {"data.root"})
+    if not diff:
+        return "done", ""
+    shown = [f"{k}: {a!r} → {b!r}" for k, (a, b) in list(diff.items())[:3]]
+    return "stale", ", ".join(shown) + (f" (+{len(diff) - 3} more)" if len(diff) > 3 else "")
+
+
+def supersede(path: str | Path) -> Path:
+    """Renames a stale result file to ``<name>.superseded-<sha8>`` (the leaderboard reads ``*.json`` only);
+    returns the new path. Nothing is deleted."""
+    from dlp3d.core.io import sha256_bytes
+
+    path = Path(path)
+    new = path.with_name(f"{path.name}.superseded-{sha256_bytes(path.read_bytes())[:8]}")
+    path.replace(new)
+    return new
+
+
 def run_job(job: Job) -> JobOutcome:
     """Runs one job (see the module docstring). Never raises for an ordinary failure: returns ``"failed"``."""
     t0 = time.time()
     import_plugins(job.plugins)
-    from ..results import read_result
-
     res_file = job.result_file()
-    if res_file.exists():
-        try:
-            read_result(res_file)
-            return JobOutcome(job, "skipped", str(res_file), "result file exists", time.time() - t0)
-        except Exception as e:  # corrupt: recompute it
-            print(f"{res_file}: {e}; recomputing", file=sys.stderr)
+    state, detail = result_state(job)
+    if state == "done":
+        return JobOutcome(job, "skipped", str(res_file), "result file exists", time.time() - t0)
+    if state == "corrupt":
+        print(f"{res_file}: {detail}; recomputing", file=sys.stderr)
+    elif state == "stale":
+        moved = supersede(res_file)
+        print(
+            f"{res_file}: made with another config ({detail}); kept as {moved.name}, recomputing",
+            file=sys.stderr,
+        )
     try:
         return _run(job, t0)
     except KeyboardInterrupt:
@@ -319,7 +363,7 @@ def run_jobs(
     todo = []
     outs_by_job: dict[int, JobOutcome] = {}
     for i, j in enumerate(jobs):  # finished jobs are not even submitted
-        if j.result_file().exists():
+        if result_state(j)[0] == "done":
             outs_by_job[i] = JobOutcome(j, "skipped", str(j.result_file()), "result file exists")
         else:
             todo.append((i, j))

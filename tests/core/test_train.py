@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import random
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -268,3 +269,34 @@ def test_grad_clip_bounds_the_update(tmp_path):
     assert step(free) > 0.5 * cfg.train.lr and step(clip) < 0.01 * cfg.train.lr
     logged = [json.loads(x) for x in (tmp_path / "clip" / "metrics.jsonl").read_text().splitlines()]
     assert logged[0]["grad_norm"] > 1e-6  # the logged norm is the one before clipping
+
+
+def test_fields_added_later_keep_hashes_diffs_and_resume():
+    """doc(compat=...): a field added after configs were hashed keeps old hashes at its compat value, and
+    records without it compare equal to the compat value (results, leaderboard labels, resume checks)."""
+    from dataclasses import dataclass
+
+    from dlp3d.core.config import Config, compat_values, config_diff, config_hash, doc
+    from dlp3d.core.train.trainer import ResumeMismatchError, _check_resumable
+
+    @dataclass
+    class Old(Config):
+        lr: float = doc(1e-3, "lr")
+
+    @dataclass
+    class New(Config):
+        lr: float = doc(1e-3, "lr")
+        gate: bool = doc(True, "added later; True behaves as before", compat=True)
+
+    assert config_hash(New()) == config_hash(Old())
+    assert config_hash(New(gate=False)) != config_hash(Old())
+    old, cv = Old().to_dict(), compat_values(New())
+    assert cv == {"gate": True}
+    assert config_diff(old, New().to_dict(), compat=cv) == {}
+    assert config_diff(old, New(gate=False).to_dict(), compat=cv) == {"gate": (True, False)}
+    assert config_diff(old, New().to_dict()) == {"gate": (None, True)}  # without compat: a difference
+    _check_resumable({"model": old}, {"model": New().to_dict()}, Path("ck"), {"model.gate": True})
+    with pytest.raises(ResumeMismatchError, match="gate"):
+        _check_resumable(
+            {"model": old}, {"model": New(gate=False).to_dict()}, Path("ck"), {"model.gate": True}
+        )

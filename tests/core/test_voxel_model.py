@@ -220,3 +220,26 @@ def test_transparency_warmup_keeps_particles_on_then_releases():
     m.eval()
     m2 = DLP3DVoxel(tiny(transparency_warmup=100), (16, 16, 16)).eval()
     assert not torch.equal(m2.encode(b["x"]).z_t, torch.ones(2, 4))  # eval mode is never forced on
+
+
+@pytest.mark.parametrize("warmup_kl", [True, False])
+def test_transparency_kl_during_warmup_is_optional(warmup_kl):
+    # warm-up: the decoder sees z_t = 1, so the only gradient reaching the transparency posterior is its KL;
+    # transparency_warmup_kl=False removes it until the hand-off (the logit stays at its initial value)
+    torch.manual_seed(0)
+    m = DLP3DVoxel(tiny(transparency_warmup=1, transparency_warmup_kl=warmup_kl), (16, 16, 16))
+    b = scene()
+    for step in range(2):  # step 0 in the warm-up, step 1 after it
+        out = m(b)
+        out["t_a"].retain_grad()
+        m.loss(b, out)["loss"].backward()
+        g = out["t_a"].grad
+        moved = g is not None and bool(g.abs().sum() > 0)
+        assert moved == (warmup_kl or step == 1), (step, warmup_kl)
+        m.zero_grad()
+    # a config holding the compat value hashes like one from before the field existed
+    from dlp3d.core.config import config_hash
+
+    base = tiny()
+    assert config_hash(base) == config_hash(base.replace(transparency_warmup_kl=True))
+    assert config_hash(base) != config_hash(base.replace(transparency_warmup_kl=False))

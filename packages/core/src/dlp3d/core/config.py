@@ -34,6 +34,7 @@ __all__ = [
     "from_dict",
     "to_dict",
     "config_hash",
+    "compat_values",
     "flatten_config",
     "config_diff",
     "apply_overrides",
@@ -45,14 +46,25 @@ class ConfigError(ValueError):
     """A configuration value is unknown, missing or of the wrong type. The message names the field."""
 
 
-def doc(default: Any, text: str, *, factory: bool = False) -> Any:
+_NO_COMPAT = object()
+
+
+def doc(default: Any, text: str, *, factory: bool = False, compat: Any = _NO_COMPAT) -> Any:
     """A dataclass field with a default and its documentation.
 
     ``factory=True`` treats ``default`` as a zero-argument callable (for lists/dicts/nested configs).
+    ``compat``: for a field added after configs were already hashed — the value that reproduces the behaviour
+    from before the field existed. A config holding that value hashes as if the field were absent
+    (:func:`config_hash`), and comparisons with records that lack the field treat it as that value
+    (:func:`config_diff` with ``compat=``), so adding the field leaves every existing checkpoint and result
+    valid; any other value is a new config.
     """
+    meta: dict[str, Any] = {"doc": text}
+    if compat is not _NO_COMPAT:
+        meta["compat"] = compat
     if factory:
-        return field(default_factory=default, metadata={"doc": text})
-    return field(default=default, metadata={"doc": text})
+        return field(default_factory=default, metadata=meta)
+    return field(default=default, metadata=meta)
 
 
 @dataclass
@@ -84,10 +96,39 @@ def to_dict(cfg: Any) -> Any:
     return cfg
 
 
+def _hash_dict(cfg: Any) -> Any:
+    """:func:`to_dict` without the fields that hold their ``compat`` value (see :func:`doc`)."""
+    if is_dataclass(cfg) and not isinstance(cfg, type):
+        out = {}
+        for f in fields(cfg):
+            v = getattr(cfg, f.name)
+            if "compat" in f.metadata and to_dict(v) == to_dict(f.metadata["compat"]):
+                continue
+            out[f.name] = _hash_dict(v)
+        return out
+    if isinstance(cfg, (list, tuple)):
+        return [_hash_dict(v) for v in cfg]
+    if isinstance(cfg, dict):
+        return {str(k): _hash_dict(v) for k, v in cfg.items()}
+    return to_dict(cfg)
+
+
 def config_hash(cfg: Any, n: int = 12) -> str:
-    """Stable short hash of a config's canonical JSON (sorted keys)."""
-    blob = json.dumps(to_dict(cfg), sort_keys=True, separators=(",", ":"))
+    """Stable short hash of a config's canonical JSON (sorted keys); fields at their ``compat`` value are
+    left out, so a field added later does not change the hash of configs that keep the old behaviour."""
+    blob = json.dumps(_hash_dict(cfg), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:n]
+
+
+def compat_values(cfg: Any, prefix: str = "") -> dict[str, Any]:
+    """``{dotted key: compat value}`` of every field of ``cfg`` (recursively) declared with ``compat``."""
+    out: dict[str, Any] = {}
+    if is_dataclass(cfg) and not isinstance(cfg, type):
+        for f in fields(cfg):
+            if "compat" in f.metadata:
+                out[prefix + f.name] = to_dict(f.metadata["compat"])
+            out.update(compat_values(getattr(cfg, f.name), f"{prefix}{f.name}."))
+    return out
 
 
 def flatten_config(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -103,13 +144,22 @@ def flatten_config(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 def config_diff(
-    a: dict[str, Any], b: dict[str, Any], ignore: frozenset[str] = frozenset()
+    a: dict[str, Any],
+    b: dict[str, Any],
+    ignore: frozenset[str] = frozenset(),
+    compat: dict[str, Any] | None = None,
 ) -> dict[str, tuple[Any, Any]]:
     """``{dotted key: (value in a, value in b)}`` for every field (not in ``ignore``) where the two nested
-    config dicts differ, in key order; a field missing on one side has the value None there."""
+    config dicts differ, in key order; a field missing on one side has the value None there, or its value
+    in ``compat`` (:func:`compat_values`: a field added later is missing from older records)."""
     fa, fb = flatten_config(a), flatten_config(b)
+    compat = compat or {}
     keys = sorted((set(fa) | set(fb)) - ignore)
-    return {k: (fa.get(k), fb.get(k)) for k in keys if fa.get(k) != fb.get(k)}
+    return {
+        k: (fa.get(k, compat.get(k)), fb.get(k, compat.get(k)))
+        for k in keys
+        if fa.get(k, compat.get(k)) != fb.get(k, compat.get(k))
+    }
 
 
 def _type_name(tp: Any) -> str:

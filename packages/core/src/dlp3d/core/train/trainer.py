@@ -42,7 +42,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, Sampler, default_collate
 
 from dlp3d.core.allocator import tune_malloc
-from dlp3d.core.config import ConfigError, config_diff, to_dict
+from dlp3d.core.config import ConfigError, compat_values, config_diff, to_dict
 from dlp3d.core.io import CorruptFileError, atomic_write_json, atomic_write_text
 from dlp3d.core.train import ddp
 from dlp3d.core.train.checkpoint import (
@@ -275,8 +275,12 @@ def dataset_info_of(name: str, dataset: Dataset) -> DatasetInfo:
     return DatasetInfo(name, spec.kind, int(channels), tuple(int(s) for s in spatial), views, n, checksum)
 
 
-def _check_resumable(saved: dict[str, Any], current: dict[str, Any], ckpt: Path) -> None:
-    changed = config_diff(saved, current, RESUMABLE_CHANGES)
+def _check_resumable(
+    saved: dict[str, Any], current: dict[str, Any], ckpt: Path, compat: dict[str, Any] | None = None
+) -> None:
+    """Refuses to resume under another config; a field added since the checkpoint (absent there) counts as
+    its ``compat`` value (:func:`dlp3d.core.config.doc`)."""
+    changed = config_diff(saved, current, RESUMABLE_CHANGES, compat)
     diff = list(changed)
     if diff:
         shown = "; ".join(f"{k}: checkpoint {a!r} vs now {b!r}" for k, (a, b) in list(changed.items())[:8])
@@ -517,7 +521,7 @@ def _train(
         raise RuntimeError(f"rank 0 could not resume: {message}")
     if found is not None:
         ck = load_checkpoint(found)
-        _check_resumable(ck.meta["run_config"], run_dict, ck.path)
+        _check_resumable(ck.meta["run_config"], run_dict, ck.path, compat_values(cfg))
         st = ck.trainer_state
         was = ck.meta.get("dataset_info", {}).get("data_checksum")
         if was and info.data_checksum and was != info.data_checksum:

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from dlp3d.core.config import config_diff
+from dlp3d.core.config import compat_values, config_diff
 from dlp3d.core.io import atomic_write_text
 from dlp3d.core.train.config import EXECUTION_FIELDS
 
@@ -113,10 +113,11 @@ def config_drift(r: dict[str, Any]) -> list[str] | None:
     try:
         from dlp3d.core.presets import get_run_config
 
-        now = get_run_config(cfg["model_name"], r["dataset"], r["preset"], _setting_overrides(r)).to_dict()
+        now_cfg = get_run_config(cfg["model_name"], r["dataset"], r["preset"], _setting_overrides(r))
     except Exception:  # noqa: BLE001 — any failure means "no current preset to compare against"
         return None
-    changed = config_diff(json.loads(json.dumps(cfg)), json.loads(json.dumps(now)), _RUNTIME_KEYS)
+    now = json.loads(json.dumps(now_cfg.to_dict()))
+    changed = config_diff(json.loads(json.dumps(cfg)), now, _RUNTIME_KEYS, compat_values(now_cfg))
     return [f"{k}={json.dumps(was)}" for k, (was, _) in changed.items()]
 
 

@@ -157,7 +157,7 @@ def result_state(job: Job) -> tuple[str, str]:
     """``(state, detail)`` of the job's result file: ``"todo"`` (none), ``"done"`` (verifies and matches the
     job's config), ``"stale"`` (made with another config; detail: the first differing keys, ``key: was →
     now``) or ``"corrupt"`` (detail: why). A result without a recorded config counts as done."""
-    from dlp3d.core.config import config_diff
+    from dlp3d.core.config import compat_values, config_diff
     from dlp3d.core.train.config import EXECUTION_FIELDS
 
     from ..results import read_result
@@ -172,8 +172,8 @@ def result_state(job: Job) -> tuple[str, str]:
     was = rec.get("config")
     if not isinstance(was, dict):
         return "done", ""
-    now = run_config_for(job).to_dict()
-    diff = config_diff(was, now, EXECUTION_FIELDS | {"data.root"})
+    cfg = run_config_for(job)
+    diff = config_diff(was, cfg.to_dict(), EXECUTION_FIELDS | {"data.root"}, compat_values(cfg))
     if not diff:
         return "done", ""
     shown = [f"{k}: {a!r} → {b!r}" for k, (a, b) in list(diff.items())[:3]]

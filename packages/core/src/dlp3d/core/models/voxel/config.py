@@ -85,9 +85,19 @@ class DLP3DVoxelConfig(Config):
     )
     transparency_warmup: int = doc(
         0,
-        "training forward passes during which every particle is kept on (z_t = 1 in the decoder; the z_t "
-        "posterior and its KL are still trained), so the patch decoders learn shape and colour before the "
-        "transparency gate can switch particles off; 0 disables (the cpu preset uses 10% of its steps)",
+        "training forward passes during which every particle is kept on (z_t = 1 in the decoder; whether "
+        "the z_t posterior's KL still trains meanwhile: transparency_warmup_kl), so the patch decoders "
+        "learn shape and colour before the transparency gate can switch particles off; 0 disables (the cpu "
+        "preset uses 10% of its steps)",
+    )
+    transparency_warmup_kl: bool = doc(
+        True,
+        "train the z_t posterior toward its Beta prior during the transparency warm-up. The tied Beta KL is "
+        "symmetric in the logit, so with no reconstruction gradient it drives every particle's logit to one "
+        "end; where that end is 'off' (3D-DLP-V cpu seeds 1 and 2: logit -4.6 for all particles), every "
+        "particle switches off at the hand-off and never recovers. false: the KL on z_t starts with the "
+        "hand-off, so z_t leaves the warm-up near its initial Beta(1, 1) and the reconstruction decides",
+        compat=True,
     )
     alpha_bias_init: float = doc(
         0.05,

@@ -158,8 +158,10 @@ class DLP3DVoxel(nn.Module):
         z_s = reparameterize(att["scale_mu"], att["scale_logvar"], sample)
         t_a, t_b = beta_from_logit(att["t_logit"])
         z_t = sample_beta(t_a, t_b, sample)
+        in_warmup = None
         if self.training and cfg.transparency_warmup > 0:  # warm-up: every particle on (no host sync)
-            z_t = torch.where(self.train_steps < cfg.transparency_warmup, torch.ones_like(z_t), z_t)
+            in_warmup = self.train_steps < cfg.transparency_warmup
+            z_t = torch.where(in_warmup, torch.ones_like(z_t), z_t)
         s = self._place_scale(z_s)
         g1 = extract_glimpses(x, z_p, s, self.g)  # [B, M, C, g, g, g]
         f_bar = self.app_head(self.app_cnn(g1.flatten(0, 1))).float().reshape(B, M, cfg.d_obj)
@@ -180,6 +182,7 @@ class DLP3DVoxel(nn.Module):
             "scale_logvar": att["scale_logvar"],
             "t_a": t_a,
             "t_b": t_b,
+            "in_warmup": in_warmup,
             "f_mu": f_mu,
             "f_logvar": f_logvar,
             "bg_mu": bg_mu,
@@ -281,7 +284,10 @@ class DLP3DVoxel(nn.Module):
                 prior_t_a=cfg.prior_t_a,
                 prior_t_b=cfg.prior_t_b,
             )
-            kl = kls["kl_offset"] + kls["kl_scale"] + kls["kl_t"] + cfg.beta_f * (kls["kl_f"] + kls["kl_bg"])
+            kl_t = kls["kl_t"]
+            if not cfg.transparency_warmup_kl and out.get("in_warmup") is not None:
+                kl_t = torch.where(out["in_warmup"], torch.zeros_like(kl_t), kl_t)  # logged unmasked
+            kl = kls["kl_offset"] + kls["kl_scale"] + kl_t + cfg.beta_f * (kls["kl_f"] + kls["kl_bg"])
             obj = p.z_t.float().sum(-1).pow(2).mean()
             total = cfg.beta_rec * terms["rec"] + cfg.beta_kl * kl + cfg.beta_obj * obj
             return {

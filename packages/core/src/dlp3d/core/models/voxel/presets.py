@@ -14,7 +14,10 @@
   efficient layer on CPUs), batch 4, 3000 steps (≈ 0.28 s of CPU per step here, single-threaded), Adam lr
   3e-4 (the run is ~100× shorter than the paper's, so it needs larger steps; 8e-5 barely moves in 3000
   steps), a transparency warm-up of 300 steps (without it every particle was switched off within ~250 steps
-  here and the background explained the scene). Three choices were measured on GenericShapes-RGB here
+  here and the background explained the scene); for 3D-DLP-V the z_t posterior's KL starts only at the end
+  of the warm-up (``transparency_warmup_kl=False``: with it trained during the warm-up, seeds 1 and 2 ended
+  it with every transparency logit at −4.6 and every particle off for good; without, seeds 0–1 measured
+  FG-ARI 0.429 / 0.364 instead of 0.358 / 0.000). Three choices were measured on GenericShapes-RGB here
   (docs/VOXEL_MODELS.md):
 
   - N_keep 4000 / n_samp 2048, the paper's values, which at 32³ keep every occupied voxel of a scene
@@ -119,6 +122,9 @@ def presets(preset: str, dataset: str, variant: str):
             beta_rec=1.0 / 32,
             glimpse_stem_stride=2,
             transparency_warmup=300,
+            # 3D-DLP-V: the z_t KL starts at the hand-off (with it on during the warm-up, 2 of 3 seeds left
+            # it with every particle off for good); 3D-DLP-VC keeps it on, its 3 measured seeds came out on
+            transparency_warmup_kl=variant == "rgb",
             patch_size=8,
             base_channels=16,
             fg_mults=(1, 2, 4),

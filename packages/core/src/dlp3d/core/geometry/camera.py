@@ -98,8 +98,9 @@ def backproject(
     valid = valid_depth_mask(d)
     vv, uu = np.nonzero(valid)
     z = d[vv, uu].astype(np.float64)
-    x = (uu - K[0, 2] - K[0, 1] * (vv - K[1, 2]) / K[1, 1]) * z / K[0, 0]
-    y = (vv - K[1, 2]) * z / K[1, 1]
+    # the normalised ray first, then times z: (u - cx) * z could overflow for huge (but finite) depths
+    x = (uu - K[0, 2] - K[0, 1] * (vv - K[1, 2]) / K[1, 1]) / K[0, 0] * z
+    y = (vv - K[1, 2]) / K[1, 1] * z
     pc = np.stack([x, y, z], 1)
     pw = pc @ T[:3, :3].T + T[:3, 3]
     colors = None

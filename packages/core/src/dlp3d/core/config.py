@@ -96,27 +96,18 @@ def to_dict(cfg: Any) -> Any:
     return cfg
 
 
-def _hash_dict(cfg: Any) -> Any:
-    """:func:`to_dict` without the fields that hold their ``compat`` value (see :func:`doc`)."""
-    if is_dataclass(cfg) and not isinstance(cfg, type):
-        out = {}
-        for f in fields(cfg):
-            v = getattr(cfg, f.name)
-            if "compat" in f.metadata and to_dict(v) == to_dict(f.metadata["compat"]):
-                continue
-            out[f.name] = _hash_dict(v)
-        return out
-    if isinstance(cfg, (list, tuple)):
-        return [_hash_dict(v) for v in cfg]
-    if isinstance(cfg, dict):
-        return {str(k): _hash_dict(v) for k, v in cfg.items()}
-    return to_dict(cfg)
-
-
 def config_hash(cfg: Any, n: int = 12) -> str:
     """Stable short hash of a config's canonical JSON (sorted keys); fields at their ``compat`` value are
     left out, so a field added later does not change the hash of configs that keep the old behaviour."""
-    blob = json.dumps(_hash_dict(cfg), sort_keys=True, separators=(",", ":"))
+    d = to_dict(cfg)
+    for key, value in compat_values(cfg).items():
+        *path, leaf = key.split(".")
+        node = d
+        for part in path:
+            node = node[part]
+        if node[leaf] == value:
+            del node[leaf]
+    blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:n]
 
 

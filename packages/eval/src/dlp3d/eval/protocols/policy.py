@@ -395,10 +395,13 @@ def run_task_method(
     return written
 
 
-def policy_config_drift(rec: dict[str, Any], preset: str, task: str) -> list[str] | None:
+def policy_config_drift(
+    rec: dict[str, Any], preset: str, task: str, suite: PolicySuitePreset | None = None
+) -> list[str] | None:
     """``key=value`` (the result's values) where a policy result's training config or suite preset differs
     from what ``preset`` gives today (execution-only fields such as ``ckpt_every`` ignored), or None when
-    today's preset cannot be built. Used by the protocol (stale results) and the leaderboard (row labels)."""
+    today's preset cannot be built; ``suite``: the suite preset to compare with (default: ``preset``'s).
+    Used by the protocol (stale results) and the leaderboard (row labels)."""
     from dlp3d.core.config import config_diff
     from dlp3d.core.train.config import EXECUTION_FIELDS
 
@@ -414,7 +417,7 @@ def policy_config_drift(rec: dict[str, Any], preset: str, task: str) -> list[str
             from dlp3d.policy.ec_diffuser import get_policy_preset
 
             train_now = get_policy_preset(preset, task)[1]
-        now = {"train": train_now.to_dict(), "suite_preset": get_suite_preset(preset).to_dict()}
+        now = {"train": train_now.to_dict(), "suite_preset": (suite or get_suite_preset(preset)).to_dict()}
     except Exception:  # noqa: BLE001 — no current preset to compare against
         return None
     was = {k: cfg[k] for k in now if k in cfg}
@@ -428,10 +431,7 @@ def policy_result_drift(
     """Why an existing policy result is not this run's (empty: it is): another training config or suite
     preset (:func:`policy_config_drift`; a run with a custom ``suite_preset`` compares with that), or
     another representation checkpoint than the one given with ``--representation``."""
-    why = list(policy_config_drift(rec, preset, task) or [])
-    cfg = rec.get("config") or {}
-    if sp != get_suite_preset(preset) and cfg.get("suite_preset") == sp.to_dict():
-        why = [w for w in why if not w.startswith("suite_preset.")]
+    why = list(policy_config_drift(rec, preset, task, sp) or [])
     was_rep = (rec.get("extra") or {}).get("representation_checkpoint")
     if given_rep is not None and method != "equidiff" and was_rep != str(given_rep):
         why.append(f"representation {was_rep}")

@@ -14,7 +14,15 @@ from typing import Any
 
 from dlp3d.core.config import Config, ConfigError, _from_dict, doc, to_dict
 
-__all__ = ["TrainConfig", "DataConfig", "RunConfig", "DatasetInfo", "explain", "EXECUTION_FIELDS"]
+__all__ = [
+    "TrainConfig",
+    "DataConfig",
+    "RunConfig",
+    "DatasetInfo",
+    "explain",
+    "EXECUTION_FIELDS",
+    "RESULT_INVARIANT_FIELDS",
+]
 
 # RunConfig fields (dotted) that change how a run executes or logs, not the model it trains.
 EXECUTION_FIELDS = frozenset(
@@ -27,6 +35,9 @@ EXECUTION_FIELDS = frozenset(
         "train.device",
     }
 )
+# Fields that do not change what a run computes: how it executed, and where its data lives (the data's
+# content is checked by its manifest checksum). Results that differ only here are the same result.
+RESULT_INVARIANT_FIELDS = EXECUTION_FIELDS | {"data.root"}
 
 
 @dataclass

@@ -27,7 +27,7 @@ import numpy as np
 
 from dlp3d.core.config import compat_values, config_diff
 from dlp3d.core.io import atomic_write_text
-from dlp3d.core.train.config import EXECUTION_FIELDS
+from dlp3d.core.train.config import RESULT_INVARIANT_FIELDS
 
 from ..results import iter_results
 from .paper import TABLES, paper_rows, table_info
@@ -79,9 +79,9 @@ def _hw(h: dict[str, Any]) -> str:
     return f"{dev}, {h.get('torch_threads', '?')} threads, torch {h.get('torch', '?')}"
 
 
-# Not compared: how a run executed (core's EXECUTION_FIELDS), where its data lives, and the seed (the axis
-# results are aggregated over).
-_RUNTIME_KEYS = EXECUTION_FIELDS | {"train.seed", "data.root"}
+# Not compared: what the protocol's stale check ignores too (core's RESULT_INVARIANT_FIELDS: how a run
+# executed, where its data lives), and the seed (the axis results are aggregated over).
+_RUNTIME_KEYS = RESULT_INVARIANT_FIELDS | {"train.seed"}
 
 
 def _setting_overrides(r: dict[str, Any]) -> list[str]:

@@ -4,8 +4,8 @@ A :class:`Job` is one (protocol, dataset, method, setting, seed, preset). :func:
 resumable:
 
 1. if the job's result file exists, verifies, and was made with the job's current config (ignoring how it
-   executed: :data:`~dlp3d.core.train.config.EXECUTION_FIELDS` and ``data.root``), it is left alone
-   (``"skipped"``); a result of another config (the preset changed since) is *stale*: it is renamed to
+   executed and where its data lives: :data:`~dlp3d.core.train.config.RESULT_INVARIANT_FIELDS`), it is left
+   alone (``"skipped"``); a result of another config (the preset changed since) is *stale*: it is renamed to
    ``seed<N>.json.superseded-<hash>`` (kept, no longer read by the leaderboard) and the job runs again;
 2. the run config is ``get_run_config(method, dataset, preset, overrides + ["train.seed=<seed>"])``; the
    checkpoint folder is keyed by the config's hash (``<out>/checkpoints/<dataset>/<method>/<hash>/``), so an
@@ -158,7 +158,7 @@ def result_state(job: Job) -> tuple[str, str]:
     job's config), ``"stale"`` (made with another config; detail: the first differing keys, ``key: was →
     now``) or ``"corrupt"`` (detail: why). A result without a recorded config counts as done."""
     from dlp3d.core.config import compat_values, config_diff
-    from dlp3d.core.train.config import EXECUTION_FIELDS
+    from dlp3d.core.train.config import RESULT_INVARIANT_FIELDS
 
     from ..results import read_result
 
@@ -173,7 +173,7 @@ def result_state(job: Job) -> tuple[str, str]:
     if not isinstance(was, dict):
         return "done", ""
     cfg = run_config_for(job)
-    diff = config_diff(was, cfg.to_dict(), EXECUTION_FIELDS | {"data.root"}, compat_values(cfg))
+    diff = config_diff(was, cfg.to_dict(), RESULT_INVARIANT_FIELDS, compat_values(cfg))
     if not diff:
         return "done", ""
     shown = [f"{k}: {a!r} → {b!r}" for k, (a, b) in list(diff.items())[:3]]

@@ -18,7 +18,7 @@ import statistics
 import common  # noqa: F401  (sys.path)
 import torch
 from bench_train_step import make_step
-from common import print_machine, record, set_threads, timeit
+from common import alternating, print_machine, record, set_threads
 
 
 def _to_channels_last(data):
@@ -41,15 +41,9 @@ def main(argv: list[str] | None = None) -> dict:
     step_l, model_l, data_l = make_step(a.res, a.batch, False)  # same seed: same initial weights
     model_l.to(memory_format=torch.channels_last_3d)
     data_l.update(_to_channels_last(data_l))
-    cont, last = [], []
-    for r in range(a.rounds):
-        tc, tl = timeit(step_c, a.reps), timeit(step_l, a.reps)
-        cont.append(tc.cpu_min)
-        last.append(tl.cpu_min)
-        print(
-            f"round {r}: contiguous {tc.cpu_min:.3f} s CPU, channels_last_3d {tl.cpu_min:.3f} s CPU",
-            flush=True,
-        )
+    step_c(), step_l()  # warm-up
+    t = alternating({"contiguous": step_c, "channels_last_3d": step_l}, a.rounds, a.reps)
+    cont, last = t["contiguous"], t["channels_last_3d"]
     mc, ml = statistics.median(cont), statistics.median(last)
     ratio = ml / mc
     print(

@@ -93,6 +93,18 @@ def timeit(fn: Callable[[], object], reps: int, warmup: int = 1) -> Timing:
     )
 
 
+def alternating(steps: dict[str, Callable[[], object]], rounds: int, reps: int) -> dict[str, list[float]]:
+    """Times each of ``steps`` (name -> function) in alternating rounds, so that a change of machine load hits
+    all of them; returns each one's per-round minimum of process CPU seconds (``reps`` runs per round), and
+    prints each round."""
+    out: dict[str, list[float]] = {k: [] for k in steps}
+    for r in range(rounds):
+        for k, fn in steps.items():
+            out[k].append(timeit(fn, reps, warmup=0).cpu_min)
+        print(f"round {r}: " + ", ".join(f"{k} {v[-1]:.3f} s CPU" for k, v in out.items()), flush=True)
+    return out
+
+
 def peak_rss_gb() -> float:
     """Peak resident set size of this process so far (``getrusage`` max RSS), in GB (1e9 bytes)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9

@@ -218,3 +218,27 @@ def test_a_result_of_another_config_is_stale_kept_and_recomputed(tmp_path):
     kept = list(job.result_file().parent.glob("seed0.json.superseded-*"))
     assert len(kept) == 1 and kept[0].read_bytes() == old  # nothing lost
     assert len(list(iter_results(out / "results"))) == 1  # the leaderboard reads the new one only
+
+
+def test_a_resizable_rgbd_dataset_is_loaded_at_the_presets_image_size(tmp_path):
+    """mimicgen-rgbd is captured at 128 px; the recon protocol loads it at the preset's image size (the size
+    the generated RGB-D datasets have), so 3D-DLP-D's model.image_size and every baseline's input agree."""
+    from dlp3d.core.data.registry import get_dataset_spec
+    from dlp3d.eval.protocols.recon import GENERATE_DEFAULTS, dataset_overrides
+    from dlp3d.eval.protocols.runner import Job, run_config_for
+
+    assert get_dataset_spec("mimicgen-rgbd").resizable
+    assert not get_dataset_spec("generic-shapes-rgbd").resizable
+    for preset in ("smoke", "cpu", "paper"):
+        size = GENERATE_DEFAULTS[preset]["image_size"]
+        assert dataset_overrides("mimicgen-rgbd", preset) == (f"data.options.image_size={size}",)
+        assert dataset_overrides("generic-shapes-rgbd", preset) == ()
+        assert dataset_overrides("mimicgen", preset) == ()  # voxels: data.resolution does this
+        over = dataset_overrides("mimicgen-rgbd", preset)
+        job = Job("recon", "mimicgen-rgbd", "3d-dlp-d", 0, preset, str(tmp_path), "t", overrides=over)
+        cfg = run_config_for(job)
+        assert cfg.data.load_options()["image_size"] == cfg.model.image_size == size
+    # a user's --set comes after the dataset's override and wins
+    over = (*dataset_overrides("mimicgen-rgbd", "cpu"), "data.options.image_size=128", "model.image_size=128")
+    job = Job("recon", "mimicgen-rgbd", "3d-dlp-d", 0, "cpu", str(tmp_path), "recon_rgbd", overrides=over)
+    assert run_config_for(job).data.load_options()["image_size"] == 128

@@ -323,5 +323,6 @@ register_dataset(
         instructions=_INSTRUCTIONS,
         summary="MimicGen task frames as RGB-D images (agentview / sideview / both)",
         tags=("robot", "mimicgen"),
+        resizable=True,
     )
 )

@@ -40,6 +40,8 @@ class DatasetSpec:
     instructions: str = ""
     summary: str = ""
     tags: tuple[str, ...] = field(default_factory=tuple)
+    # RGB-D only: ``load(..., image_size=N)`` resizes the images to N×N (fixed-size datasets: False)
+    resizable: bool = False
 
 
 _DATASETS: dict[str, DatasetSpec] = {}

@@ -43,6 +43,23 @@ GENERATE_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 
+def dataset_overrides(dataset: str, preset: str) -> tuple[str, ...]:
+    """Overrides every job on ``dataset`` gets (before ``--set`` and a setting's own): a resizable RGB-D
+    dataset (one whose images are captured at another size, e.g. ``mimicgen-rgbd``) is loaded at the preset's
+    image size — the size the generated RGB-D datasets have at that preset — so every method sees the same
+    images and the image models' ``model.image_size`` matches."""
+    from dlp3d.core.data.registry import get_dataset_spec
+
+    try:
+        spec = get_dataset_spec(dataset)
+    except KeyError:
+        return ()
+    size = GENERATE_DEFAULTS.get(preset, {}).get("image_size")
+    if spec.kind == "rgbd" and spec.resizable and size is not None:
+        return (f"data.options.image_size={int(size)}",)
+    return ()
+
+
 #: Per preset, datasets with these tags are not generated automatically (they are used when present): robot
 #: data needs simulated demonstrations (minutes), too slow for the ``smoke`` quickstart. ``--generate-all``
 #: lifts this.
@@ -273,7 +290,7 @@ class Planner:
                 str(self.out),
                 table,
                 setting=setting,
-                overrides=(*o.overrides, *overrides),
+                overrides=(*dataset_overrides(dataset, self.preset), *o.overrides, *overrides),
                 data_root=self.data_root,
                 record=o.record and s == 0,
                 progress=o.progress,

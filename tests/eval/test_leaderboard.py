@@ -160,6 +160,22 @@ def test_a_run_of_an_older_preset_is_labelled_with_what_it_trained_with():
     assert preset_label({**rec, "config": {"a": 1}}) == "cpu + train.seed=3"
 
 
+def test_a_resizable_rgbd_result_is_compared_with_the_protocols_job_config():
+    """mimicgen-rgbd jobs carry the protocol's image-size override: that is the preset, not drift; another
+    size still is."""
+    from dlp3d.core.presets import get_run_config
+    from dlp3d.eval.leaderboard.build import preset_label
+
+    rec = {"preset": "cpu", "dataset": "mimicgen-rgbd", "overrides": []}
+    job = get_run_config("3d-dlp-d", "mimicgen-rgbd", "cpu", ["data.options.image_size=64"])
+    assert preset_label({**rec, "config": job.to_dict()}) == "cpu"
+    big = get_run_config(
+        "3d-dlp-d", "mimicgen-rgbd", "cpu", ["data.options.image_size=128", "model.image_size=128"]
+    )
+    label = preset_label({**rec, "config": big.to_dict()})
+    assert label.startswith("cpu + ") and "128" in label
+
+
 def test_a_policy_result_of_an_older_policy_preset_is_labelled():
     """Policy results compare the policy's training config and the suite preset with today's; the
     checkpoint cadence does not count."""

@@ -113,7 +113,11 @@ def config_drift(r: dict[str, Any]) -> list[str] | None:
     try:
         from dlp3d.core.presets import get_run_config
 
-        now_cfg = get_run_config(cfg["model_name"], r["dataset"], r["preset"], _setting_overrides(r))
+        from ..protocols.recon import dataset_overrides
+
+        # the config the protocol gave the job: the dataset's overrides, then the setting's
+        over = [*dataset_overrides(r["dataset"], r["preset"]), *_setting_overrides(r)]
+        now_cfg = get_run_config(cfg["model_name"], r["dataset"], r["preset"], over)
     except Exception:  # noqa: BLE001 — any failure means "no current preset to compare against"
         return None
     now = json.loads(json.dumps(now_cfg.to_dict()))

@@ -73,14 +73,23 @@ def test_sigkill_or_sigterm_mid_run_then_resume_is_bitwise_identical(tmp_path):
         for sig, out in runs.items()
     }
     try:
-        for sig, proc in procs.items():
-            deadline = time.time() + 240
-            while not (runs[sig] / "checkpoints" / "step_00000004").exists():
+        # Both are watched at once and each is signalled 0.2 s after its own step-4 checkpoint appears (inside
+        # step 5-6, or the step-6 checkpoint write): waiting for one first would let the other run to its end.
+        deadline = time.time() + 240
+        seen: dict[int, float] = {}  # signal -> when its process's step-4 checkpoint was first seen
+        signalled: set[int] = set()
+        while len(signalled) < len(procs):
+            for sig, proc in procs.items():
+                if sig in signalled:
+                    continue
                 assert proc.poll() is None, proc.communicate()[1].decode()[-2000:]
-                assert time.time() < deadline, "the training subprocess made no progress"
-                time.sleep(0.02)
-            time.sleep(0.2)  # land somewhere inside step 5-6 (or the step-6 checkpoint write)
-            proc.send_signal(sig)
+                if sig not in seen and (runs[sig] / "checkpoints" / "step_00000004").exists():
+                    seen[sig] = time.time()
+                if sig in seen and time.time() >= seen[sig] + 0.2:
+                    proc.send_signal(sig)
+                    signalled.add(sig)
+            assert time.time() < deadline, "the training subprocesses made no progress"
+            time.sleep(0.01)
         for proc in procs.values():
             proc.wait(timeout=60)
     finally:

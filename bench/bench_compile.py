@@ -6,10 +6,10 @@ compositing — are what stands between the step and the convolution throughput)
 
 The model's forward and loss are compiled as one function (``torch.compile(fwd_loss, mode=...)``; the
 backward comes from AOT autograd, the K-means prior's host sync is a graph break); the eager and compiled
-steps share one model and one Adam optimiser and are timed in alternating rounds, one thread, process CPU
-time. Prints the compile time (wall and this process's CPU; inductor's compile workers are extra processes:
-set ``TORCHINDUCTOR_COMPILE_THREADS=1`` on a shared machine) and the ratio compiled / eager of the medians
-(< 1: compiled is faster).
+steps train one model (each with its own Adam optimiser of the same settings) and are timed in alternating
+rounds, one thread, process CPU time. Prints the compile time (wall and this process's CPU; inductor's
+compile workers are extra processes: set ``TORCHINDUCTOR_COMPILE_THREADS=1`` on a shared machine) and the
+ratio compiled / eager of the medians (< 1: compiled is faster).
 """
 
 from __future__ import annotations

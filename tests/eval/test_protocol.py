@@ -242,3 +242,22 @@ def test_a_resizable_rgbd_dataset_is_loaded_at_the_presets_image_size(tmp_path):
     over = (*dataset_overrides("mimicgen-rgbd", "cpu"), "data.options.image_size=128", "model.image_size=128")
     job = Job("recon", "mimicgen-rgbd", "3d-dlp-d", 0, "cpu", str(tmp_path), "recon_rgbd", overrides=over)
     assert run_config_for(job).data.load_options()["image_size"] == 128
+
+
+def test_train_command_loads_a_resizable_rgbd_dataset_at_the_presets_image_size(capsys):
+    """`dlp3d-eval train` applies the protocol's per-dataset overrides, so a plain train on mimicgen-rgbd
+    gets the preset's image size for data and model; the user's --set still wins."""
+    import json
+
+    from dlp3d.eval.cli import main
+    from dlp3d.eval.protocols.recon import GENERATE_DEFAULTS
+
+    def resolved(*extra):
+        argv = ["train", "--model", "3d-dlp-d", "--dataset", "mimicgen-rgbd", "--preset", "cpu"]
+        assert main([*argv, *extra, "--print-config", "--json"]) == 0
+        cfg = json.loads(capsys.readouterr().out)
+        return cfg["data"]["options"].get("image_size"), cfg["model"]["image_size"]
+
+    size = GENERATE_DEFAULTS["cpu"]["image_size"]
+    assert resolved() == (size, size)
+    assert resolved("--set", "data.options.image_size=128", "--set", "model.image_size=128") == (128, 128)

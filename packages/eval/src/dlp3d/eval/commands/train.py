@@ -15,6 +15,8 @@ The run folder (--out) receives run_config.json, metrics.jsonl (every loss term,
 checkpoints/step_*/ (model.safetensors, optim.safetensors, trainer_state.json, config.json). Re-running the
 same command resumes from the newest valid checkpoint; a resumed CPU run is bitwise identical to an
 uninterrupted one.
+A dataset captured at another image size (mimicgen-rgbd) is loaded at the preset's image size, as in
+`dlp3d-eval recon`; --set data.options.image_size=N (with model.image_size=N) chooses another.
 Multi-process: torchrun --nproc-per-node N dlp3d-eval train ... (gloo on CPU, NCCL on CUDA; --steps and the
 batch size are global)."""
 
@@ -116,8 +118,11 @@ def run(args: argparse.Namespace) -> int:
     from dlp3d.core.presets import get_run_config
     from dlp3d.core.train import NonFiniteError, RunDirBusyError, explain, train
 
+    from ..protocols.recon import dataset_overrides
+
     _register_all()
-    overrides = list(args.overrides)
+    # the same per-dataset defaults as the recon protocol's jobs, before the user's own --set
+    overrides = [*dataset_overrides(args.dataset, args.preset), *args.overrides]
     if args.steps is not None:
         overrides.append(f"train.steps={args.steps}")
     if args.threads is not None:

@@ -98,6 +98,40 @@ def test_resume_gives_bitwise_same_parameters_and_loss_curve(tmp_path):
     assert _metrics(tmp_path / "mid") == _metrics(tmp_path / "full")
 
 
+def _rewrite_checkpoint_file(path, text):
+    """Replaces one file of a checkpoint and re-signs config.json (as an older release would have written it)."""
+    from dlp3d.core.io import sha256_bytes
+    from dlp3d.core.train.checkpoint import CONFIG_FILE, _meta_checksum
+
+    data = text.encode()
+    path.write_bytes(data)
+    meta_path = path.parent / CONFIG_FILE
+    meta = json.loads(meta_path.read_text())
+    meta["files"][path.name] = {"sha256": sha256_bytes(data), "bytes": len(data)}
+    meta["checksum"] = _meta_checksum(meta)
+    meta_path.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+
+
+def test_training_time_is_summed_over_interruptions(tmp_path):
+    """trainer_state.json's train_time_s (TrainResult.train_seconds) adds each call's time; re-running a finished
+    run reports the checkpoint's value; a checkpoint written before the field existed gives None."""
+    cfg = tf.run_config(steps=6, eval_every=0, ckpt_every=3)
+    first = train(cfg.replace(train={**cfg.train.to_dict(), "steps": 3}), tmp_path, progress=False)
+    st3 = json.loads((first.checkpoint / "trainer_state.json").read_text())["train_time_s"]
+    assert first.train_seconds == st3 and 0 < st3 <= first.seconds
+    second = train(cfg, tmp_path, progress=False)
+    st6 = json.loads((second.checkpoint / "trainer_state.json").read_text())["train_time_s"]
+    assert second.train_seconds == st6 and st3 < st6 <= st3 + second.seconds + 1e-3
+    again = train(cfg, tmp_path, progress=False)  # already complete: nothing trained, same total
+    assert again.step == 6 and again.train_seconds == st6
+    # an older checkpoint without the field: the total is unknown, not this call's time
+    state = second.checkpoint / "trainer_state.json"
+    old = json.loads(state.read_text())
+    del old["train_time_s"]
+    _rewrite_checkpoint_file(state, json.dumps(old, sort_keys=True) + "\n")
+    assert train(cfg, tmp_path, progress=False).train_seconds is None
+
+
 def test_resume_refuses_a_different_config_but_allows_more_steps(tmp_path):
     cfg = tf.run_config(steps=3, eval_every=0)
     train(cfg, tmp_path, progress=False)

@@ -135,6 +135,9 @@ def test_resume_after_kill_between_and_mid_job(tmp_path):
     rec1 = read_result(files[1])
     assert rec1["extra"]["resumed_from"] is not None  # the interrupted training resumed from its checkpoint
     assert rec1["extra"]["train_steps"] == 4
+    # the killed call's training (>= one 0.4 s step before its checkpoint) counts in the cumulative time
+    wall = rec1["wall_time_s"]
+    assert wall["train_cumulative"] > wall["train"] > 0
 
 
 def test_submitit_local_executor_same_results(tmp_path, monkeypatch):

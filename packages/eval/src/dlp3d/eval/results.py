@@ -25,7 +25,8 @@ leaderboard is regenerated from these files only. Schema (``format_version`` 1):
       "git_revision": "…", "hardware": {...},         # the evaluating code's revision; see hardware_info()
       "train_git_revision": "…" | null,              # the revision that wrote the checkpoint (optional;
                                                      # differs from git_revision when a result re-evaluates)
-      "wall_time_s": {"train": float, "eval": float, "total": float},
+      "wall_time_s": {"train": float, "eval": float, "total": float,  # seconds of this invocation
+                      "train_cumulative": float | null},  # the checkpoint's training time over all resumes
       "date": "YYYY-MM-DD",                          # UTC day the result was produced
       "extra": {...},                                # protocol-specific (e.g. the recording path)
       "sha256": "…"                                  # SHA-256 of the canonical JSON of everything else

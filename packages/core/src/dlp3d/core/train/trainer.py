@@ -126,6 +126,9 @@ class TrainResult:
     val_losses:     mean of every loss term on the val split at the last validation, or None
     resumed_from:   the checkpoint the run resumed from, or None for a fresh start
     seconds:        wall time of this call
+    train_seconds:  wall time of every call that trained towards ``checkpoint``, summed over interruptions
+                    and resumes (trainer_state.json ``train_time_s``); None when the run resumed from a
+                    checkpoint written before this was recorded
     interrupted:    True if a SIGTERM stopped the run early after checkpointing the last completed step, and
                     the process survived the re-raised signal (it was ignored/handled by the caller, or it
                     reached another DDP process)
@@ -139,6 +142,7 @@ class TrainResult:
     resumed_from: Path | None = None
     seconds: float = 0.0
     interrupted: bool = False
+    train_seconds: float | None = None
 
 
 # ----------------------------------------------------------------------------------------------- helpers
@@ -500,6 +504,9 @@ def _train(
 
     # ---- resume or fresh start
     start, history, resumed_from, last_ckpt, last_val = 0, [], None, None, None
+    # wall time of the earlier calls that led to the resumed checkpoint (0 for a fresh start; None: unknown)
+    time_before: float | None = 0.0
+    time_at_ckpt: float | None = 0.0
     found, error = None, None
     if main:
         try:
@@ -550,6 +557,7 @@ def _train(
             _seed_all(_mix("resume", tc.seed, ck.step, dist.rank))
         start, history, resumed_from, last_ckpt = ck.step, list(st.get("history", [])), ck.path, ck.path
         last_val = st.get("last_val")
+        time_before = time_at_ckpt = st.get("train_time_s")
         say(f"resuming from {ck.path} (step {start})")
         if start >= tc.steps:
             say(f"the run is already complete ({start} >= train.steps = {tc.steps}); nothing to train")
@@ -598,10 +606,13 @@ def _train(
             metrics_file.flush()
 
     def checkpoint(step: int) -> Path | None:
+        nonlocal time_at_ckpt
         rngs = ddp.gather_objects(capture_rng_state(), dist)
         path = None
+        time_at_ckpt = None if time_before is None else round(time_before + time.time() - t0, 3)
         if main:
             state = {
+                "train_time_s": time_at_ckpt,
                 "rng": rngs,
                 "world_size": dist.world_size,
                 "history": history,
@@ -726,7 +737,15 @@ def _train(
         existing = list_checkpoints(ckpt_root)
         final = existing[-1] if existing else None
     return TrainResult(
-        out, max(step, start), final, train_terms, last_val, resumed_from, time.time() - t0, interrupted
+        out,
+        max(step, start),
+        final,
+        train_terms,
+        last_val,
+        resumed_from,
+        time.time() - t0,
+        interrupted,
+        time_at_ckpt if final is not None and final == last_ckpt else None,
     )
 
 

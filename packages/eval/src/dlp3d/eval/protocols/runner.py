@@ -263,6 +263,8 @@ def _run(job: Job, t0: float) -> JobOutcome:
         else str(tr.checkpoint),
         wall_time_s={
             "train": round(t_train, 3),
+            # the checkpoint's whole training time, summed over the calls an interrupted run took
+            "train_cumulative": tr.train_seconds,
             "eval": round(t_eval, 3),
             "total": round(time.time() - t0, 3),
         },

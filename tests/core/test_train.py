@@ -99,7 +99,8 @@ def test_resume_gives_bitwise_same_parameters_and_loss_curve(tmp_path):
 
 
 def _rewrite_checkpoint_file(path, text):
-    """Replaces one file of a checkpoint and re-signs config.json (as an older release would have written it)."""
+    """Replaces one file of a checkpoint and re-signs config.json (as an older release would have written
+    it)."""
     from dlp3d.core.io import sha256_bytes
     from dlp3d.core.train.checkpoint import CONFIG_FILE, _meta_checksum
 
@@ -113,8 +114,8 @@ def _rewrite_checkpoint_file(path, text):
 
 
 def test_training_time_is_summed_over_interruptions(tmp_path):
-    """trainer_state.json's train_time_s (TrainResult.train_seconds) adds each call's time; re-running a finished
-    run reports the checkpoint's value; a checkpoint written before the field existed gives None."""
+    """trainer_state.json's train_time_s (TrainResult.train_seconds) adds each call's time; re-running a
+    finished run reports the checkpoint's value; a checkpoint written before the field existed gives None."""
     cfg = tf.run_config(steps=6, eval_every=0, ckpt_every=3)
     first = train(cfg.replace(train={**cfg.train.to_dict(), "steps": 3}), tmp_path, progress=False)
     st3 = json.loads((first.checkpoint / "trainer_state.json").read_text())["train_time_s"]

@@ -144,6 +144,27 @@ def test_resume_refuses_a_different_config_but_allows_more_steps(tmp_path):
     assert [r["step"] for r in _metrics(tmp_path)] == list(range(1, 7))
 
 
+def test_run_key_ignores_what_does_not_change_a_run_and_resume_follows_moved_data(tmp_path):
+    """run_key (the protocols' checkpoint folder key) is the config hash without the data folder and the
+    execution fields; a run whose data folder moved resumes (its content is checked by the manifest)."""
+    from dlp3d.core.config import config_hash
+    from dlp3d.core.train.config import RESULT_INVARIANT_FIELDS, run_key
+
+    cfg = tf.run_config(steps=3, eval_every=0)
+    moved = cfg.replace(
+        data={**cfg.data.to_dict(), "root": str(tmp_path / "elsewhere")},
+        train={**cfg.train.to_dict(), "threads": 7, "ckpt_every": 1, "log_every": 5},
+    )
+    assert run_key(moved) == run_key(cfg) and moved.hash() != cfg.hash()
+    assert run_key(cfg) == config_hash(cfg, exclude=RESULT_INVARIANT_FIELDS) != cfg.hash()
+    assert run_key(cfg.replace(train={**cfg.train.to_dict(), "lr": 1e-3})) != run_key(cfg)
+    assert run_key(cfg.replace(train={**cfg.train.to_dict(), "seed": 1})) != run_key(cfg)
+    train(cfg, tmp_path / "run", progress=False)
+    more = moved.replace(train={**moved.train.to_dict(), "steps": 5})
+    res = train(more, tmp_path / "run", progress=False)
+    assert res.resumed_from is not None and res.resumed_from.name == "step_00000003" and res.step == 5
+
+
 def test_data_order_is_a_seeded_permutation_per_epoch():
     n, b = 16, 4
     epoch0 = sum((batch_indices(s, n, b, seed=3) for s in range(4)), [])

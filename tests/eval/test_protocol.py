@@ -264,3 +264,28 @@ def test_train_command_loads_a_resizable_rgbd_dataset_at_the_presets_image_size(
     size = GENERATE_DEFAULTS["cpu"]["image_size"]
     assert resolved() == (size, size)
     assert resolved("--set", "data.options.image_size=128", "--set", "model.image_size=128") == (128, 128)
+
+
+def test_checkpoints_are_keyed_by_what_a_run_computes_and_older_folders_are_reused(tmp_path):
+    """Jobs that differ only in their data folder or thread count share a checkpoint folder (run_key); a
+    folder named by the full config hash (written before run_key) is reused while no new one exists."""
+    from dlp3d.core.train.config import run_key
+    from dlp3d.eval.protocols.runner import Job, checkpoint_dir, run_config_for
+
+    def job(*overrides):
+        return Job("recon", "test-eval-occ", M, 0, "smoke", str(tmp_path), "t", overrides=overrides)
+
+    a = job(f"data.root={tmp_path / 'a'}")
+    b = job(f"data.root={tmp_path / 'b'}", "train.threads=3")
+    ca, cb = run_config_for(a), run_config_for(b)
+    assert ca.hash() != cb.hash()
+    root = tmp_path / "checkpoints" / "test-eval-occ" / M
+    assert checkpoint_dir(a, ca) == checkpoint_dir(b, cb) == root / run_key(ca)
+    other = job("model.hidden=16")
+    assert checkpoint_dir(other, run_config_for(other)) != checkpoint_dir(a, ca)
+    legacy = root / ca.hash()
+    legacy.mkdir(parents=True)
+    assert checkpoint_dir(a, ca) == legacy  # an older run's folder, found by its full hash
+    assert checkpoint_dir(b, cb) != legacy  # another data root's legacy hash is another folder
+    checkpoint_dir(b, cb).mkdir(parents=True)
+    assert checkpoint_dir(a, ca) == root / run_key(ca)

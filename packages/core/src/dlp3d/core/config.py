@@ -22,6 +22,7 @@ import hashlib
 import json
 import types
 import typing
+from collections.abc import Iterable
 from dataclasses import MISSING, dataclass, field, fields, is_dataclass
 from typing import Any, TypeVar, get_args, get_origin, get_type_hints
 
@@ -96,17 +97,24 @@ def to_dict(cfg: Any) -> Any:
     return cfg
 
 
-def config_hash(cfg: Any, n: int = 12) -> str:
+def config_hash(cfg: Any, n: int = 12, exclude: Iterable[str] = ()) -> str:
     """Stable short hash of a config's canonical JSON (sorted keys); fields at their ``compat`` value are
-    left out, so a field added later does not change the hash of configs that keep the old behaviour."""
+    left out, so a field added later does not change the hash of configs that keep the old behaviour.
+    ``exclude``: dotted keys left out as well (e.g. fields that do not change what a run computes)."""
     d = to_dict(cfg)
-    for key, value in compat_values(cfg).items():
+
+    def drop(key: str, only_if: Any = None, always: bool = True) -> None:
         *path, leaf = key.split(".")
         node = d
         for part in path:
-            node = node[part]
-        if node[leaf] == value:
+            node = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, dict) and leaf in node and (always or node[leaf] == only_if):
             del node[leaf]
+
+    for key, value in compat_values(cfg).items():
+        drop(key, value, always=False)
+    for key in exclude:
+        drop(key)
     blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:n]
 

@@ -12,7 +12,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from dlp3d.core.config import Config, ConfigError, _from_dict, doc, to_dict
+from dlp3d.core.config import Config, ConfigError, _from_dict, config_hash, doc, to_dict
 
 __all__ = [
     "TrainConfig",
@@ -22,6 +22,7 @@ __all__ = [
     "explain",
     "EXECUTION_FIELDS",
     "RESULT_INVARIANT_FIELDS",
+    "run_key",
 ]
 
 # RunConfig fields (dotted) that change how a run executes or logs, not the model it trains.
@@ -38,6 +39,13 @@ EXECUTION_FIELDS = frozenset(
 # Fields that do not change what a run computes: how it executed, and where its data lives (the data's
 # content is checked by its manifest checksum). Results that differ only here are the same result.
 RESULT_INVARIANT_FIELDS = EXECUTION_FIELDS | {"data.root"}
+
+
+def run_key(cfg: Any, n: int = 12) -> str:
+    """Short hash of what a run computes: :func:`~dlp3d.core.config.config_hash` without the
+    :data:`RESULT_INVARIANT_FIELDS`, so the same training on another machine, thread count or data folder
+    finds the same run folder (the protocols key their checkpoints by it)."""
+    return config_hash(cfg, n, exclude=RESULT_INVARIANT_FIELDS)
 
 
 @dataclass

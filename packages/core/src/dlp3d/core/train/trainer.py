@@ -56,7 +56,7 @@ from dlp3d.core.train.checkpoint import (
     save_checkpoint,
     unflatten_optimizer,
 )
-from dlp3d.core.train.config import EXECUTION_FIELDS, DatasetInfo, RunConfig
+from dlp3d.core.train.config import RESULT_INVARIANT_FIELDS, DatasetInfo, RunConfig
 
 __all__ = [
     "train",
@@ -73,7 +73,13 @@ __all__ = [
 ]
 
 # Train-config fields that may change between a run and its resumption without changing its trajectory.
-RESUMABLE_CHANGES = EXECUTION_FIELDS | {"preset", "train.steps", "train.eval_every", "train.val_batches"}
+# data.root may move: the data's content is checked against the checkpoint's manifest checksum on resume
+RESUMABLE_CHANGES = RESULT_INVARIANT_FIELDS | {
+    "preset",
+    "train.steps",
+    "train.eval_every",
+    "train.val_batches",
+}
 
 
 class NonFiniteError(FloatingPointError):

@@ -215,12 +215,14 @@ def _representation(
     from dlp3d.core.train import train
     from dlp3d.policy.tokens_dataset import REPRESENTATION_MODEL, Representation
 
+    from .runner import keyed_run_dir
+
     model_name = REPRESENTATION_MODEL[method]
     if method in given:
         ckpt = Path(given[method])
     else:
         cfg = representation_run_config(method, task, preset, sp, store.root, data_root, overrides)
-        ckpt = out / "checkpoints" / task / model_name / cfg.hash()
+        ckpt = keyed_run_dir(out / "checkpoints" / task / model_name, cfg)
         _log(f"{task}/{method}: representation {model_name} -> {ckpt}")
         train(cfg, ckpt, resume=True, progress=progress)
     rep = Representation.load(method, ckpt, resolution=sp.resolution, cameras=tuple(store.cameras))

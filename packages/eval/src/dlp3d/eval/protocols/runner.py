@@ -109,8 +109,20 @@ def run_config_for(job: Job):
     return get_run_config(job.method, job.dataset, job.preset, overrides)
 
 
+def keyed_run_dir(parent: Path, cfg) -> Path:
+    """``parent/<run_key(cfg)>``: the run folder of ``cfg``, keyed by what it computes (not by its data
+    folder, thread count or checkpoint cadence). A folder keyed by the full config hash, as written before
+    this key existed, is used when it is there and the new one is not, so older runs are still reused and
+    resumed."""
+    from dlp3d.core.train.config import run_key
+
+    new = Path(parent, run_key(cfg))
+    legacy = Path(parent, cfg.hash())
+    return legacy if not new.exists() and legacy.is_dir() else new
+
+
 def checkpoint_dir(job: Job, cfg) -> Path:
-    return Path(job.out, "checkpoints", job.dataset, job.method, cfg.hash())
+    return keyed_run_dir(Path(job.out, "checkpoints", job.dataset, job.method), cfg)
 
 
 def _evaluate(model, cfg, job: Job, device) -> tuple[dict[str, list[float]], int, dict[str, Any]]:

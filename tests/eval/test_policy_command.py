@@ -57,7 +57,12 @@ def test_suites_match_the_paper_tables():
 
 
 def test_policy_folder_is_keyed_by_the_representation(tmp_path):
-    from dlp3d.eval.protocols.policy import policy_dir_name
+    """The policy folder names the representation checkpoint by its signed checksum: two representations
+    differ, a moved copy of the same one does not; a folder named by the old path key is still found."""
+    import json
+    import shutil
+
+    from dlp3d.eval.protocols.policy import policy_dir, policy_dir_name
     from dlp3d.policy.ec_diffuser import get_policy_preset
 
     mcfg, tcfg = get_policy_preset("smoke", "stack")
@@ -65,10 +70,25 @@ def test_policy_folder_is_keyed_by_the_representation(tmp_path):
     for run in ("a", "b"):
         step = tmp_path / run / "checkpoints" / "step_00000010"
         step.mkdir(parents=True)
-        (step / "config.json").write_text("{}")
+        (step / "config.json").write_text(json.dumps({"checksum": f"{run * 8}0123"}))
         names.append(policy_dir_name(mcfg, tcfg, str(step)))
-    assert names[0] != names[1] and names[0].startswith(f"{mcfg.hash()}-{tcfg.hash()}-rep")
-    assert policy_dir_name(mcfg, tcfg, str(tmp_path / "a" / "checkpoints" / "step_00000010")) == names[0]
+    assert names[0] != names[1] and names[0] == f"{mcfg.hash()}-{tcfg.hash()}-repaaaaaaaa"
+    shutil.copytree(tmp_path / "a", tmp_path / "moved" / "a")
+    moved = tmp_path / "moved" / "a" / "checkpoints" / "step_00000010"
+    assert policy_dir_name(mcfg, tcfg, str(moved)) == names[0]
+    (tmp_path / "c" / "checkpoints" / "step_00000010").mkdir(parents=True)
+    (tmp_path / "c" / "checkpoints" / "step_00000010" / "config.json").write_text("{}")
+    with pytest.raises(ValueError, match="no checksum"):
+        policy_dir_name(mcfg, tcfg, str(tmp_path / "c" / "checkpoints" / "step_00000010"))
+    parent = tmp_path / "policies"
+    assert policy_dir(parent, mcfg, tcfg, str(moved)) == parent / names[0]
+    from dlp3d.core.io import sha256_bytes
+
+    legacy = parent / f"{mcfg.hash()}-{tcfg.hash()}-rep{sha256_bytes(str(moved.resolve()).encode())[:8]}"
+    legacy.mkdir(parents=True)
+    assert policy_dir(parent, mcfg, tcfg, str(moved)) == legacy
+    (parent / names[0]).mkdir()
+    assert policy_dir(parent, mcfg, tcfg, str(moved)) == parent / names[0]
 
 
 def test_a_policy_result_of_another_config_or_representation_is_stale():

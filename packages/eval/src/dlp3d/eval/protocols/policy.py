@@ -47,6 +47,7 @@ __all__ = [
     "preset_data_root",
     "representation_run_config",
     "policy_dir_name",
+    "policy_dir",
     "stage_progress",
     "policy_config_drift",
     "policy_result_drift",
@@ -230,13 +231,30 @@ def _representation(
 
 
 def policy_dir_name(mcfg, tcfg, rep_ckpt: str) -> str:
-    """Folder name of a particle policy: its configs' hashes and the representation checkpoint it was trained
-    on (the resolved ``step_*`` directory), so a policy is never reused on another representation's tokens."""
+    """Folder name of a particle policy: its configs' hashes and the identity of the representation
+    checkpoint it was trained on (the resolved ``step_*`` directory's signed ``config.json`` checksum, which
+    covers its weights), so a policy is never reused on another representation's tokens, and a run folder
+    moved to another place or machine still finds its policies."""
+    from dlp3d.core.io import read_json
+    from dlp3d.core.train.checkpoint import CONFIG_FILE, resolve_checkpoint
+
+    step = resolve_checkpoint(rep_ckpt)
+    ident = read_json(step / CONFIG_FILE).get("checksum")
+    if not isinstance(ident, str) or not ident:
+        raise ValueError(f"{step}: the checkpoint's {CONFIG_FILE} has no checksum (not a dlp3d checkpoint?)")
+    return f"{mcfg.hash()}-{tcfg.hash()}-rep{ident[:8]}"
+
+
+def policy_dir(parent: Path, mcfg, tcfg, rep_ckpt: str) -> Path:
+    """``parent/<policy_dir_name>``; a folder named by the representation's path (written before the name
+    used its checksum) is used while no new one exists, so older policies are reused and resumed."""
     from dlp3d.core.io import sha256_bytes
     from dlp3d.core.train.checkpoint import resolve_checkpoint
 
-    rep = str(resolve_checkpoint(rep_ckpt).resolve())
-    return f"{mcfg.hash()}-{tcfg.hash()}-rep{sha256_bytes(rep.encode())[:8]}"
+    new = Path(parent, policy_dir_name(mcfg, tcfg, rep_ckpt))
+    path_key = sha256_bytes(str(resolve_checkpoint(rep_ckpt).resolve()).encode())[:8]
+    legacy = Path(parent, f"{mcfg.hash()}-{tcfg.hash()}-rep{path_key}")
+    return legacy if not new.exists() and legacy.is_dir() else new
 
 
 def _result_meta(task, method, seed, preset, suite_table):
@@ -336,7 +354,7 @@ def run_task_method(
         )
         meta.update(representation=rep_ckpt, text_encoder=TEXT_ENCODER_NONE)
         pol = ECDiffuserPolicy(mcfg)
-        pdir = out / "checkpoints" / task / f"policy-{method}" / policy_dir_name(mcfg, tcfg, rep_ckpt)
+        pdir = policy_dir(out / "checkpoints" / task / f"policy-{method}", mcfg, tcfg, rep_ckpt)
         _log(f"{task}/{method}: policy -> {pdir}")
         windows = WindowSampler(eps, mcfg.horizon)
         res = train_policy(pol, windows, tcfg, pdir, meta=meta, progress=progress, device=device)

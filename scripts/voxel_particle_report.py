@@ -1,0 +1,96 @@
+#!/usr/bin/env python
+"""Where does a voxel particle model (3D-DLP-VC / 3D-DLP-V) put its particles, and do they paint anything?
+A diagnostic for the robot-frame failure described in docs/EVALUATION.md (MimicGen section).
+
+    .venv/bin/python scripts/voxel_particle_report.py RUN_OR_CHECKPOINT [--frames 64] [--data-root data]
+
+On N test frames spread over the test split (eval mode) it prints, as JSON: the share of the K-means
+proposals and of the particle keypoints z_p that lie on an empty voxel, on a background-labelled voxel
+(label 0: table, walls) and on a foreground instance (label >= 1); the particles' mask mass on occupied voxels
+(how many voxels' worth of the reconstruction each particle paints); their decoded patch alpha; z_t; and the
+placement scale sigmoid(z_s) (mean and spread: a spread near 0 means the scale head never moved).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("checkpoint", help="run folder or checkpoint of a 3d-dlp-vc / 3d-dlp-v model")
+    ap.add_argument("--frames", type=int, default=64, help="test frames, evenly spaced (default 64)")
+    ap.add_argument("--data-root", default=None, help="data root (default: the run's data.root)")
+    ap.add_argument("--batch", type=int, default=16, help="frames per forward pass (default 16)")
+    args = ap.parse_args()
+
+    import torch
+    from torch.utils.data._utils.collate import default_collate
+
+    from dlp3d.core.data.registry import load_dataset
+    from dlp3d.core.train import load_trained
+
+    try:  # robot datasets (mimicgen) are registered by the policy package
+        import dlp3d.policy  # noqa: F401
+    except ModuleNotFoundError:
+        pass
+
+    torch.set_num_threads(1)
+    model, rc = load_trained(args.checkpoint)
+    root = args.data_root or rc.data.root
+    ds = load_dataset(rc.data.dataset, "test", root=root, **rc.data.load_options())
+    step = max(1, len(ds) // max(args.frames, 1))
+    idx = list(range(0, len(ds), step))[: args.frames]
+    where = {"proposals": torch.zeros(3), "particles": torch.zeros(3)}
+    mass, alpha, z_t, scale = [], [], [], []
+    for i in range(0, len(idx), args.batch):
+        batch = default_collate([ds[j] for j in idx[i : i + args.batch]])
+        if "labels" not in batch:
+            raise SystemExit(f"{rc.data.dataset}: the dataset has no instance labels; nothing to report")
+        with torch.no_grad():
+            x, occ = model._inputs(batch)
+            enc = model._encode(x, occ)
+            dec = model._decode(enc["particles"], per_particle=True)
+        p = enc["particles"]
+        lab = batch["labels"]  # [B, D, H, W]: -1 empty, 0 background, >= 1 instance
+        shape = torch.tensor(lab.shape[1:])
+        for name, pts in (("proposals", p.proposals), ("particles", p.z_p)):
+            # positions are (x, y, z) in [-1, 1] over (W, H, D): flip to (D, H, W) indices
+            u = ((pts.flip(-1) + 1) / 2 * shape - 0.5).round().long()
+            u = torch.minimum(u.clamp(min=0), shape - 1)
+            b = torch.arange(pts.shape[0])[:, None].expand(pts.shape[:2])
+            at = lab[b, u[..., 0], u[..., 1], u[..., 2]]
+            where[name] += torch.stack([(at < 0).sum(), (at == 0).sum(), (at > 0).sum()]).float()
+        occupied = (lab >= 0)[:, None]
+        mass.append((dec["masks"] * occupied).flatten(2).sum(-1).flatten())
+        alpha.append(torch.sigmoid(dec["patch_logits"][:, :, 0].float()).flatten(2).mean(-1).flatten())
+        z_t.append(p.z_t.flatten())
+        scale.append(model._place_scale(p.z_s).mean(-1).flatten())
+    mass, alpha, z_t, scale = (torch.cat(v) for v in (mass, alpha, z_t, scale))
+
+    def q(t: torch.Tensor) -> dict:
+        return {
+            k: round(float(v), 4)
+            for k, v in zip(("p10", "median", "p90"), t.quantile(torch.tensor([0.1, 0.5, 0.9])))
+        }
+
+    report = {
+        "checkpoint": str(args.checkpoint),
+        "dataset": rc.data.dataset,
+        "frames": len(idx),
+        "position_share": {
+            k: dict(zip(("empty", "background", "foreground"), (round(float(s), 3) for s in v / v.sum())))
+            for k, v in where.items()
+        },
+        "mask_mass_on_occupied_voxels": q(mass),
+        "patch_alpha_mean": q(alpha),
+        "z_t_mean": round(float(z_t.mean()), 3),
+        "scale_mean": round(float(scale.mean()), 3),
+        "scale_std": round(float(scale.std()), 4),
+    }
+    print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -53,14 +53,13 @@ def main() -> None:
     ap.add_argument("--preset", default="cpu", help="preset of the results to count (default cpu)")
     args = ap.parse_args()
 
+    from dlp3d.eval.results import iter_results
+
     seconds: dict[str, float] = defaultdict(float)
     count: dict[str, int] = defaultdict(int)
     sources: dict[str, int] = defaultdict(int)
-    for f in sorted(args.results.rglob("*.json")):
-        rec = json.loads(f.read_text())
-        if rec.get("schema") != "dlp3d.result" or rec.get("protocol") != args.protocol:
-            continue
-        if rec.get("preset") != args.preset:
+    for _, rec in iter_results(args.results):  # verified result files only
+        if rec.get("protocol") != args.protocol or rec.get("preset") != args.preset:
             continue
         s, src = train_seconds(rec, args.runs)
         seconds[rec["table"]] += s

@@ -103,18 +103,22 @@ def config_hash(cfg: Any, n: int = 12, exclude: Iterable[str] = ()) -> str:
     ``exclude``: dotted keys left out as well (e.g. fields that do not change what a run computes)."""
     d = to_dict(cfg)
 
-    def drop(key: str, only_if: Any = None, always: bool = True) -> None:
+    def parent(key: str) -> tuple[dict | None, str]:
+        """(the dict holding ``key``'s leaf, or None where the path is absent; the leaf name)"""
         *path, leaf = key.split(".")
-        node = d
+        node: Any = d
         for part in path:
             node = node.get(part) if isinstance(node, dict) else None
-        if isinstance(node, dict) and leaf in node and (always or node[leaf] == only_if):
-            del node[leaf]
+        return (node if isinstance(node, dict) and leaf in node else None), leaf
 
     for key, value in compat_values(cfg).items():
-        drop(key, value, always=False)
+        node, leaf = parent(key)
+        if node is not None and node[leaf] == value:
+            del node[leaf]
     for key in exclude:
-        drop(key)
+        node, leaf = parent(key)
+        if node is not None:
+            del node[leaf]
     blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:n]
 

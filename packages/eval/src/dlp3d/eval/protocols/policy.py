@@ -251,10 +251,12 @@ def policy_dir(parent: Path, mcfg, tcfg, rep_ckpt: str) -> Path:
     from dlp3d.core.io import sha256_bytes
     from dlp3d.core.train.checkpoint import resolve_checkpoint
 
-    new = Path(parent, policy_dir_name(mcfg, tcfg, rep_ckpt))
-    path_key = sha256_bytes(str(resolve_checkpoint(rep_ckpt).resolve()).encode())[:8]
-    legacy = Path(parent, f"{mcfg.hash()}-{tcfg.hash()}-rep{path_key}")
-    return legacy if not new.exists() and legacy.is_dir() else new
+    from .runner import prefer_existing_legacy
+
+    step = resolve_checkpoint(rep_ckpt)  # once: a run folder's resolution verifies its newest checkpoint
+    new = Path(parent, policy_dir_name(mcfg, tcfg, str(step)))
+    path_key = sha256_bytes(str(step.resolve()).encode())[:8]
+    return prefer_existing_legacy(new, Path(parent, f"{mcfg.hash()}-{tcfg.hash()}-rep{path_key}"))
 
 
 def _result_meta(task, method, seed, preset, suite_table):

@@ -109,6 +109,12 @@ def run_config_for(job: Job):
     return get_run_config(job.method, job.dataset, job.preset, overrides)
 
 
+def prefer_existing_legacy(new: Path, legacy: Path) -> Path:
+    """``legacy`` when only it exists (a folder named by an older keying scheme, so older runs are still
+    reused and resumed), else ``new``."""
+    return legacy if not new.exists() and legacy.is_dir() else new
+
+
 def keyed_run_dir(parent: Path, cfg) -> Path:
     """``parent/<run_key(cfg)>``: the run folder of ``cfg``, keyed by what it computes (not by its data
     folder, thread count or checkpoint cadence). A folder keyed by the full config hash, as written before
@@ -116,9 +122,7 @@ def keyed_run_dir(parent: Path, cfg) -> Path:
     resumed."""
     from dlp3d.core.train.config import run_key
 
-    new = Path(parent, run_key(cfg))
-    legacy = Path(parent, cfg.hash())
-    return legacy if not new.exists() and legacy.is_dir() else new
+    return prefer_existing_legacy(Path(parent, run_key(cfg)), Path(parent, cfg.hash()))
 
 
 def checkpoint_dir(job: Job, cfg) -> Path:

@@ -8,7 +8,8 @@ On N test frames spread over the test split (eval mode) it prints, as JSON: the 
 proposals and of the particle keypoints z_p that lie on an empty voxel, on a background-labelled voxel
 (label 0: table, walls) and on a foreground instance (label >= 1); the particles' mask mass on occupied voxels
 (how many voxels' worth of the reconstruction each particle paints); their decoded patch alpha; z_t; and the
-placement scale sigmoid(z_s) (mean and spread: a spread near 0 means the scale head never moved).
+placement scale sigmoid(z_s) (mean and spread: a spread near 0 means the scale head never moved); for RGB
+models, per voxel class the mean input and reconstructed colour, their RMSE and the background mask there.
 """
 
 from __future__ import annotations
@@ -42,18 +43,40 @@ def main() -> None:
     ds = load_dataset(rc.data.dataset, "test", root=root, **rc.data.load_options())
     step = max(1, len(ds) // max(args.frames, 1))
     idx = list(range(0, len(ds), step))[: args.frames]
+    chunks = [idx[i : i + args.batch] for i in range(0, len(idx), args.batch)]
+    batches = (default_collate([ds[j] for j in chunk]) for chunk in chunks)
+    try:
+        out = particle_report(model, batches)
+    except ValueError as e:
+        raise SystemExit(f"{rc.data.dataset}: {e}") from None
+    report = {"checkpoint": str(args.checkpoint), "dataset": rc.data.dataset, **out}
+    print(json.dumps(report, indent=2))
+
+
+def particle_report(model, batches) -> dict:
+    """The report's numbers over ``batches`` (dicts with ``x``, ``occ`` and ``labels [B, D, H, W]``: -1 empty,
+    0 background, >= 1 instance) for a :class:`DLP3DVoxel` in eval mode.
+
+    For RGB models ``colour_by_label`` adds, per voxel class (empty / background / foreground), the voxel
+    count, the mean input and reconstructed colour, their RMSE and the mean background mask m_bg there, which
+    tells a background that paints over the objects from particles that cover them with the wrong colour."""
+    import torch
+
+    model.eval()
+    classes = ("empty", "background", "foreground")
     where = {"proposals": torch.zeros(3), "particles": torch.zeros(3)}
-    mass, alpha, z_t, scale = [], [], [], []
-    for i in range(0, len(idx), args.batch):
-        batch = default_collate([ds[j] for j in idx[i : i + args.batch]])
+    colour = {c: torch.zeros(5, dtype=torch.float64) for c in classes}  # n, Σx, Σx̂, Σ(x−x̂)², Σm_bg
+    mass, alpha, z_t, scale, frames = [], [], [], [], 0
+    for batch in batches:
         if "labels" not in batch:
-            raise SystemExit(f"{rc.data.dataset}: the dataset has no instance labels; nothing to report")
+            raise ValueError("the dataset has no instance labels; nothing to report")
         with torch.no_grad():
             x, occ = model._inputs(batch)
             enc = model._encode(x, occ)
             dec = model._decode(enc["particles"], per_particle=True)
         p = enc["particles"]
-        lab = batch["labels"]  # [B, D, H, W]: -1 empty, 0 background, >= 1 instance
+        lab = batch["labels"]
+        frames += lab.shape[0]
         shape = torch.tensor(lab.shape[1:])
         for name, pts in (("proposals", p.proposals), ("particles", p.z_p)):
             # positions are (x, y, z) in [-1, 1] over (W, H, D): flip to (D, H, W) indices
@@ -67,6 +90,17 @@ def main() -> None:
         alpha.append(torch.sigmoid(dec["patch_logits"][:, :, 0].float()).flatten(2).mean(-1).flatten())
         z_t.append(p.z_t.flatten())
         scale.append(model._place_scale(p.z_s).mean(-1).flatten())
+        if model.cfg.variant == "rgb":
+            rgb, rec, m_bg = x[:, :3].double(), dec["recon"][:, :3].double(), dec["bg_mask"][:, 0].double()
+            for c, sel in zip(classes, (lab < 0, lab == 0, lab > 0)):
+                m = sel[:, None].expand_as(rgb)
+                n = float(sel.sum())
+                colour[c] += torch.tensor(
+                    [n, rgb[m].sum() / 3, rec[m].sum() / 3, ((rgb - rec)[m] ** 2).sum() / 3, m_bg[sel].sum()],
+                    dtype=torch.float64,
+                )
+    if not mass:
+        raise ValueError("no frames")
     mass, alpha, z_t, scale = (torch.cat(v) for v in (mass, alpha, z_t, scale))
 
     def q(t: torch.Tensor) -> dict:
@@ -75,13 +109,10 @@ def main() -> None:
             for k, v in zip(("p10", "median", "p90"), t.quantile(torch.tensor([0.1, 0.5, 0.9])))
         }
 
-    report = {
-        "checkpoint": str(args.checkpoint),
-        "dataset": rc.data.dataset,
-        "frames": len(idx),
+    out = {
+        "frames": frames,
         "position_share": {
-            k: dict(zip(("empty", "background", "foreground"), (round(float(s), 3) for s in v / v.sum())))
-            for k, v in where.items()
+            k: dict(zip(classes, (round(float(s), 3) for s in v / v.sum()))) for k, v in where.items()
         },
         "mask_mass_on_occupied_voxels": q(mass),
         "patch_alpha_mean": q(alpha),
@@ -89,7 +120,19 @@ def main() -> None:
         "scale_mean": round(float(scale.mean()), 3),
         "scale_std": round(float(scale.std()), 4),
     }
-    print(json.dumps(report, indent=2))
+    if model.cfg.variant == "rgb":
+        out["colour_by_label"] = {
+            c: {
+                "voxels": int(v[0]),
+                "input_mean": round(float(v[1] / v[0]), 4),
+                "recon_mean": round(float(v[2] / v[0]), 4),
+                "rmse": round(float((v[3] / v[0]).sqrt()), 4),
+                "bg_mask_mean": round(float(v[4] / v[0]), 4),
+            }
+            for c, v in colour.items()
+            if v[0] > 0
+        }
+    return out
 
 
 if __name__ == "__main__":

@@ -1,0 +1,73 @@
+"""scripts/voxel_particle_report.py: the per-class numbers against hand-computed values on a tiny model."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+import torch
+
+from dlp3d.core.models.voxel.config import DLP3DVoxelConfig
+from dlp3d.core.models.voxel.model import DLP3DVoxel
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _module():
+    spec = importlib.util.spec_from_file_location("vpr", ROOT / "scripts" / "voxel_particle_report.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _batch(B=2, r=16):
+    x = torch.zeros(B, 3, r, r, r)
+    occ = torch.zeros(B, 1, r, r, r)
+    lab = torch.full((B, r, r, r), -1, dtype=torch.long)
+    x[:, :, 0], occ[:, :, 0], lab[:, 0] = 0.5, 1.0, 0  # table (z = 0 slice)
+    x[:, :, 1:5, 4:8, 4:8], occ[:, :, 1:5, 4:8, 4:8], lab[:, 1:5, 4:8, 4:8] = 0.9, 1.0, 1  # one object
+    return {"x": x, "occ": occ, "labels": lab}
+
+
+def _model(variant="rgb"):
+    torch.manual_seed(0)
+    cfg = DLP3DVoxelConfig(
+        variant=variant,
+        num_proposals=8,
+        num_particles=4,
+        base_channels=4,
+        fg_mults=(1, 2),
+        bg_mults=(1, 2),
+        patch_size=4,
+        hidden_dim=32,
+        kmeans_keep=1000,
+        kmeans_samples=256,
+    )
+    return DLP3DVoxel(cfg, (16, 16, 16))
+
+
+def test_colour_by_label_matches_the_model_reconstruction_and_shares_sum_to_one():
+    vpr, model, batch = _module(), _model(), _batch()
+    rep = vpr.particle_report(model, [batch, batch])
+    assert rep["frames"] == 4
+    for share in rep["position_share"].values():
+        assert sum(share.values()) == pytest.approx(1.0, abs=2e-3)
+    col = rep["colour_by_label"]
+    assert col["background"]["voxels"] == 4 * 16 * 16 and col["foreground"]["voxels"] == 4 * 64
+    assert col["background"]["input_mean"] == pytest.approx(0.5) and col["foreground"]["input_mean"] == 0.9
+    assert col["empty"]["input_mean"] == 0.0
+    with torch.no_grad():  # the same numbers by hand from the model's own reconstruction (eval mode)
+        out = model.reconstruct(batch)
+    obj = batch["labels"] == 1
+    rec = out.recon[:, :3].permute(0, 2, 3, 4, 1)[obj]
+    assert col["foreground"]["recon_mean"] == pytest.approx(float(rec.mean()), abs=1e-4)
+    assert col["foreground"]["rmse"] == pytest.approx(float(((rec - 0.9) ** 2).mean().sqrt()), abs=1e-4)
+    assert col["foreground"]["bg_mask_mean"] == pytest.approx(float(out.bg_mask[:, 0][obj].mean()), abs=1e-4)
+
+
+def test_occupancy_models_have_no_colour_section_and_unlabelled_data_is_refused():
+    vpr = _module()
+    batch = _batch()
+    batch["x"] = batch["occ"]
+    assert "colour_by_label" not in vpr.particle_report(_model("occ"), [batch])
+    with pytest.raises(ValueError, match="no instance labels"):
+        vpr.particle_report(_model(), [{"x": _batch()["x"]}])

@@ -1,21 +1,10 @@
 """scripts/protocol_cost.py: training time of results, summed over resumed calls."""
 
-import importlib.util
 import json
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
-def _module():
-    spec = importlib.util.spec_from_file_location("protocol_cost", ROOT / "scripts" / "protocol_cost.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_history_time_adds_each_calls_last_elapsed_and_sources_are_preferred_in_order(tmp_path):
-    pc = _module()
+def test_history_time_adds_each_calls_last_elapsed_and_sources_are_preferred_in_order(tmp_path, load_script):
+    pc = load_script("protocol_cost")
     # a run interrupted after 30 s and resumed for 50 s more (elapsed_s restarts in the second call)
     hist = [{"elapsed_s": 10.0}, {"elapsed_s": 30.0}, {"elapsed_s": 5.0}, {"elapsed_s": 50.0}]
     assert pc.history_seconds(hist) == 80.0

@@ -1,22 +1,10 @@
 """scripts/voxel_particle_report.py: the per-class numbers against hand-computed values on a tiny model."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 import torch
 
-from dlp3d.core.models.voxel.config import DLP3DVoxelConfig
 from dlp3d.core.models.voxel.model import DLP3DVoxel
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def _module():
-    spec = importlib.util.spec_from_file_location("vpr", ROOT / "scripts" / "voxel_particle_report.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from dlp3d.core.models.voxel.presets import presets
 
 
 def _batch(B=2, r=16):
@@ -30,23 +18,12 @@ def _batch(B=2, r=16):
 
 def _model(variant="rgb"):
     torch.manual_seed(0)
-    cfg = DLP3DVoxelConfig(
-        variant=variant,
-        num_proposals=8,
-        num_particles=4,
-        base_channels=4,
-        fg_mults=(1, 2),
-        bg_mults=(1, 2),
-        patch_size=4,
-        hidden_dim=32,
-        kmeans_keep=1000,
-        kmeans_samples=256,
-    )
+    cfg = presets("smoke", "generic-shapes-rgb", variant).model  # 16³, K = 8, M = 4
     return DLP3DVoxel(cfg, (16, 16, 16))
 
 
-def test_colour_by_label_matches_the_model_reconstruction_and_shares_sum_to_one():
-    vpr, model, batch = _module(), _model(), _batch()
+def test_colour_by_label_matches_the_model_reconstruction_and_shares_sum_to_one(load_script):
+    vpr, model, batch = load_script("voxel_particle_report"), _model(), _batch()
     rep = vpr.particle_report(model, [batch, batch])
     assert rep["frames"] == 4
     for share in rep["position_share"].values():
@@ -64,8 +41,8 @@ def test_colour_by_label_matches_the_model_reconstruction_and_shares_sum_to_one(
     assert col["foreground"]["bg_mask_mean"] == pytest.approx(float(out.bg_mask[:, 0][obj].mean()), abs=1e-4)
 
 
-def test_occupancy_models_have_no_colour_section_and_unlabelled_data_is_refused():
-    vpr = _module()
+def test_occupancy_models_have_no_colour_section_and_unlabelled_data_is_refused(load_script):
+    vpr = load_script("voxel_particle_report")
     batch = _batch()
     batch["x"] = batch["occ"]
     assert "colour_by_label" not in vpr.particle_report(_model("occ"), [batch])

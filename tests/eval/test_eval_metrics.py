@@ -206,8 +206,10 @@ def test_compute_metrics_dispatch_voxels_and_rgbd():
     labels = torch.where(occ[:, 0] > 0, torch.randint(1, 3, (2, 4, 4, 4)), torch.full((2, 4, 4, 4), -1))
     out = ReconOutput(recon=x.clone(), entity_masks=torch.rand(2, 3, 4, 4, 4))
     m = compute_metrics({"x": x, "occ": occ, "labels": labels}, out, "voxels")
-    assert set(m) == {"masked_psnr", "iou", "fg_ari"} and m["masked_psnr"].shape == (2,)
+    assert set(m) == {"masked_psnr", "iou", "fg_ari", "object_recall"} and m["masked_psnr"].shape == (2,)
     assert (m["masked_psnr"] == 100).all()
+    m = compute_metrics({"x": x, "occ": occ, "labels": labels}, out, "voxels", robot_label=2)
+    assert set(m) == {"masked_psnr", "iou", "fg_ari", "fg_ari_objects", "object_recall"}
     with pytest.raises(ValueError, match="differs"):
         compute_metrics({"x": x, "occ": occ}, ReconOutput(recon=x[:, :1]), "voxels")
     rgb = torch.rand(2, 3, 32, 32)
@@ -229,3 +231,41 @@ def test_compute_metrics_dispatch_voxels_and_rgbd():
     assert m["psnr"].tolist() == [100.0, 100.0]
     assert m["depth_mae_m"].tolist() == pytest.approx([0.1, 0.1], abs=1e-5)
     assert m["lpips"].tolist() == pytest.approx([0.0, 0.0], abs=1e-6)
+
+
+def test_object_recall_hand_computed():
+    from dlp3d.eval.metrics.ari import object_recall
+
+    # one sample, 1-D "scene" of 8 elements: object 1 on [0, 4), object 2 on [4, 6), table 0 on 6, empty 7
+    labels = torch.tensor([[1, 1, 1, 1, 2, 2, 0, -1]])
+    m = torch.zeros(1, 2, 8)
+    m[0, 0, :2] = 1.0  # entity 0 covers half of object 1 (exactly the threshold)
+    m[0, 1, 2:4] = 0.4  # entity 1 covers 0.2 of object 1 …
+    m[0, 1, 4] = 0.9  # … and 0.45 of object 2 (below 0.5)
+    assert object_recall(m, labels).tolist() == [0.5]
+    m[0, 1, 5] = 0.2  # object 2 now 0.55 covered by entity 1
+    assert object_recall(m, labels).tolist() == [1.0]
+    # split coverage does not count: no single entity covers ≥ half
+    split = torch.zeros(1, 2, 8)
+    split[0, 0, 0] = split[0, 1, 1] = 1.0
+    split[0, 1, 2] = 0.9  # object 1: entity 1 covers 1.9 / 4 < 0.5
+    split[0, 0, 4] = split[0, 1, 5] = 0.9  # object 2: 0.45 each
+    assert object_recall(split, labels).tolist() == [0.0]
+    assert math.isnan(object_recall(m, torch.tensor([[0, 0, 0, 0, 0, 0, 0, -1]])).item())
+
+
+def test_fg_ari_objects_leaves_the_robot_out():
+    # two cubes split perfectly by two particles; the robot (label 3) is painted by particle 0 as well:
+    # fg_ari (robot included) is below 1, fg_ari_objects (robot left out) is exactly 1
+    labels = torch.tensor([[1, 1, 2, 2, 3, 3, 0]]).reshape(1, 1, 1, 7)
+    masks = torch.zeros(1, 2, 1, 1, 7)
+    masks[0, 0, ..., [0, 1, 4, 5]] = 1.0
+    masks[0, 1, ..., [2, 3]] = 1.0
+    x = torch.zeros(1, 3, 1, 1, 7)
+    occ = torch.ones(1, 1, 1, 1, 7)
+    m = compute_metrics(
+        {"x": x, "occ": occ, "labels": labels}, ReconOutput(recon=x, entity_masks=masks), "voxels", 3
+    )
+    assert m["fg_ari_objects"].item() == pytest.approx(1.0)
+    assert m["fg_ari"].item() < 0.7
+    assert m["object_recall"].item() == 1.0

@@ -102,6 +102,23 @@ class _Frames(Dataset):
     def __len__(self) -> int:
         return len(self._index)
 
+    @property
+    def robot_label(self) -> int:
+        """The robot's instance label, K + 1 for K task objects (the largest label any stored voxel has: the
+        robot is in every frame)."""
+        if not hasattr(self, "_robot_label"):
+            d = self.demos[0]
+            key = next(k for k in self.store.shard(d) if k.startswith("vox_"))
+            self._robot_label = int(np.max(self.store.shard(d)[key]["labels"][:]))
+        return self._robot_label
+
+    @property
+    def label_groups(self) -> dict[str, list[int]]:
+        """Instance-label groups for per-label diagnostics: ``table`` (0: table and static scene), each task
+        object (``object1`` … in the env's object order, e.g. stack's cube A and cube B) and ``robot``."""
+        r = self.robot_label
+        return {"table": [0], **{f"object{k}": [k] for k in range(1, r)}, "robot": [r]}
+
     def locate(self, index: int) -> tuple[str, int]:
         """``(demo, t)`` of sample ``index``."""
         if not 0 <= index < len(self._index):

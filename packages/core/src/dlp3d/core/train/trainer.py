@@ -603,6 +603,10 @@ def _train(
         file=sys.stderr,
     )
     train_terms: dict[str, float] = {}
+    # per-label diagnostics (models with a ``diagnostics(batch, out, groups)`` method; datasets may name their
+    # label groups with ``label_groups``, e.g. each cube, the robot and the table)
+    has_diag = callable(getattr(model, "diagnostics", None))
+    label_groups = getattr(train_ds, "label_groups", None)
     metrics_file = open(metrics_path, "a", encoding="utf-8") if main else None  # noqa: SIM115
 
     def log_row(row: dict[str, Any]) -> None:
@@ -689,6 +693,7 @@ def _train(
             optimizer.step()
 
             if step % tc.log_every == 0 or step == tc.steps:
+                diag = model.diagnostics(batch, out_d, label_groups) if has_diag and main else {}
                 log_row(
                     {
                         "split": "train",
@@ -697,6 +702,7 @@ def _train(
                         "grad_norm": grad_norm,
                         "lr": optimizer.param_groups[0]["lr"],
                         "elapsed_s": round(time.time() - t0, 3),
+                        **diag,
                     }
                 )
             bar.set_postfix({k: f"{v:.4g}" for k, v in train_terms.items()}, refresh=False)

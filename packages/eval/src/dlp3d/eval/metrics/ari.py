@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["foreground_ari"]
+__all__ = ["foreground_ari", "object_recall"]
 
 
 def _comb2(x: torch.Tensor) -> torch.Tensor:
@@ -75,3 +75,30 @@ def foreground_ari(
         torch.ones_like(denom),
     )
     return torch.where(n > 0, ari, torch.full_like(ari, float("nan")))
+
+
+def object_recall(entity_masks: torch.Tensor, labels: torch.Tensor, threshold: float = 0.5) -> torch.Tensor:
+    """Share of the objects (instance labels ``k ≥ 1``) of which ONE entity's mask covers at least
+    ``threshold`` of the voxels / pixels: ``max_m Σ_{u ∈ k} mask_m(u) / |k| ≥ threshold``.
+
+    entity_masks ``[B, E, *S]`` (soft, background excluded), labels ``[B, *S]``. Returns ``[B]`` float64
+    (NaN for a sample without objects). Pass labels with excluded instances (e.g. the robot) set to 0.
+    """
+    if labels.shape[0] != entity_masks.shape[0] or labels.shape[1:] != entity_masks.shape[2:]:
+        raise ValueError(
+            f"object_recall: labels {tuple(labels.shape)} do not match entity_masks "
+            f"{tuple(entity_masks.shape)} (expected labels [B, *spatial])"
+        )
+    B, E = entity_masks.shape[:2]
+    lab = labels.flatten(1).long()
+    n_lab = int(lab.max().clamp_min(0)) + 1
+    masks = entity_masks.flatten(2).double()  # [B, E, N]
+    onehot = torch.zeros(B, n_lab, lab.shape[1], dtype=torch.float64, device=lab.device)
+    onehot.scatter_(1, lab.clamp_min(0).unsqueeze(1), (lab >= 0).double().unsqueeze(1))
+    size = onehot.sum(2)[:, 1:]  # [B, n_lab - 1] voxels per object
+    covered = torch.einsum("ben,bkn->bek", masks, onehot[:, 1:])  # [B, E, n_lab - 1]
+    frac = covered.amax(1) / size.clamp_min(1)
+    present = size > 0
+    hit = ((frac >= threshold) & present).double().sum(1)
+    n_obj = present.double().sum(1)
+    return torch.where(n_obj > 0, hit / n_obj.clamp_min(1), torch.full_like(n_obj, float("nan")))

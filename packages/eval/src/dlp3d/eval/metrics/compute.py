@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import torch
 
-from .ari import foreground_ari
+from .ari import foreground_ari, object_recall
 from .image import depth_error, psnr, ssim
 from .perceptual import lpips
 from .voxel import iou, masked_psnr, predicted_occupancy
@@ -32,6 +32,8 @@ HIGHER_IS_BETTER = {
     "depth_rmse_m": False,
     "depth_mae_m": False,
     "fg_ari": True,
+    "fg_ari_objects": True,
+    "object_recall": True,
 }
 
 
@@ -44,13 +46,21 @@ def metric_names(kind: str, channels: int) -> list[str]:
     raise ValueError(f"unknown dataset kind {kind!r} (expected 'voxels' or 'rgbd')")
 
 
-def _ari(out, labels: torch.Tensor) -> torch.Tensor | None:
+def _decomposition(out, labels: torch.Tensor | None, robot_label: int | None) -> dict[str, torch.Tensor]:
+    """``fg_ari`` (every labelled instance, the robot included), ``object_recall`` (task objects only) and,
+    where the scene has a robot, ``fg_ari_objects`` (the robot's voxels left out)."""
     em = getattr(out, "entity_masks", None)
     if em is None or labels is None:
-        return None
+        return {}
     if labels.shape[1:] != em.shape[2:]:
-        return None  # masks at another resolution than the labels: not scored
-    return foreground_ari(em.float(), labels, getattr(out, "bg_mask", None))
+        return {}  # masks at another resolution than the labels: not scored
+    bg = getattr(out, "bg_mask", None)
+    res = {"fg_ari": foreground_ari(em.float(), labels, bg)}
+    objects = labels if robot_label is None else labels.masked_fill(labels == robot_label, 0)
+    if robot_label is not None:
+        res["fg_ari_objects"] = foreground_ari(em.float(), objects, bg)
+    res["object_recall"] = object_recall(em.float(), objects)
+    return res
 
 
 def psnr_masked(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -66,10 +76,12 @@ def psnr_masked(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -
 
 
 @torch.no_grad()
-def compute_metrics(batch: dict, out, kind: str) -> dict[str, torch.Tensor]:
+def compute_metrics(batch: dict, out, kind: str, robot_label: int | None = None) -> dict[str, torch.Tensor]:
     """Per-sample metrics ``{name: [B] float64, CPU}`` of a collated ``batch`` and its reconstruction ``out``.
 
-    ``kind`` is the dataset kind (``"voxels"`` or ``"rgbd"``). For RGB-voxel models the predicted occupancy is
+    ``kind`` is the dataset kind (``"voxels"`` or ``"rgbd"``); ``robot_label`` the robot's instance label in
+    robot scenes (its voxels / pixels are left out of ``fg_ari_objects`` and ``object_recall``). For RGB-voxel
+    models the predicted occupancy is
     ``out.occupancy`` (a probability, thresholded at 0.5) when the output carries one, else ``‖RGB‖₂ > 0.1``.
     """
     x = batch["x"]
@@ -91,9 +103,7 @@ def compute_metrics(batch: dict, out, kind: str) -> dict[str, torch.Tensor]:
         res["iou"] = iou(
             predicted_occupancy(rec, occ_prob.to(x.device) if occ_prob is not None else None), occ
         )
-        a = _ari(out, batch.get("labels"))
-        if a is not None:
-            res["fg_ari"] = a
+        res.update(_decomposition(out, batch.get("labels"), robot_label))
     elif kind == "rgbd":
         multi = x.ndim == 5
         B = x.shape[0]
@@ -110,9 +120,7 @@ def compute_metrics(batch: dict, out, kind: str) -> dict[str, torch.Tensor]:
         if rgb_only:
             if multi:
                 res = {k: v.view(B, -1).nanmean(1) for k, v in res.items()}
-            a = _ari(out, batch.get("labels"))
-            if a is not None:
-                res["fg_ari"] = a
+            res.update(_decomposition(out, batch.get("labels"), robot_label))
             return {k: v.detach().double().cpu() for k, v in res.items()}
         res["psnr_depth"] = psnr_masked(ri[:, 3:4].clamp(0, 1), xi[:, 3:4], valid)
         near = torch.as_tensor(batch["near"], dtype=torch.float64, device=x.device).reshape(-1)
@@ -125,9 +133,7 @@ def compute_metrics(batch: dict, out, kind: str) -> dict[str, torch.Tensor]:
         res.update(depth_error(pred_m, flat(batch["depth"]).double(), valid))
         if multi:
             res = {k: v.view(B, -1).nanmean(1) for k, v in res.items()}
-        a = _ari(out, batch.get("labels"))
-        if a is not None:
-            res["fg_ari"] = a
+        res.update(_decomposition(out, batch.get("labels"), robot_label))
     else:
         raise ValueError(f"unknown dataset kind {kind!r} (expected 'voxels' or 'rgbd')")
     return {k: v.detach().double().cpu() for k, v in res.items()}

@@ -148,6 +148,7 @@ def _evaluate(model, cfg, job: Job, device) -> tuple[dict[str, list[float]], int
     bs = job.eval_batch_size or cfg.train.batch_size
     loader = DataLoader(test, batch_size=bs, shuffle=False, collate_fn=default_collate)
     per: dict[str, list[float]] = {}
+    robot_label = getattr(test, "robot_label", None)  # robot scenes: left out of the object-only metrics
     model.eval()
     torch.manual_seed(job.seed)
     first_batch = None
@@ -164,7 +165,7 @@ def _evaluate(model, cfg, job: Job, device) -> tuple[dict[str, list[float]], int
             out = model.reconstruct(batch)
             if first_batch is None:
                 first_batch = (batch, out)
-            for k, v in compute_metrics(batch, out, spec.kind).items():
+            for k, v in compute_metrics(batch, out, spec.kind, robot_label).items():
                 per.setdefault(k, []).extend(v.tolist())
     return per, len(test), {"spec": spec, "first": first_batch, "data_checksum": dataset_checksum(test)}
 

@@ -30,15 +30,22 @@ _P_MAX = 1.0 - 1e-6
 
 
 def composite_rgb_from_sums(
-    sum_alpha: torch.Tensor, sum_alpha_rgb: torch.Tensor, bg_rgb: torch.Tensor
+    sum_alpha: torch.Tensor,
+    sum_alpha_rgb: torch.Tensor,
+    bg_rgb: torch.Tensor,
+    *,
+    scale_objects: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``sum_alpha [B, 1, ...]`` = Σ ᾱ_m, ``sum_alpha_rgb [B, 3, ...]`` = Σ ᾱ_m c_m, ``bg_rgb [B, 3, ...]``.
 
+    ``scale_objects=False`` is the authors' code's form ``x̂ = m_bg c_bg + c_obj`` (no ``(1 − m_bg)``).
     Returns ``(x̂ [B, 3, ...], m_bg [B, 1, ...])``.
     """
     sum_alpha, sum_alpha_rgb, bg_rgb = sum_alpha.float(), sum_alpha_rgb.float(), bg_rgb.float()
     c_obj = sum_alpha_rgb / (sum_alpha + COMPOSITE_EPS)
     m_bg = 1.0 - sum_alpha.clamp(max=1.0)
+    if not scale_objects:
+        return m_bg * bg_rgb + c_obj, m_bg
     return m_bg * bg_rgb + (1.0 - m_bg) * c_obj, m_bg
 
 
@@ -63,13 +70,18 @@ def log1m_clamped(p: torch.Tensor) -> torch.Tensor:
 
 
 def composite_occ_from_logsum(
-    log1m_obj: torch.Tensor, bg_logit: torch.Tensor
+    log1m_obj: torch.Tensor, bg_logit: torch.Tensor, bg_factor: torch.Tensor | None = None
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """``log1m_obj [B, 1, ...]`` = Σ_m log(1 − z_t π_m); ``bg_logit [B, 1, ...]`` background occupancy logits.
+    """``log1m_obj [B, 1, ...]`` = Σ_m log(1 − z_t π_m); ``bg_logit [B, 1, ...]`` background occupancy logits;
+    ``bg_factor`` r (a scalar tensor) scales the background's occupancy to r·π_bg (None: r = 1).
 
     Returns ``(π_rec, log(1 − π_rec))``, the latter computed stably as logsigmoid(−ℓ_bg) + Σ log(1 − z_t π_m).
     """
-    log1m_rec = F.logsigmoid(-bg_logit.float()) + log1m_obj.float()
+    if bg_factor is None:
+        log_bg = F.logsigmoid(-bg_logit.float())
+    else:
+        log_bg = log1m_clamped(bg_factor * torch.sigmoid(bg_logit.float()))
+    log1m_rec = log_bg + log1m_obj.float()
     return -torch.expm1(log1m_rec), log1m_rec
 
 

@@ -80,6 +80,15 @@ class DLP3DVoxelConfig(Config):
     d_bg: int = doc(4, "d_bg: background latent z_bg dimension")
     interaction_layers: int = doc(1, "interaction-encoder transformer layers (authors: 1)")
     interaction_heads: int = doc(1, "interaction-encoder attention heads (authors: 1)")
+    selection_offset_weight: float = doc(
+        1.0,
+        "w in the M-of-K selection score trace(Σ_k) + w·Σ_d exp(offset_logvar_kd) (smallest kept): 1 = the "
+        "paper's 'proposal and offset uncertainties'; 0 = the proposal covariance trace only, as the "
+        "authors' code selects. At initialisation the untrained offset term (≈ 3 summed over axes) dwarfs "
+        "the traces (≈ 0.006 for a cube, 0.04 for the table on MimicGen at 32³), so with w = 1 the choice "
+        "is the head's noise and small objects are rarely kept",
+        compat=1.0,
+    )
     bg_mask_threshold: float = doc(
         0.2, "particles with z_t above this mask their box out of the background encoder's input"
     )
@@ -105,6 +114,38 @@ class DLP3DVoxelConfig(Config):
         "transparent (at 0.5 they paint grey over the empty voxels of their boxes and the optimiser switches "
         "the particles off before they learn the objects)",
     )
+    static_background: bool = doc(
+        False,
+        "z_bg ≡ 0: no background encoder; the background decoder paints one learned volume for every sample "
+        "(the table and walls), so nothing that moves (arm, cubes) can be explained by the background",
+        compat=False,
+    )
+    bg_warmup: int = doc(
+        0,
+        "foreground first: training forward passes during which the background paints nothing (its colour "
+        "or occupancy is multiplied by r = 0), so the particles must explain the scene before the background "
+        "can take it (on robot frames the background otherwise paints > 99 % of every occupied voxel by step "
+        "0 and a particle's colour gradient, scaled by its alpha, vanishes); 0 disables",
+        compat=0,
+    )
+    bg_ramp: int = doc(
+        0,
+        "forward passes after bg_warmup over which r rises linearly from 0 to 1 (0 = a step at bg_warmup)",
+        compat=0,
+    )
+    bg_out_init_std: float | None = doc(
+        None,
+        "std of the background decoder's final conv weights at initialisation (bias 0 for rgb); None = "
+        "PyTorch's default init. Small values start the background near a constant (the authors use 0.005)",
+        compat=None,
+    )
+    composite: Literal["paper", "authors"] = doc(
+        "paper",
+        "rgb compositing: 'paper' x̂ = m_bg·c_bg + (1 − m_bg)·c_obj; 'authors' x̂ = m_bg·c_bg + c_obj (the "
+        "authors' code: the particle colour is not scaled by its coverage, so a faint particle still gets "
+        "its full colour gradient)",
+        compat="paper",
+    )
     occ_bias_init: float = doc(0.05, "p0: the final occupancy-logit biases start at logit(p0) (paper: 0.05)")
     # --- losses ------------------------------------------------------------------------------------------
     chroma: bool = doc(
@@ -121,6 +162,19 @@ class DLP3DVoxelConfig(Config):
     beta_f: float = doc(
         0.005, "β_f: extra weight of the appearance (z_f, z_bg) KLs inside the KL term (paper: 0.005)"
     )
+    beta_kl_bg: float | None = doc(
+        None,
+        "weight of KL(z_bg) inside the KL term; None = β_f (the paper). The background latent's KL weight is "
+        "then β_KL·β_f (0.001 at GenericShapes' β), cheap enough for z_bg to encode the arm pose",
+        compat=None,
+    )
+    occupied_weight: float = doc(
+        1.0,
+        "rgb: weight of ground-truth-occupied voxels in the summed colour MSE (empty voxels keep 1). Most "
+        "of a particle's window is empty, so at weight 1 any alpha outside its object costs more than the "
+        "object gains",
+        compat=1.0,
+    )
     beta_obj: float = doc(0.02, "β_obj: weight of the active-particle regulariser (Σ_m z_t)² (paper: 0.02)")
     prior_offset_std: float = doc(0.2, "σ of the offset prior N(0, σ²) on Δz_p (0.2 at glimpse ratio 0.25)")
     prior_scale_std: float = doc(
@@ -128,6 +182,11 @@ class DLP3DVoxelConfig(Config):
     )
     prior_t_a: float = doc(0.01, "a of the transparency prior Beta(a, b) (paper: 0.01)")
     prior_t_b: float = doc(0.01, "b of the transparency prior Beta(a, b) (paper: 0.01)")
+
+    @property
+    def kl_bg_weight(self) -> float:
+        """Weight of KL(z_bg) inside the KL term (``beta_kl_bg``, or β_f when unset)."""
+        return self.beta_f if self.beta_kl_bg is None else self.beta_kl_bg
 
     @property
     def in_channels(self) -> int:
@@ -158,9 +217,13 @@ class DLP3DVoxelConfig(Config):
         ):
             if getattr(self, name) < 1:
                 err(name, "must be >= 1")
-        for name in ("kmeans_iters", "transparency_warmup"):
+        for name in ("kmeans_iters", "transparency_warmup", "bg_warmup", "bg_ramp"):
             if getattr(self, name) < 0:
                 err(name, "must be >= 0")
+        if self.beta_kl_bg is not None and self.beta_kl_bg < 0:
+            err("beta_kl_bg", "must be >= 0 (or None = beta_f)")
+        if self.bg_out_init_std is not None and not self.bg_out_init_std > 0:
+            err("bg_out_init_std", "must be > 0 (or None = the default init)")
         if self.num_particles > self.num_proposals:
             raise ConfigError(
                 f"DLP3DVoxelConfig.num_particles: M={self.num_particles} must be <= "
@@ -205,6 +268,8 @@ class DLP3DVoxelConfig(Config):
             "beta_obj",
             "kmeans_ridge",
             "kmeans_min_weight",
+            "selection_offset_weight",
+            "occupied_weight",
         ):
             if getattr(self, name) < 0:
                 err(name, "must be >= 0")

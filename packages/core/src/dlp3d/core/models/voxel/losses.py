@@ -1,8 +1,9 @@
 """Loss terms of 3D-DLP-VC / 3D-DLP-V (each returned separately; weights from the config).
 
 Reconstruction (summed over voxels and channels, averaged over the batch):
-* RGB:  L_rec = Σ_u ‖x̂ − x‖² + λ_chroma Σ_u m(u) ‖Ĉ − C‖², with C = x − mean_c(x)·1 the chrominance and m the
-  GROUND-TRUTH occupancy channel (never a colour threshold).
+* RGB:  L_rec = Σ_u w(u) ‖x̂ − x‖² + λ_chroma Σ_u m(u) ‖Ĉ − C‖², with C = x − mean_c(x)·1 the chrominance
+  and m the GROUND-TRUTH occupancy channel (never a colour threshold); w(u) = ``occupied_weight`` on
+  occupied voxels, 1 elsewhere (the paper: 1 everywhere).
 * Occupancy: positive-weighted BCE, α = (1 − f)/f with f the batch occupancy fraction, computed from
   log π_rec and log(1 − π_rec) (stable), plus λ_dice · soft Dice
   1 − (2⟨π, x⟩ + ε)/(‖π‖₁ + ‖x‖₁ + ε) per sample; or the MSE ablation Σ_u (π_rec − x)².
@@ -30,16 +31,28 @@ def chroma(x: torch.Tensor) -> torch.Tensor:
 
 
 def rgb_recon_loss(
-    x_hat: torch.Tensor, x: torch.Tensor, occ: torch.Tensor | None, *, use_chroma: bool, lambda_chroma: float
+    x_hat: torch.Tensor,
+    x: torch.Tensor,
+    occ: torch.Tensor | None,
+    *,
+    use_chroma: bool,
+    lambda_chroma: float,
+    occupied_weight: float = 1.0,
 ) -> dict[str, torch.Tensor]:
     """``{"mse", "chroma"}``: summed squared error and summed masked chroma error, each averaged over the
     batch.
 
-    ``occ [B, 1, ...]`` is required when ``use_chroma`` (the chroma term needs the ground-truth occupancy).
+    ``occ [B, 1, ...]`` is required when ``use_chroma`` (the chroma term needs the ground-truth occupancy) or
+    ``occupied_weight != 1`` (the squared error of occupied voxels is multiplied by it).
     """
     x_hat, x = x_hat.float(), x.float()
     B = x.shape[0]
-    mse = (x_hat - x).pow(2).reshape(B, -1).sum(1).mean()
+    se = (x_hat - x).pow(2)
+    if occupied_weight != 1.0:
+        if occ is None:
+            raise ValueError("rgb_recon_loss: occupied_weight needs batch['occ'] [B, 1, D, H, W]")
+        se = se * (1.0 + (occupied_weight - 1.0) * occ.float())
+    mse = se.reshape(B, -1).sum(1).mean()
     out = {"mse": mse}
     if use_chroma:
         if occ is None:

@@ -32,6 +32,7 @@ from dlp3d.core.models.voxel.compositing import (
 )
 from dlp3d.core.models.voxel.config import DLP3DVoxelConfig
 from dlp3d.core.models.voxel.decoder import BackgroundDecoder, ParticleDecoder
+from dlp3d.core.models.voxel.diagnostics import label_diagnostics
 from dlp3d.core.models.voxel.encoder import AttributeHead, GlimpseCNN, InteractionEncoder, VolumeCNN
 from dlp3d.core.models.voxel.losses import kl_terms, occ_recon_loss, rgb_recon_loss
 from dlp3d.core.models.voxel.priors import Proposals, SSMPrior, kmeans_prior_occ, kmeans_prior_rgb
@@ -79,6 +80,11 @@ class DLP3DVoxel(nn.Module):
             cfg.d_obj, patch_ch, cfg.patch_size, b, cfg.fg_mults, h, occ_init, alpha_init
         )
         self.bg_dec = BackgroundDecoder(cfg.d_bg, C, self.spatial_shape, b, cfg.bg_mults, h, occ_init)
+        if cfg.bg_out_init_std is not None:
+            with torch.no_grad():
+                self.bg_dec.out_conv.weight.normal_(0.0, cfg.bg_out_init_std)
+                if occ_init is None:
+                    self.bg_dec.out_conv.bias.zero_()
         # training forward passes seen (persistent, so a resumed run continues the warm-up exactly)
         self.register_buffer("train_steps", torch.zeros((), dtype=torch.long))
 
@@ -145,7 +151,9 @@ class DLP3DVoxel(nn.Module):
         att = {k: v.reshape(B, K, *v.shape[1:]) for k, v in att.items()}
         # select the M most confident proposals: proposal covariance trace + offset variance
         with torch.no_grad():
-            score = prop.cov.diagonal(dim1=-2, dim2=-1).sum(-1) + att["offset_logvar"].exp().sum(-1)
+            score = prop.cov.diagonal(dim1=-2, dim2=-1).sum(-1)
+            if cfg.selection_offset_weight:
+                score = score + cfg.selection_offset_weight * att["offset_logvar"].exp().sum(-1)
             idx = torch.topk(-score, M, dim=1).indices  # [B, M]
 
         def pick(t: torch.Tensor) -> torch.Tensor:
@@ -165,12 +173,19 @@ class DLP3DVoxel(nn.Module):
         s = self._place_scale(z_s)
         g1 = extract_glimpses(x, z_p, s, self.g)  # [B, M, C, g, g, g]
         f_bar = self.app_head(self.app_cnn(g1.flatten(0, 1))).float().reshape(B, M, cfg.d_obj)
-        mask = box_mask(z_p, s, z_t > cfg.bg_mask_threshold, self.spatial_shape, cfg.max_scale)
-        bg_bar = self.bg_enc(x * (1.0 - mask)).float()
+        if cfg.static_background:
+            bg_bar = f_bar.new_zeros(B, cfg.d_bg)
+        else:
+            mask = box_mask(z_p, s, z_t > cfg.bg_mask_threshold, self.spatial_shape, cfg.max_scale)
+            bg_bar = self.bg_enc(x * (1.0 - mask)).float()
         f_res, f_logvar, bg_res, bg_logvar = self.interaction(z_p, z_s, z_t, f_bar, bg_bar)
         f_mu, bg_mu = f_bar + f_res, bg_bar + bg_res
         z_f = reparameterize(f_mu, f_logvar, sample)
-        z_bg = reparameterize(bg_mu, bg_logvar, sample)
+        if cfg.static_background:  # z_bg ≡ 0 exactly (its KL to N(0, 1) is then 0)
+            bg_mu, bg_logvar = torch.zeros_like(bg_mu), torch.zeros_like(bg_logvar)
+            z_bg = torch.zeros_like(bg_mu)
+        else:
+            z_bg = reparameterize(bg_mu, bg_logvar, sample)
         particles = Particles(z_p=z_p, z_s=z_s, z_t=z_t, z_f=z_f, z_bg=z_bg, proposals=kp)
         return {
             "particles": particles,
@@ -190,8 +205,20 @@ class DLP3DVoxel(nn.Module):
         }
 
     # ------------------------------------------------------------------ decoder
+    def bg_factor(self) -> torch.Tensor | None:
+        """r ∈ [0, 1], the factor on the background's colour / occupancy under the foreground-first schedule
+        (0 for ``bg_warmup`` passes, then a linear ramp over ``bg_ramp``), from the persistent pass counter so
+        a resumed run continues it exactly; None when the schedule is off or over (r = 1)."""
+        cfg = self.cfg
+        if cfg.bg_warmup == 0 and cfg.bg_ramp == 0:
+            return None
+        t = self.train_steps.float() - cfg.bg_warmup
+        r = (t + 1.0) / (cfg.bg_ramp + 1.0) if cfg.bg_ramp > 0 else (t >= 0).float()
+        return r.clamp(0.0, 1.0)
+
     def _decode(self, p: Particles, per_particle: bool) -> dict[str, torch.Tensor]:
         cfg = self.cfg
+        r = self.bg_factor()
         B, M = p.z_t.shape
         P = cfg.patch_size
         logits = self.particle_dec(p.z_f.reshape(B * M, -1)).reshape(B, M, -1, P, P, P)
@@ -212,8 +239,12 @@ class DLP3DVoxel(nn.Module):
                     torch.cat([a_bar, a_bar * rgb], dim=2), placed.index, self.spatial_shape
                 )
                 bg_rgb = torch.sigmoid(bg)
-                recon, m_bg = composite_rgb_from_sums(sums[:, :1], sums[:, 1:], bg_rgb)
-                out.update(recon=recon, bg_mask=m_bg, bg=bg_rgb)
+                if r is not None:
+                    bg_rgb = r * bg_rgb
+                recon, m_bg = composite_rgb_from_sums(
+                    sums[:, :1], sums[:, 1:], bg_rgb, scale_objects=cfg.composite == "paper"
+                )
+                out.update(recon=recon, bg_mask=m_bg, bg=bg_rgb, fg_cover=sums[:, :1])
                 if per_particle:
                     full = scatter_windows(
                         torch.cat([a_bar, rgb], dim=2),
@@ -227,8 +258,15 @@ class DLP3DVoxel(nn.Module):
             else:
                 log1m = log1m_clamped(gate * v)
                 logsum = scatter_windows(log1m, placed.index, self.spatial_shape)
-                recon, log1m_rec = composite_occ_from_logsum(logsum, bg)
-                out.update(recon=recon, log1m_recon=log1m_rec, bg_mask=torch.sigmoid(bg), bg_logits=bg)
+                recon, log1m_rec = composite_occ_from_logsum(logsum, bg, bg_factor=r)
+                bg_prob = torch.sigmoid(bg) if r is None else r * torch.sigmoid(bg)
+                out.update(
+                    recon=recon,
+                    log1m_recon=log1m_rec,
+                    bg_mask=bg_prob,
+                    bg_logits=bg,
+                    fg_cover=-torch.expm1(logsum),
+                )
                 if per_particle:
                     out["masks"] = scatter_windows(
                         gate * v, placed.index, self.spatial_shape, per_particle=True
@@ -253,7 +291,12 @@ class DLP3DVoxel(nn.Module):
         with torch.autocast(x.device.type, enabled=False):
             if cfg.variant == "rgb":
                 terms = rgb_recon_loss(
-                    out["recon"], x, occ, use_chroma=cfg.chroma, lambda_chroma=cfg.lambda_chroma
+                    out["recon"],
+                    x,
+                    occ,
+                    use_chroma=cfg.chroma,
+                    lambda_chroma=cfg.lambda_chroma,
+                    occupied_weight=cfg.occupied_weight,
                 )
             else:
                 target = occ if occ is not None else (x > 0.5).float()
@@ -287,7 +330,13 @@ class DLP3DVoxel(nn.Module):
             kl_t = kls["kl_t"]
             if not cfg.transparency_warmup_kl and out.get("in_warmup") is not None:
                 kl_t = torch.where(out["in_warmup"], torch.zeros_like(kl_t), kl_t)  # logged unmasked
-            kl = kls["kl_offset"] + kls["kl_scale"] + kl_t + cfg.beta_f * (kls["kl_f"] + kls["kl_bg"])
+            kl = (
+                kls["kl_offset"]
+                + kls["kl_scale"]
+                + kl_t
+                + cfg.beta_f * kls["kl_f"]
+                + cfg.kl_bg_weight * kls["kl_bg"]
+            )
             obj = p.z_t.float().sum(-1).pow(2).mean()
             total = cfg.beta_rec * terms["rec"] + cfg.beta_kl * kl + cfg.beta_obj * obj
             return {
@@ -298,6 +347,16 @@ class DLP3DVoxel(nn.Module):
                 "obj": obj,
                 "active": p.z_t.detach().float().sum(-1).mean(),
             }
+
+    def diagnostics(
+        self, batch: dict, out: dict[str, Any], groups: dict[str, list[int] | None] | None = None
+    ) -> dict[str, float]:
+        """Per-label diagnostics of a forward output (:mod:`.diagnostics`); ``{}`` when the batch has no
+        instance labels. The trainer logs them with every train row."""
+        labels = batch.get("labels") if isinstance(batch, dict) else None
+        if labels is None or labels.shape[1:] != self.spatial_shape:
+            return {}
+        return label_diagnostics(out, labels, groups)
 
     @torch.no_grad()
     def encode(self, x: torch.Tensor, occ: torch.Tensor | None = None) -> Particles:

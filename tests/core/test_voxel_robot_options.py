@@ -1,0 +1,182 @@
+"""The voxel model's options for robot scenes: M-of-K selection rule, static background, foreground-first
+background schedule, compositing form, occupied-voxel weight, background init, per-label diagnostics."""
+
+import pytest
+import torch
+from test_voxel_model import scene, tiny
+
+from dlp3d.core.config import ConfigError
+from dlp3d.core.models.voxel.compositing import composite_occ_from_logsum, composite_rgb_from_sums
+from dlp3d.core.models.voxel.losses import rgb_recon_loss
+from dlp3d.core.models.voxel.model import DLP3DVoxel
+from dlp3d.core.models.voxel.priors import Proposals
+
+
+def _fixed_prior(model, kp, cov):
+    """Replaces the model's prior by fixed proposals (the selection test needs known traces)."""
+    model.prior = lambda x, occ=None: Proposals(kp=kp, cov=cov)
+
+
+@pytest.mark.parametrize("w", [0.0, 1.0])
+def test_selection_rule_order_on_a_hand_built_scene(w):
+    # 8 proposals: traces 0.001 … 0.008 (proposal k has trace (k + 1) / 1000), offset variances chosen so that
+    # the paper's score (w = 1) prefers the LARGE-trace proposals: exp(offset_logvar) summed = 1 − k / 10
+    cfg = tiny(num_proposals=8, num_particles=3, selection_offset_weight=w)
+    m = DLP3DVoxel(cfg, (16, 16, 16)).eval()
+    B, K = 1, 8
+    kp = torch.linspace(-0.5, 0.5, K)[None, :, None].expand(B, K, 3).contiguous()
+    tr = torch.arange(1, K + 1, dtype=torch.float32) / 1000.0
+    cov = torch.diag_embed((tr / 3.0)[:, None].expand(K, 3))[None]
+    _fixed_prior(m, kp, cov)
+    head = m.attr_head
+    orig = head.forward
+
+    def forward(h):
+        out = orig(h)
+        var = (1.0 - torch.arange(K, dtype=torch.float32) / 10.0) / 3.0
+        out["offset_logvar"] = var.log()[:, None].expand(K, 3).repeat(h.shape[0] // K, 1)
+        return out
+
+    head.forward = forward
+    enc = m._encode(scene(B=1)["x"], None)
+    got = sorted(enc["selected"][0].tolist())
+    # w = 0: the three smallest traces (0, 1, 2); w = 1: trace + (1 − k/10) is smallest for the largest k
+    assert got == ([0, 1, 2] if w == 0.0 else [5, 6, 7])
+
+
+def test_static_background_zeroes_z_bg_and_its_kl():
+    m = DLP3DVoxel(tiny(static_background=True), (16, 16, 16))
+    b = scene()
+    out = m(b)
+    assert torch.equal(out["particles"].z_bg, torch.zeros_like(out["particles"].z_bg))
+    assert m.loss(b, out)["kl_bg"].item() == 0.0
+    # the decoded background is the same volume for every sample, whatever the input
+    b2 = scene(shift=3)
+    m.eval()
+    bg1, bg2 = m(b)["bg"], m(b2)["bg"]
+    assert torch.allclose(bg1, bg2)
+
+
+def test_background_schedule_warmup_then_ramp():
+    m = DLP3DVoxel(tiny(bg_warmup=3, bg_ramp=4), (16, 16, 16))
+    seen = []
+    for _ in range(9):  # r at passes 0..8: 0, 0, 0, 1/5, 2/5, 3/5, 4/5, 1, 1
+        seen.append(float(m.bg_factor()))
+        m.train_steps += 1
+    assert seen == pytest.approx([0, 0, 0, 0.2, 0.4, 0.6, 0.8, 1.0, 1.0])
+    # during the warm-up the background paints nothing: recon = (1 − m_bg) c_obj exactly
+    m.train_steps.zero_()
+    out = m(scene())
+    assert torch.equal(out["bg"], torch.zeros_like(out["bg"]))
+    step = DLP3DVoxel(tiny(bg_warmup=2), (16, 16, 16))
+    assert [float(step.bg_factor())] == [0.0]
+    step.train_steps += 2
+    assert float(step.bg_factor()) == 1.0
+    assert DLP3DVoxel(tiny(), (16, 16, 16)).bg_factor() is None
+
+
+def test_background_schedule_scales_occupancy():
+    ell = torch.tensor([0.0])  # π_bg = 0.5
+    zero = torch.zeros(1)
+    p, _ = composite_occ_from_logsum(zero, ell, bg_factor=torch.tensor(0.4))
+    assert p.item() == pytest.approx(0.2)
+    p1, _ = composite_occ_from_logsum(zero, ell)
+    assert p1.item() == pytest.approx(0.5)
+    m = DLP3DVoxel(tiny(variant="occ", bg_warmup=5), (16, 16, 16))
+    b = scene()
+    b["x"] = b["occ"].clone()
+    out = m(b)
+    assert torch.equal(out["bg_mask"], torch.zeros_like(out["bg_mask"]))
+
+
+def test_authors_compositing_form():
+    sa = torch.tensor([0.25])[:, None]
+    sar = torch.tensor([[0.25 * 0.8]])  # one particle, alpha 0.25, colour 0.8
+    bg = torch.tensor([[0.4]])
+    paper, m_bg = composite_rgb_from_sums(sa, sar, bg)
+    authors, _ = composite_rgb_from_sums(sa, sar, bg, scale_objects=False)
+    assert m_bg.item() == pytest.approx(0.75)
+    assert paper.item() == pytest.approx(0.75 * 0.4 + 0.25 * 0.8)
+    assert authors.item() == pytest.approx(0.75 * 0.4 + 0.8)
+    m = DLP3DVoxel(tiny(composite="authors"), (16, 16, 16))
+    assert torch.isfinite(m.loss(scene(), m(scene()))["loss"])
+
+
+def test_occupied_weight_multiplies_occupied_voxels_only():
+    x = torch.zeros(1, 3, 1, 1, 2)
+    occ = torch.tensor([1.0, 0.0]).reshape(1, 1, 1, 1, 2)
+    x_hat = torch.full_like(x, 0.5)  # error 0.25 per channel on both voxels
+    base = rgb_recon_loss(x_hat, x, occ, use_chroma=False, lambda_chroma=0.0)["mse"].item()
+    w = rgb_recon_loss(x_hat, x, occ, use_chroma=False, lambda_chroma=0.0, occupied_weight=20.0)["mse"]
+    assert base == pytest.approx(6 * 0.25)
+    assert w.item() == pytest.approx(3 * 0.25 * 20 + 3 * 0.25)
+    with pytest.raises(ValueError, match="occupied_weight"):
+        rgb_recon_loss(x_hat, x, None, use_chroma=False, lambda_chroma=0.0, occupied_weight=2.0)
+
+
+def test_background_init_std_and_kl_weight():
+    m = DLP3DVoxel(tiny(bg_out_init_std=0.005), (16, 16, 16))
+    w = m.bg_dec.out_conv.weight
+    assert 0.003 < w.std().item() < 0.007 and torch.equal(
+        m.bg_dec.out_conv.bias, torch.zeros_like(w[:, 0, 0, 0, 0])
+    )
+    cfg = tiny(beta_kl_bg=0.5)
+    assert cfg.kl_bg_weight == 0.5 and tiny().kl_bg_weight == tiny().beta_f
+    with pytest.raises(ConfigError, match="beta_kl_bg"):
+        tiny(beta_kl_bg=-1.0).validate()
+    with pytest.raises(ConfigError, match="selection_offset_weight"):
+        tiny(selection_offset_weight=-1.0).validate()
+    # the KL weight of z_bg is the one configured: the KL term moves by (0.5 − β_f)·kl_bg
+    torch.manual_seed(0)
+    m0 = DLP3DVoxel(tiny(), (16, 16, 16))
+    torch.manual_seed(0)
+    m1 = DLP3DVoxel(cfg, (16, 16, 16))
+    b = scene()
+    torch.manual_seed(1)
+    t0 = m0.loss(b, m0(b))
+    torch.manual_seed(1)
+    t1 = m1.loss(b, m1(b))
+    assert torch.equal(t0["kl_bg"], t1["kl_bg"]) and t0["kl_bg"].item() > 0
+    want = (0.5 - cfg.beta_f) * t0["kl_bg"]
+    assert (t1["kl"] - t0["kl"]).item() == pytest.approx(want.item(), rel=1e-3)
+
+
+def test_new_fields_keep_old_config_hashes():
+    # every new field's default reproduces the old behaviour, so existing checkpoints and results stay valid
+    from dlp3d.core.config import config_hash
+
+    cfg = tiny()
+    legacy = {
+        k: v
+        for k, v in cfg.to_dict().items()
+        if k
+        not in (
+            "selection_offset_weight",
+            "static_background",
+            "bg_warmup",
+            "bg_ramp",
+            "bg_out_init_std",
+            "composite",
+            "beta_kl_bg",
+            "occupied_weight",
+        )
+    }
+    assert config_hash(cfg) == config_hash(type(cfg).from_dict(legacy))
+    assert config_hash(tiny(selection_offset_weight=0.0)) != config_hash(cfg)
+
+
+def test_label_diagnostics_per_group():
+    m = DLP3DVoxel(tiny(bg_warmup=100), (16, 16, 16))
+    b = scene(B=1)
+    lab = b["labels"]
+    lab[b["occ"][:, 0] > 0] = 0
+    lab[:, 3:7, 3:7, 3:7] = 1  # the first box is object 1
+    out = m(b)
+    d = m.diagnostics(b, out, {"table": [0], "object1": [1], "robot": [9]})
+    for k in ("diag/on", "diag/empty/fg", "diag/table/m_bg", "diag/object1/fg", "diag/object1/sel"):
+        assert k in d, k
+    assert "diag/robot/m_bg" not in d and d["diag/robot/sel"] == 0.0  # absent group: no NaN
+    manual = out["fg_cover"][0, 0][lab[0] == 1].mean().item()
+    assert d["diag/object1/fg"] == pytest.approx(manual)
+    assert 0.0 <= d["diag/table/sel"] + d["diag/object1/sel"] <= 1.0
+    assert m.diagnostics({"x": b["x"]}, out) == {}

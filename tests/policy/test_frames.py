@@ -186,3 +186,43 @@ def test_live_proprio_matches_stored(extraction):
         )
     finally:
         env.close()
+
+
+def test_refuse_onto_a_tighter_box_matches_fusing_the_stored_images(extraction):
+    from dlp3d.policy.envs.capture import CameraFrame
+    from dlp3d.policy.frames.fuse import fuse_capture
+    from dlp3d.policy.frames.refuse import crop_box, refuse_frames
+
+    root, _, out, *_ = extraction
+    pmin, pmax = crop_box("stack", "tight")
+    dst = root / "mimicgen" / "stack" / "frames-tight"
+    s = refuse_frames(out, dst, pmin, pmax, progress=False)
+    assert s["demos"] == 2 and s["frames"] == 7
+    a, b = FrameStore(out), FrameStore(dst)
+    assert b.manifest["workspace"]["pmin"] == list(pmin) and b.resolutions == [32, 16]
+    assert b.manifest["refused_from"]["manifest_sha256"] == a.manifest["checksum"]
+    assert b.manifest["splits"] == a.manifest["splits"] and b.manifest["complete"]
+    im = a.rgbd("demo_1", 2)
+    np.testing.assert_array_equal(b.rgbd("demo_1", 2)["rgb"], im["rgb"])  # images copied unchanged
+    cams = {
+        c: CameraFrame(c, im["rgb"][v], im["depth"][v], im["K"][v], im["T_wc"][v])
+        for v, c in enumerate(a.cameras)
+    }
+    seg = a.shard("demo_1")["seg"][2]
+    labels = {c: seg[v].astype(np.int64) for v, c in enumerate(a.cameras)}
+    _, grids, *_ = fuse_capture(cams, np.asarray(pmin), np.asarray(pmax), (32,), labels)
+    v = b.voxels("demo_1", 2, 32)
+    np.testing.assert_array_equal(v["occ"][0] > 0, grids[32].grid[3] > 0)
+    # a tighter box at the same resolution: the cubes take more voxels than in the full box
+    cube = lambda st: int((st.voxels("demo_1", 2, 32)["labels"] == 1).sum())  # noqa: E731
+    assert cube(b) > cube(a)  # (at these 48² test images the point density, not the box, limits it)
+    ds = load_dataset("mimicgen", "train", root=root, task="stack", resolution=32, crop="tight")
+    assert len(ds) == 7 and ds.label_groups == {"table": [0], "object1": [1], "object2": [2], "robot": [3]}
+    assert ds.robot_label == 3
+    with pytest.raises(DatasetUnavailableError, match="data refuse --task stack_three --crop tight"):
+        load_dataset("mimicgen", "train", root=root, task="stack_three", resolution=32, crop="tight")
+    with pytest.raises(KeyError, match="unknown crop"):
+        load_dataset("mimicgen", "train", root=root, task="stack", resolution=32, crop="nope")
+    # resumable: a second call finds everything done and leaves the shards as they are
+    again = refuse_frames(out, dst, pmin, pmax, progress=False)
+    assert again["frames"] == 7 and FrameStore(dst).manifest["shards"] == b.manifest["shards"]

@@ -11,7 +11,9 @@ Registered names (``dlp3d.core.data.registry``):
 * ``mimicgen`` (kind ``voxels``, 3 channels): fused agentview + sideview RGB voxel frames of one task.
   Options:
   ``task`` (default ``stack``), ``resolution`` (a stored grid size, default 64), ``stride`` (every k-th frame
-  of each demo, default 1), ``frames_dir`` (another extraction directory). The demo source (scripted or
+  of each demo, default 1), ``frames_dir`` (another extraction directory), ``crop`` (a named workspace box of
+  :data:`dlp3d.policy.frames.refuse.CROPS`, e.g. ``tight``: the frames re-fused onto it,
+  ``<task>/frames-<crop>``, made by ``dlp3d-eval data refuse``). The demo source (scripted or
   official file, its fingerprint) is recorded in the manifest and exposed as ``dataset.source``.
 * ``mimicgen-occ`` (``voxels``, 1 channel): the same frames, ``x`` = occupancy.
 * ``mimicgen-rgbd`` (``rgbd``, 4 channels): the cameras' RGB-D images for 2D-DLP / 3D-DLP-D. Option
@@ -66,7 +68,19 @@ def frames_dir(root, task: str) -> Path:
     return task_dir(root, task) / "frames"
 
 
-def _open_store(root, task: str, frames: str | os.PathLike | None) -> FrameStore:
+def _open_store(root, task: str, frames: str | os.PathLike | None, crop: str | None = None) -> FrameStore:
+    if crop is not None and frames is None:
+        from .frames.refuse import crop_box
+
+        crop_box(task, crop)  # a clear error for an unknown crop name
+        d = task_dir(root, task) / f"frames-{crop}"
+        if not (d / "manifest.json").exists():
+            raise DatasetUnavailableError(
+                f"no {crop!r} crop of the {task!r} frames under {d}: make it from the stored frames (no "
+                f"rendering) with `dlp3d-eval data refuse --task {task} --crop {crop} "
+                f"--root {data_root(root)}`"
+            )
+        return FrameStore(d)
     d = Path(frames) if frames is not None else frames_dir(root, task)
     if not (d / "manifest.json").exists():
         raise DatasetUnavailableError(
@@ -80,12 +94,20 @@ def _open_store(root, task: str, frames: str | os.PathLike | None) -> FrameStore
 
 
 class _Frames(Dataset):
-    def __init__(self, root, split: str, task: str, stride: int, frames_dir: str | os.PathLike | None):
+    def __init__(
+        self,
+        root,
+        split: str,
+        task: str,
+        stride: int,
+        frames_dir: str | os.PathLike | None,
+        crop: str | None = None,
+    ):
         if split not in _SPLITS:
             raise ValueError(f"split: expected one of {list(_SPLITS)}, got {split!r}")
         if int(stride) < 1:
             raise ValueError(f"stride: expected a positive integer, got {stride}")
-        self.store = _open_store(root, task, frames_dir)
+        self.store = _open_store(root, task, frames_dir, crop)
         self.task, self.split, self.stride = task, split, int(stride)
         self.demos = self.store.split(split)
         if not self.demos:
@@ -133,9 +155,18 @@ class MimicGenVoxelFrames(_Frames):
     ``index`` (docs/ARCHITECTURE.md)."""
 
     def __init__(
-        self, root, split, *, task="stack", resolution=64, channels="rgb", stride=1, frames_dir=None
+        self,
+        root,
+        split,
+        *,
+        task="stack",
+        resolution=64,
+        channels="rgb",
+        stride=1,
+        frames_dir=None,
+        crop=None,
     ):
-        super().__init__(root, split, task, stride, frames_dir)
+        super().__init__(root, split, task, stride, frames_dir, crop)
         if channels not in ("rgb", "occ"):
             raise ValueError(f"channels: expected 'rgb' or 'occ', got {channels!r}")
         if int(resolution) not in self.store.resolutions:

@@ -8,6 +8,8 @@
 * ``frame-view``: render one live frame of a task and write a PNG (both cameras' RGB and depth, and the voxel
   grid as a 3D scatter) and a rerun recording (``.rrd``).
 * ``mimicgen``: ``demos`` (if absent) then ``frames``, for the registered ``mimicgen`` datasets.
+* ``refuse``: re-voxelise a stored extraction on another workspace box (a named ``--crop`` such as ``tight``,
+  read by the datasets' ``crop`` option, or an explicit ``--box``); no simulator and no rendering.
 """
 
 from __future__ import annotations
@@ -71,6 +73,29 @@ def _run_frames(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         progress=args.progress,
     )
+    print(json.dumps(s, indent=2))
+    return 0
+
+
+def _run_refuse(args: argparse.Namespace) -> int:
+    from dlp3d.policy.data import frames_dir, task_dir
+    from dlp3d.policy.frames.refuse import crop_box, refuse_frames
+
+    if (args.crop is None) == (args.box is None):
+        raise SystemExit(
+            "data refuse: give exactly one of --crop NAME or --box XMIN YMIN ZMIN XMAX YMAX ZMAX"
+        )
+    if args.crop is not None:
+        pmin, pmax = crop_box(args.task, args.crop)
+        default_out = task_dir(args.root, args.task) / f"frames-{args.crop}"
+    else:
+        pmin, pmax = args.box[:3], args.box[3:]
+        if args.out is None:
+            raise SystemExit("data refuse: --box needs --out (a named --crop has a default location)")
+        default_out = None
+    src = Path(args.src) if args.src else frames_dir(args.root, args.task)
+    out = Path(args.out) if args.out else default_out
+    s = refuse_frames(src, out, pmin, pmax, resolutions=args.resolution, progress=args.progress)
     print(json.dumps(s, indent=2))
     return 0
 
@@ -242,6 +267,27 @@ def register(sub) -> None:
     p.add_argument("--out", default=None, help="output folder (default <root>/mimicgen/<task>/view)")
     _root(p)
     p.set_defaults(_data_run=_run_frame_view)
+
+    p = sub.add_parser(
+        "refuse",
+        help="re-voxelise stored frames on another workspace box (no rendering)",
+        description=__doc__,
+        formatter_class=fmt,
+    )
+    p.add_argument("--task", required=True, help=_TASK_HELP)
+    p.add_argument(
+        "--crop", default=None, help="a named box (e.g. tight); output <root>/mimicgen/<task>/frames-<crop>"
+    )
+    p.add_argument(
+        "--box", type=float, nargs=6, default=None, metavar="V", help="XMIN YMIN ZMIN XMAX YMAX ZMAX (metres)"
+    )
+    p.add_argument("--src", default=None, help="source extraction (default <root>/mimicgen/<task>/frames)")
+    p.add_argument("--out", default=None, help="output directory (required with --box)")
+    p.add_argument(
+        "--resolution", type=int, nargs="+", default=None, help="grid sizes (default: the source's)"
+    )
+    _root(p)
+    p.set_defaults(_data_run=_run_refuse)
 
     p = sub.add_parser(
         "mimicgen",

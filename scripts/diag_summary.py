@@ -1,11 +1,11 @@
 #!/usr/bin/env python
 """Prints a run's per-label particle diagnostics over training, to judge a probe early.
 
-Reads ``<run>/metrics.jsonl`` (the train rows' ``diag/<group>/{fg,m_bg,sel}``, ``diag/on``, written by models
-with a ``diagnostics`` method; see ``dlp3d.core.models.voxel.diagnostics``) and prints one line per logged step
-(every ``--every``-th): the particle coverage ``fg`` and background mask ``m_bg`` per label group, the share of
-selected particles on it (``sel``) and the particles on. Dead particles show as ``fg`` ≈ 0 and ``m_bg`` ≈ 1 on
-the objects by step 200–300.
+Reads ``<run>/metrics.jsonl`` (train rows with ``diag/<group>/{fg,m_bg,sel}`` and ``diag/on``, written by
+models with a ``diagnostics`` method; see ``dlp3d.core.models.voxel.diagnostics``) and prints one line per
+logged step (every ``--every``-th): per label group the particle coverage ``fg``, the background mask
+``m_bg`` and the share of selected particles on it (``sel``), and the particles on. Dead particles show as
+``fg`` ≈ 0 and ``m_bg`` ≈ 1 on the objects by step 200–300.
 
     python scripts/diag_summary.py runs/probe-a [--every 4] [--groups object1 object2 robot table]
 """

@@ -46,6 +46,8 @@ METRIC_LABEL = {
     "ssim": "SSIM ↑",
     "lpips": "LPIPS ↓",
     "fg_ari": "FG-ARI ↑",
+    "fg_ari_objects": "FG-ARI objects ↑",
+    "object_recall": "object recall ↑",
     "psnr_depth": "depth PSNR ↑",
     "depth_rmse_m": "depth RMSE m ↓",
     "depth_mae_m": "depth MAE m ↓",

@@ -50,6 +50,14 @@ class ImageDLPConfig(Config):
         "τ of the Gumbel-top-M particle selection in training (0 = the deterministic most-certain rule, "
         "always used in eval mode); see encoder.select_particles",
     )
+    selection_offset_weight: float = doc(
+        1.0,
+        "w in the selection uncertainty u = Σ_axes (var_prop + w·exp(offset_logvar)): 1 = DLPv3 and the "
+        "paper "
+        "(proposal + offset uncertainty); 0 = the proposal variance only, so an untrained offset head does "
+        "not decide which proposals are kept (the voxel models' field of the same name)",
+        compat=1.0,
+    )
     bg_mask_threshold: float = doc(
         0.2, "particles with z_t above this are masked out of the background input"
     )
@@ -144,7 +152,14 @@ class ImageDLPConfig(Config):
                 raise ConfigError(f"{name}.{f}: must be > 0, got {getattr(self, f)}")
         if min(self.transparency_prior) <= 0:
             raise ConfigError(f"{name}.transparency_prior: Beta concentrations must be > 0")
-        for f in ("beta_rec", "beta_kl", "beta_f", "beta_obj", "selection_temperature"):
+        for f in (
+            "beta_rec",
+            "beta_kl",
+            "beta_f",
+            "beta_obj",
+            "selection_temperature",
+            "selection_offset_weight",
+        ):
             if getattr(self, f) < 0:
                 raise ConfigError(f"{name}.{f}: must be >= 0, got {getattr(self, f)}")
 

@@ -80,9 +80,10 @@ def select_particles(
     m: int,
     temperature: float = 0.0,
     generator: torch.Generator | None = None,
+    offset_weight: float = 1.0,
 ) -> torch.Tensor:
     """Indices ``[B, M]`` of the M proposals with the smallest uncertainty
-    u = Σ_axes (var_prop + exp(offset_logvar)).
+    u = Σ_axes (var_prop + w·exp(offset_logvar)), w = ``offset_weight``.
 
     proposal_var, offset_logvar ``[B, K, 2]``. Hard selection (no gradient); ties broken by proposal index,
     and the selected indices are returned in increasing uncertainty (most certain first).
@@ -92,8 +93,10 @@ def select_particles(
     rule. Without this exploration the offset variances are trained only for proposals that are already
     selected, so the first selection is self-reinforcing (docs/EVALUATION.md, 3D-DLP-D).
     """
-    u = proposal_var.detach().float().sum(-1) + offset_logvar.detach().float().exp().sum(-1)
-    score = -torch.log(u)
+    u = proposal_var.detach().float().sum(-1)
+    if offset_weight:
+        u = u + offset_weight * offset_logvar.detach().float().exp().sum(-1)
+    score = -torch.log(u.clamp_min(1e-12))
     if temperature > 0:
         e = torch.empty_like(score).exponential_(generator=generator)  # −log(Exp(1)) ~ Gumbel(0, 1)
         score = score - temperature * torch.log(e)

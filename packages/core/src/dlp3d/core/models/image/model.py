@@ -165,7 +165,9 @@ class ImageDLP(nn.Module):
         att = {key: v.reshape(b, k, *v.shape[1:]) for key, v in att.items()}
         tau = cfg.selection_temperature if self.training else 0.0
         offset_logvar_all = att["offset_logvar"]  # [B, K, 2]: the selection's offset part, every proposal
-        idx = select_particles(proposal_var, offset_logvar_all, m, tau)  # [B, M]
+        idx = select_particles(
+            proposal_var, offset_logvar_all, m, tau, offset_weight=cfg.selection_offset_weight
+        )  # [B, M]
         att = {key: _gather(v, idx) for key, v in att.items()}
         base = _gather(proposals, idx)
 

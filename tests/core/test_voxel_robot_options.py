@@ -180,3 +180,18 @@ def test_label_diagnostics_per_group():
     assert d["diag/object1/fg"] == pytest.approx(manual)
     assert 0.0 <= d["diag/table/sel"] + d["diag/object1/sel"] <= 1.0
     assert m.diagnostics({"x": b["x"]}, out) == {}
+
+
+def test_posterior_init_prior_starts_at_the_priors_log_variance():
+    import math
+
+    cfg = tiny(posterior_init="prior")
+    m = DLP3DVoxel(cfg, (16, 16, 16))
+    att = m.attr_head(torch.zeros(3, cfg.hidden_dim))  # zero features: the final layer's biases
+    lin = [mod for mod in m.attr_head.mlp.modules() if isinstance(mod, torch.nn.Linear)][-1]
+    want_off, want_sc = 2 * math.log(cfg.prior_offset_std), 2 * math.log(cfg.prior_scale_std)
+    assert torch.allclose(lin.bias[3:6], torch.full((3,), want_off))
+    assert torch.allclose(lin.bias[9:12], torch.full((3,), want_sc))
+    assert att["offset_logvar"].mean().item() < want_off + 1.0
+    d = DLP3DVoxel(tiny(), (16, 16, 16)).attr_head(torch.zeros(3, 32))
+    assert abs(d["offset_logvar"].mean().item()) < 1.0  # the default: ≈ 0

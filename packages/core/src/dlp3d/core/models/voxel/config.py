@@ -89,6 +89,14 @@ class DLP3DVoxelConfig(Config):
         "is the head's noise and small objects are rarely kept",
         compat=1.0,
     )
+    posterior_init: Literal["default", "prior"] = doc(
+        "default",
+        "initial log-variances of the offset and scale posteriors: 'default' ≈ 0 (std 1: a sampled offset "
+        "then moves a particle by up to the whole grid half-width and its scale by ±1 in logit, so early "
+        "training sees particles at random places); 'prior' = the priors' log σ² (the final-layer biases), "
+        "so sampling starts as wide as the prior allows",
+        compat="default",
+    )
     bg_mask_threshold: float = doc(
         0.2, "particles with z_t above this mask their box out of the background encoder's input"
     )

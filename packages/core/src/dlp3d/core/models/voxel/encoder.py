@@ -55,10 +55,21 @@ class AttributeHead(nn.Module):
     """Features ``[..., F]`` → dict of offset_mu/offset_logvar/scale_mu/scale_logvar ``[..., 3]``,
     t_logit ``[...]``."""
 
-    def __init__(self, in_dim: int, hidden: int, anchor_s: float):
+    def __init__(
+        self,
+        in_dim: int,
+        hidden: int,
+        anchor_s: float,
+        logvar_init: tuple[float, float] | None = None,
+    ):
         super().__init__()
         self.mlp = MLP(in_dim, hidden, 13, layers=2)
         self.scale_center = logit(anchor_s)
+        if logvar_init is not None:  # (offset, scale) log-variance biases of the final layer
+            last = [m for m in self.mlp.modules() if isinstance(m, nn.Linear)][-1]
+            with torch.no_grad():
+                last.bias[3:6] = logvar_init[0]
+                last.bias[9:12] = logvar_init[1]
 
     def forward(self, h: torch.Tensor) -> dict[str, torch.Tensor]:
         o = self.mlp(h).float()

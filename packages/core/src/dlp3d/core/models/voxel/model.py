@@ -18,6 +18,7 @@ deterministic function of the input.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
@@ -67,7 +68,10 @@ class DLP3DVoxel(nn.Module):
         else:
             self.ssm = None
         self.attr_cnn = GlimpseCNN(C, self.g, b, cfg.fg_mults, h, cfg.glimpse_stem_stride)
-        self.attr_head = AttributeHead(h, h, cfg.anchor_s)
+        logvar_init = None
+        if cfg.posterior_init == "prior":
+            logvar_init = (2.0 * math.log(cfg.prior_offset_std), 2.0 * math.log(cfg.prior_scale_std))
+        self.attr_head = AttributeHead(h, h, cfg.anchor_s, logvar_init)
         self.app_cnn = GlimpseCNN(C, self.g, b, cfg.fg_mults, h, cfg.glimpse_stem_stride)
         self.app_head = nn.Linear(h, cfg.d_obj)
         self.bg_enc = VolumeCNN(C, self.spatial_shape, b, cfg.bg_mults, h, cfg.d_bg)

@@ -6,8 +6,9 @@ group (e.g. ``{"table": [0], "cube1": [1], "cube2": [2], "robot": [3]}``; defaul
 
 * ``diag/<group>/m_bg``  — mean background mask over the group's voxels (1 = the background paints it all);
 * ``diag/<group>/fg``    — mean particle coverage there: Σ_m ᾱ_m for RGB (can exceed 1), π_obj for occupancy;
-* ``diag/<group>/sel``   — share of the M selected particles whose position lies on the group (nearest
-  occupied voxel within 2 voxels), so a selection that keeps only table proposals shows at step 0;
+* ``diag/<group>/sel``   — share of the M selected particles whose mean position (proposal + offset mean,
+  not the sample) lies on the group (nearest occupied voxel within 2 voxels), so a selection that keeps only
+  table proposals shows at step 0;
 * ``diag/empty/fg``      — the same coverage over empty voxels (paint where nothing is);
 * ``diag/on``            — particles with z_t > 0.5 per sample.
 
@@ -51,6 +52,10 @@ def label_diagnostics(
     m_bg = out["bg_mask"].float().reshape(B, *spatial)
     cover = out["fg_cover"].float().reshape(B, *spatial)
     p = out["particles"]
+    z_p = p.z_p
+    if "selected" in out and "offset_mu" in out and p.proposals is not None:
+        sel = out["selected"]
+        z_p = torch.gather(p.proposals, 1, sel[..., None].expand(*sel.shape, 3)) + out["offset_mu"]
     res: dict[str, float] = {"diag/on": float((p.z_t.float() > 0.5).sum(-1).float().mean())}
     empty = labels < 0
     if empty.any():
@@ -58,7 +63,7 @@ def label_diagnostics(
     # the label of the occupied voxel nearest each particle's position (x indexes W, z indexes D)
     D, H, W = spatial
     sides = torch.tensor([W, H, D], dtype=torch.float32, device=labels.device)
-    pos = (p.z_p.float().clamp(-1, 1) + 1.0) * 0.5 * (sides - 1)  # [B, M, 3] in voxel units (x, y, z)
+    pos = (z_p.float().clamp(-1, 1) + 1.0) * 0.5 * (sides - 1)  # [B, M, 3] in voxel units (x, y, z)
     near_label = torch.full(p.z_t.shape, -1, dtype=torch.long, device=labels.device)
     for b in range(B):
         occ_idx = (labels[b] >= 0).nonzero()  # [N, 3] (d, h, w)

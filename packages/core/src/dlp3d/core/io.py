@@ -35,6 +35,7 @@ class CorruptFileError(RuntimeError):
 
     def __init__(self, path: str | os.PathLike, problem: str, remedy: str | None = None):
         self.path = Path(path)
+        self.problem = problem
         remedy = remedy or "delete it and re-run the command that produced it to regenerate it"
         super().__init__(f"{self.path}: {problem}. To fix: {remedy}.")
 

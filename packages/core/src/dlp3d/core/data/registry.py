@@ -2,7 +2,9 @@
 
 A dataset is described by a :class:`DatasetSpec`. Locally generatable datasets have ``generate``; external
 ones (ShapeNet, UW RGB-D Scenes v2, official MimicGen, RLBench) have ``generate=None`` or a converter that
-needs the user's files, and ``instructions`` saying where those files go.
+needs the user's files, and ``instructions`` saying where those files go. Datasets imported from the user's
+own files (``dlp3d-eval data ply`` / ``rgbd``) are found from their manifests under the data root
+(:mod:`dlp3d.core.data.imported.register`) whenever a name is looked up that no built-in dataset has.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ __all__ = [
     "register_dataset",
     "get_dataset_spec",
     "list_datasets",
+    "list_registered",
     "load_dataset",
     "data_root",
 ]
@@ -66,17 +69,51 @@ def _ensure_registered() -> None:
                 raise
 
 
+_IMPORTED: dict[str, DatasetSpec] = {}
+
+
+def _discover_imported(root: str | os.PathLike | None = None) -> None:
+    """(Re)registers the imported datasets under the data root (those whose names no built-in one has)."""
+    from .imported.register import find_imported, imported_spec
+
+    for name, info in find_imported(data_root(root)).items():
+        if name not in _DATASETS:
+            _IMPORTED[name] = imported_spec(name, info)
+
+
 def get_dataset_spec(name: str) -> DatasetSpec:
+    """The spec of a built-in dataset, else of an imported one under the data root ($DLP3D_DATA or ./data).
+
+    Raises:
+        KeyError: no such dataset; the message lists the known names.
+    """
     if name not in _DATASETS:
         _ensure_registered()
     if name not in _DATASETS:
-        raise KeyError(f"unknown dataset {name!r}; available: {', '.join(list_datasets())}")
+        _discover_imported()
+        if name in _IMPORTED:
+            return _IMPORTED[name]
+        raise KeyError(f"unknown dataset {name!r}; available: {', '.join(list_datasets(imported=True))}")
     return _DATASETS[name]
 
 
-def list_datasets() -> list[str]:
+def list_registered() -> list[str]:
+    """The built-in datasets (registered by the packages), without the imported ones."""
     _ensure_registered()
     return sorted(_DATASETS)
+
+
+def list_datasets(*, imported: bool = False) -> list[str]:
+    """The built-in dataset names; with ``imported=True`` also those imported under the data root.
+
+    The default leaves the imported ones out so that protocol runs over "all" datasets (and the leaderboard
+    they feed) do not change with what a user happens to have imported; name them to use them.
+    """
+    _ensure_registered()
+    if not imported:
+        return sorted(_DATASETS)
+    _discover_imported()
+    return sorted({*_DATASETS, *_IMPORTED})
 
 
 def load_dataset(name: str, split: str, root: str | os.PathLike | None = None, **options: Any):

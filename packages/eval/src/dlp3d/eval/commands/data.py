@@ -9,12 +9,13 @@ from __future__ import annotations
 import argparse
 import importlib
 
-HELP = "generate or convert datasets (generic-shapes, demos, frames, external datasets)"
+HELP = "generate or convert datasets (generic-shapes, demos, frames, external datasets, your own: ply, rgbd)"
 
 DATA_MODULES = [
     "dlp3d.eval.commands.data_synthetic",  # generic-shapes, generic-shapes-rgbd, 2d-generic-shapes
     "dlp3d.eval.commands.data_robot",  # demos, frames (robosuite / MimicGen HDF5)
     "dlp3d.eval.commands.data_external",  # rgbd-scenes-v2, shapenet-scenes, robosuite-objects, rlbench
+    "dlp3d.eval.commands.data_imported",  # ply, rgbd: your own scenes
 ]
 
 

@@ -42,7 +42,7 @@ def _listing() -> str:
         e = get_model_entry(name)
         lines.append(f"  {name:<14} [{', '.join(e.kinds)}] {e.summary}".rstrip())
     lines.append("datasets:")
-    for name in list_datasets():
+    for name in list_datasets(imported=True):
         s = get_dataset_spec(name)
         lines.append(f"  {name:<22} [{s.kind}, {s.channels} ch] {s.summary}".rstrip())
     lines.append("presets:")

@@ -46,19 +46,21 @@ def round_cloud(points: np.ndarray, colors: np.ndarray, labels: np.ndarray) -> P
     return PointCloud(np.asarray(points, dtype=np.float32), c8, np.asarray(labels, dtype=np.int64))
 
 
-def _grid_entry(res: int, pmin, pmax, files: dict[str, str]) -> dict[str, Any]:
+def _grid_entry(res: int, pmin, pmax, files: dict[str, str], has_rgb: bool = True) -> dict[str, Any]:
     size = (np.asarray(pmax, dtype=np.float64) - np.asarray(pmin, dtype=np.float64)) / res
     return {
         "dir": grid_dir_name(res),
         "shape": [res] * 3,
         "voxel_size": size.tolist(),
-        "has_rgb": True,
+        "has_rgb": has_rgb,
         "files": files,
     }
 
 
 def _write_grid(out: Path, sid: str, cloud: PointCloud, res: int, pmin, pmax, meta) -> str:
-    g = voxelize(cloud, pmin=pmin, pmax=pmax, resolution=res, mode="rgb")
+    g = voxelize(
+        cloud, pmin=pmin, pmax=pmax, resolution=res, mode="rgb" if cloud.colors is not None else "occ"
+    )
     return write_voxel_sample(out / grid_dir_name(res) / f"{sid}.npz", g, source=f"ply/{sid}.ply", meta=meta)
 
 
@@ -76,8 +78,11 @@ def write_cloud_dataset(
     extra: dict[str, Any] | None = None,
     desc: str | None = None,
     progress: bool = True,
+    has_rgb: bool = True,
 ) -> Path:
-    """Writes every scene's PLY and grids, then the manifest. ``scenes`` yields ``count`` scenes in order."""
+    """Writes every scene's PLY and grids, then the manifest. ``scenes`` yields ``count`` scenes in order.
+
+    ``has_rgb=False``: the clouds carry no colours and the grids store occupancy only."""
     res_list = sorted({int(r) for r in resolutions})
     if not res_list or res_list[0] < 1:
         raise ValueError(f"resolutions: need positive grid sizes, got {resolutions}")
@@ -112,10 +117,12 @@ def write_cloud_dataset(
         "n_objects": n_objects,
         "sources": {
             "dir": "ply",
-            "format": "ply (x, y, z float32; red, green, blue uchar; label int32)",
+            "format": "ply (x, y, z float32; "
+            + ("red, green, blue uchar; " if has_rgb else "")
+            + "label int32)",
             "files": ply_files,
         },
-        "grids": {grid_key(r): _grid_entry(r, *workspace, grid_files[r]) for r in res_list},
+        "grids": {grid_key(r): _grid_entry(r, *workspace, grid_files[r], has_rgb) for r in res_list},
         **({"scene_bounds": scene_bounds} if scene_bounds else {}),
         **(extra or {}),
     }
@@ -174,7 +181,7 @@ def add_cloud_resolutions(
             bar.update(1)
     grids = dict(m["grids"])
     for r in todo:
-        grids[grid_key(r)] = _grid_entry(r, *ws, files[r])
+        grids[grid_key(r)] = _grid_entry(r, *ws, files[r], bool(any_grid.get("has_rgb", True)))
     write_manifest(
         out, {**{k: v for k, v in m.items() if k not in ("checksum", "format_version")}, "grids": grids}
     )

@@ -81,8 +81,9 @@ def _discover_imported(root: str | os.PathLike | None = None) -> None:
             _IMPORTED[name] = imported_spec(name, info)
 
 
-def get_dataset_spec(name: str) -> DatasetSpec:
-    """The spec of a built-in dataset, else of an imported one under the data root ($DLP3D_DATA or ./data).
+def get_dataset_spec(name: str, root: str | os.PathLike | None = None) -> DatasetSpec:
+    """The spec of a built-in dataset, else of an imported one under the data root (``root``, else
+    $DLP3D_DATA, else ./data).
 
     Raises:
         KeyError: no such dataset; the message lists the known names.
@@ -90,7 +91,7 @@ def get_dataset_spec(name: str) -> DatasetSpec:
     if name not in _DATASETS:
         _ensure_registered()
     if name not in _DATASETS:
-        _discover_imported()
+        _discover_imported(root)
         if name in _IMPORTED:
             return _IMPORTED[name]
         raise KeyError(f"unknown dataset {name!r}; available: {', '.join(list_datasets(imported=True))}")
@@ -117,7 +118,7 @@ def list_datasets(*, imported: bool = False) -> list[str]:
 
 
 def load_dataset(name: str, split: str, root: str | os.PathLike | None = None, **options: Any):
-    spec = get_dataset_spec(name)
+    spec = get_dataset_spec(name, root)
     r = data_root(root)
     if not spec.is_available(r):
         how = f"generate it with `dlp3d-eval data {name}`" if spec.generate is not None else spec.instructions

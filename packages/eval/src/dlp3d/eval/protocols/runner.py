@@ -298,8 +298,8 @@ def _run(job: Job, t0: float) -> JobOutcome:
             batch, out = ctx["first"]
             rrd = job.recording_file()
             if not rrd.exists():
-                record_decomposition(
-                    rrd, batch, out, kind=spec.kind, sample=0, name=f"{job.dataset}/{job.method}"
+                record_decomposition(  # every sample of the first test batch, on the time line
+                    rrd, batch, out, kind=spec.kind, name=f"{job.dataset}/{job.method}"
                 )
             save_figures(
                 rrd.with_suffix(""),

@@ -1,9 +1,12 @@
 """PNG figures (matplotlib, headless) for people without rerun.
 
 - :func:`save_figures` — one sample's decomposition ``<prefix>_decomposition.png`` (input, reconstruction,
-  per-particle masks, keypoints; voxels drawn as a top view) and its projections ``<prefix>.npz`` (input and
-  reconstruction images) for the comparison grids. A voxel reconstruction is drawn on its predicted
-  occupancy; RGB voxels also on the input's occupied voxels (the colours masked PSNR scores), and the
+  "particles": every voxel or pixel coloured by its owning particle — the largest mask share, at least
+  ``MASK_THRESHOLD``, in that particle's colour of :func:`~dlp3d.eval.viz.scene.particle_colors`, the same as
+  in the rerun recordings; background grey — then the per-particle masks, keypoints; voxels drawn as a top
+  view) and its projections ``<prefix>.npz`` (input and reconstruction images, and the owner image
+  ``particles``) for the comparison grids. A voxel reconstruction is drawn on its predicted occupancy; RGB
+  voxels also on the input's occupied voxels (the colours masked PSNR scores), and the particles and the
   per-particle masks on the input's occupied voxels (what FG-ARI scores);
 - :func:`comparison_grid` — reconstruction comparison across methods (or ablation settings) of one dataset:
   input next to each method's reconstruction, from the ``.npz`` files of a folder, each titled with its mean
@@ -19,7 +22,9 @@ import numpy as np
 
 from dlp3d.core.io import atomic_write
 
-from .scene import entity_assignment, project_top, sample_of, to_np
+from .scene import entity_assignment, owner_colors, project_top, sample_of, to_np
+
+MASK_THRESHOLD = 0.1  # as in the rerun recordings (dlp3d.eval.viz.rerun.MASK_THRESHOLD)
 
 __all__ = ["save_figures", "comparison_grid"]
 
@@ -79,7 +84,9 @@ def _images(batch: dict, out, kind: str, i: int):
             extra.append(("recon on input voxels", project_top(r, occ)))
         mask_imgs = []
         if masks is not None:  # each entity on the input's occupied voxels (what FG-ARI scores)
-            a = entity_assignment(masks, bg, occ)
+            a = entity_assignment(masks, bg, occ, thresh=MASK_THRESHOLD)
+            owner = np.moveaxis(owner_colors(a, masks.shape[0]), -1, 0)  # [3, D, H, W]
+            extra.append(("particles (colour = owner)", project_top(owner, occ)))
             for e in range(masks.shape[0]):
                 sel = a == e
                 if sel.any():
@@ -88,13 +95,17 @@ def _images(batch: dict, out, kind: str, i: int):
     x0 = x if x.ndim == 3 else x[0]
     r0 = r if r.ndim == 3 else r[0]
     inp, rec = np.moveaxis(x0[:3], 0, -1), np.moveaxis(r0[:3], 0, -1)
-    mask_imgs = []
+    mask_imgs, extra = [], []
     if masks is not None and masks.shape[-2:] == inp.shape[:2]:
+        m0 = masks if masks.ndim == 3 else masks[0]
+        b0 = None if bg is None else (bg if bg.ndim == 3 else bg[0])
+        a = entity_assignment(m0, b0, np.ones(inp.shape[:2], bool), thresh=MASK_THRESHOLD)
+        extra.append(("particles (colour = owner)", owner_colors(a, m0.shape[0])))
         for e in range(masks.shape[0]):
             m = masks[e]
             if m.max() > 0.1:
                 mask_imgs.append((f"p{e}", np.clip(m[..., None] * inp, 0, 1)))
-    return inp, rec, [], mask_imgs
+    return inp, rec, extra, mask_imgs
 
 
 def save_figures(
@@ -105,8 +116,9 @@ def save_figures(
     prefix.parent.mkdir(parents=True, exist_ok=True)
     inp, rec, extra, masks = _images(batch, out, kind, sample)
     arrays = {"input": inp.astype(np.float32), "recon": rec.astype(np.float32)}
-    if extra:
-        arrays["recon_on_input"] = extra[0][1].astype(np.float32)
+    for label, img in extra:
+        key = "particles" if label.startswith("particles") else "recon_on_input"
+        arrays[key] = img.astype(np.float32)
     with atomic_write(prefix.with_suffix(".npz")) as f:
         np.savez_compressed(f, **arrays)
     masks = sorted(masks, key=lambda m: -float((m[1] < 0.999).any(-1).sum()))[:_MAX_MASKS]

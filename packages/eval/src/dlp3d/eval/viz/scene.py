@@ -5,7 +5,18 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["to_np", "voxel_points", "project_top", "entity_assignment", "sample_of"]
+__all__ = [
+    "to_np",
+    "voxel_points",
+    "project_top",
+    "entity_assignment",
+    "sample_of",
+    "particle_colors",
+    "owner_colors",
+]
+
+#: background (and unassigned) colour of the "coloured by owning particle" views
+BACKGROUND_COLOR = (0.62, 0.62, 0.62)
 
 
 def to_np(t) -> np.ndarray | None:
@@ -65,3 +76,26 @@ def entity_assignment(
     a = stack.argmax(0)
     a = np.where((stack.max(0) >= thresh) & occupied, a, -1)
     return a
+
+
+def particle_colors(n: int) -> np.ndarray:
+    """``[n, 3]`` float colours in [0, 1], one per particle index, the same in every recording and figure:
+    matplotlib's tab20 (then hues spaced by the golden ratio past 20), so neighbours differ strongly."""
+    import colorsys
+
+    from matplotlib import colormaps
+
+    tab = np.asarray(colormaps["tab20"].colors, dtype=np.float32)
+    order = np.r_[0:20:2, 1:20:2]  # the saturated half of tab20 first
+    cols = [
+        tab[order[i]] if i < 20 else colorsys.hsv_to_rgb((i * 0.618034) % 1.0, 0.75, 0.9) for i in range(n)
+    ]
+    return np.asarray(cols, dtype=np.float32).reshape(n, 3)
+
+
+def owner_colors(assignment: np.ndarray, n_entities: int) -> np.ndarray:
+    """``[*S, 3]`` colour of each element's owning entity (:func:`entity_assignment`): particle ``e`` gets
+    ``particle_colors(E)[e]``, the background (index E) and unassigned elements (-1) grey."""
+    pal = np.concatenate([particle_colors(n_entities), np.asarray([BACKGROUND_COLOR] * 2, np.float32)], 0)
+    idx = np.where(assignment < 0, n_entities + 1, assignment)
+    return pal[idx]

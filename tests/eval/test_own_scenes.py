@@ -282,3 +282,36 @@ def test_bad_rgbd_inputs_name_the_file(tmp_path, capsys):
     said["no points inside the box"] = e = _err(capsys)
     assert f"{d / 'f000.json'}: no points inside the box" in e
     print(json.dumps(said, indent=1))
+
+
+def test_recon_with_nothing_to_run_exits_nonzero_listing_the_names(tmp_path, monkeypatch, capsys):
+    """An unknown dataset name (or one whose files are missing) is no longer a silent success; an imported
+    dataset under --data-root is known by name."""
+    monkeypatch.setenv("DLP3D_DATA", str(tmp_path / "default-root"))
+    out = ["--preset", "smoke", "--out", str(tmp_path / "r"), "--no-progress"]
+    assert main(["recon", "--dataset", "no-such-dataset", *out]) == 2
+    err = capsys.readouterr().err
+    assert "dlp3d-eval recon: nothing to run: every dataset asked for was skipped:" in err
+    assert "dataset no-such-dataset: unknown dataset 'no-such-dataset'" in err
+    assert "known datasets: 2d-generic-shapes, generic-shapes-occ, generic-shapes-rgb" in err
+    assert main(["recon", "--dataset", "no-such-dataset", *out, "--dry-run"]) == 2
+    capsys.readouterr()
+    src = write_blocks_folder(tmp_path / "scans", n=4)
+    assert _ply(tmp_path, src, "elsewhere") == 0  # under tmp_path/data, not the default root
+    capsys.readouterr()
+    assert main(["recon", "--dataset", "nope", "--data-root", str(tmp_path / "data"), *out]) == 2
+    assert "imported datasets (data root): elsewhere" in capsys.readouterr().err
+    plan = [
+        "recon",
+        "--dataset",
+        "elsewhere",
+        "--methods",
+        "3d-dlp-vc",
+        "--data-root",
+        str(tmp_path / "data"),
+    ]
+    assert main([*plan, *out, "--dry-run"]) == 0
+    assert "job  recon elsewhere/3d-dlp-vc/seed0" in capsys.readouterr().out
+    assert main(["recon", "--dataset", "generic-shapes-rgb", "--methods", "no-such-model", *out]) == 2
+    err = capsys.readouterr().err
+    assert "every method asked for was skipped" in err and "known methods: " in err and "3d-dlp-vc" in err

@@ -23,6 +23,7 @@ __all__ = [
     "get_dataset_spec",
     "list_datasets",
     "list_registered",
+    "register_imported",
     "load_dataset",
     "data_root",
 ]
@@ -70,6 +71,16 @@ def _ensure_registered() -> None:
 
 
 _IMPORTED: dict[str, DatasetSpec] = {}
+
+
+def register_imported(root: str | os.PathLike | None = None) -> list[str]:
+    """Registers the imported datasets under ``root`` (a data root other than the default one, e.g. a
+    command's ``--data-root``); returns their names."""
+    from .imported.register import find_imported
+
+    _ensure_registered()
+    _discover_imported(root)
+    return sorted(n for n in find_imported(data_root(root)) if n not in _DATASETS)
 
 
 def _discover_imported(root: str | os.PathLike | None = None) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 
 def _kv(items: list[str], flag: str) -> dict:
@@ -108,10 +109,37 @@ def common_kwargs(args: argparse.Namespace) -> dict:
     )
 
 
-def execute(plan, args: argparse.Namespace) -> int:
+def nothing_to_run(plan, command: str) -> str | None:
+    """The error of a plan in which nothing asked for can run (no job, only skips), listing the known
+    dataset and model names; None when some job can run."""
+    if plan.jobs:
+        return None
+    from dlp3d.core.data.registry import list_datasets, list_registered
+    from dlp3d.core.models.registry import list_models
+
+    what = sorted({s.what for s in plan.skipped}) or ["dataset"]
+    lines = [f"dlp3d-eval {command}: nothing to run: every {' and '.join(what)} asked for was skipped:"]
+    lines += [f"  {s.what} {s.name}: {s.reason}" for s in plan.skipped]
+    builtin = list_registered()
+    imported = [n for n in list_datasets(imported=True) if n not in builtin]
+    lines.append(f"known datasets: {', '.join(builtin)}")
+    if imported:
+        lines.append(f"imported datasets (data root): {', '.join(imported)}")
+    if "method" in what:
+        lines.append(f"known methods: {', '.join(list_models())}")
+    return "\n".join(lines)
+
+
+def execute(plan, args: argparse.Namespace, command: str = "recon") -> int:
+    """Runs (or with --dry-run lists) a protocol plan. Exit status: 2 when nothing asked for can run (every
+    dataset or method was skipped: an unknown name, missing external files, ...), else the protocol's."""
     from ..protocols.recon import run_protocol
     from ..protocols.runner import import_plugins, result_state
 
+    empty = nothing_to_run(plan, command)
+    if empty is not None:
+        print(empty, file=sys.stderr)
+        return 2
     if args.dry_run:
         for s in plan.skipped:
             print(f"skip {s.what} {s.name}: {s.reason}")

@@ -57,4 +57,4 @@ def run(args: argparse.Namespace) -> int:
         *protocol_args(args),
         settings=split_names(args.setting),
     )
-    return execute(plan, args)
+    return execute(plan, args, "ablate")

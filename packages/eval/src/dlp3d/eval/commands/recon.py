@@ -22,7 +22,10 @@ seeds, regenerates the leaderboard and writes a rerun recording + PNG figures pe
 --dataset all = every registered dataset present or generatable locally (missing local ones are generated);
 datasets that need external files are listed as skipped with the instructions to get them.
 Default methods: RGB voxels: 3d-dlp-vc ae vae; occupancy voxels: 3d-dlp-v ae vae; RGB-D: 3d-dlp-d ae vae savi
-slate (2d-dlp on request: --methods). Models missing from this checkout are reported and skipped.
+slate (2d-dlp on request: --methods). Models missing from this checkout are reported and skipped. When
+nothing asked for can run (an unknown dataset or method name, external files missing), it exits with status 2
+and lists the known dataset (and method) names. Datasets imported with `dlp3d-eval data ply | rgbd` are
+known by name (from $DLP3D_DATA / ./data, and from --data-root).
 
 Interrupt it at any time and run the same command again: finished result files are kept, the interrupted
 training resumes from its last checkpoint.
@@ -66,7 +69,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dlp3d.core.data.registry import register_imported
+
     from ..protocols.recon import plan_recon
 
+    if args.data_root:  # datasets imported under another data root are known by name too
+        register_imported(args.data_root)
     plan = plan_recon(split_names(args.dataset) or ["all"], split_names(args.methods), *protocol_args(args))
     return execute(plan, args)

@@ -5,15 +5,17 @@ from __future__ import annotations
 import argparse
 import sys
 
-HELP = "regenerate leaderboard/*.md and *.csv from result files"
+HELP = "regenerate leaderboard/*.md, *.csv and *.png from result files"
 
 DESCRIPTION = """Regenerate the leaderboard tables from result files only.
 
 Reads every result file (schema "dlp3d.result", see docs/EVALUATION.md) under --results, groups them by paper
 table, dataset, method, setting and preset, and writes one Markdown and one CSV file per paper table (plus
 README.md, an index) into --out: our mean ± std over seeds next to the paper's published numbers, with the
-preset, hardware, dates and git revisions of our runs. The output depends only on the result files, so running
-it twice on the same files gives byte-identical tables.
+preset, hardware, dates and git revisions of our runs; and one PNG per table (ours with error bars next to the
+paper's, one panel per metric), embedded in README.md (--no-plots: tables only). The output depends only on
+the result files, so running it twice on the same files gives byte-identical tables and plots (matplotlib's
+default style on the Agg canvas, no date or software version in the PNGs).
 
 examples:
   dlp3d-eval leaderboard --results runs/quickstart --out runs/quickstart/leaderboard
@@ -30,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="skip (with a warning) result files that fail their checksum instead of stopping",
     )
+    parser.add_argument("--no-plots", action="store_true", help="write the tables only, no PNG plots")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -38,7 +41,9 @@ def run(args: argparse.Namespace) -> int:
     from ..leaderboard import build_leaderboard
 
     try:
-        paths = build_leaderboard(args.results, args.out, strict=not args.skip_corrupt)
+        paths = build_leaderboard(
+            args.results, args.out, strict=not args.skip_corrupt, plots=not args.no_plots
+        )
     except (FileNotFoundError, CorruptFileError) as e:
         print(f"dlp3d-eval leaderboard: {e}", file=sys.stderr)
         return 1

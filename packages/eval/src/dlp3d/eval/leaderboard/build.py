@@ -328,9 +328,13 @@ def _render(
 
 
 def build_leaderboard(
-    results_dir: str | os.PathLike, out_dir: str | os.PathLike, *, strict: bool = True
+    results_dir: str | os.PathLike, out_dir: str | os.PathLike, *, strict: bool = True, plots: bool = False
 ) -> list[Path]:
-    """Reads every result file under ``results_dir`` and writes the tables into ``out_dir``; returns paths."""
+    """Reads every result file under ``results_dir`` and writes the tables into ``out_dir``; returns paths.
+
+    ``plots``: also one ``<table>.png`` per table (:mod:`.plots`: ours with error bars next to the paper's),
+    embedded in ``README.md`` (``dlp3d-eval leaderboard`` draws them; the protocols' per-run leaderboards do
+    not, as drawing costs seconds per table). The tables are the same bytes either way."""
     recs = [r for _, r in iter_results(results_dir, strict=strict)]
     agg = aggregate(recs)
     order, values, paper_metrics = _paper_index()
@@ -353,9 +357,23 @@ def build_leaderboard(
             p = out / f"{t}{suffix}"
             atomic_write_text(p, text)
             written.append(p)
+        if plots:
+            from .plots import plot_table
+
+            written.append(plot_table(cs, out / f"{t}.png", f"{table_info(t).title} ({t})", _label))
         n = sum(len(v["seeds"]) for k, v in agg.items() if k[0] == t)
         index.append(f"| [{t}]({t}.md) | {table_info(t).title} | {n} |")
     index.append("")
+    if plots:
+        index += [
+            "## Plots",
+            "",
+            "Ours (blue: mean over seeds, error bar ± std) next to the paper's published mean ± std (grey), "
+            "one panel per metric; drawn from each table's CSV.",
+            "",
+        ]
+        for t in tables:
+            index += [f"### {table_info(t).title}", "", f"![{t}]({t}.png)", ""]
     p = out / "README.md"
     atomic_write_text(p, "\n".join(index))
     written.append(p)

@@ -20,3 +20,37 @@ def test_bench_plan_smoke(capsys):
     assert r["timing"]["wall"] > 0 and r["timing"]["cpu"] > 0 and r["timing"]["reps"] == 3
     out = capsys.readouterr().out
     assert "per replan" in out and "CPU" in out and "machine:" in out
+
+
+def _bench_module(name):
+    sys.path.insert(0, str(BENCH))
+    try:
+        import importlib
+
+        return importlib.import_module(name)
+    finally:
+        sys.path.remove(str(BENCH))
+
+
+def test_bench_vs_authors_without_a_checkout_says_why_it_is_skipped(tmp_path, capsys):
+    vs = _bench_module("bench_vs_authors")
+    assert vs.main([]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("bench_vs_authors: skipped: no checkout of the authors' code given.")
+    assert "--authors-repo PATH" in out and "https://github.com/Eubooks3003/3d-dlp" in out
+    assert vs.main(["--authors-repo", str(tmp_path)]) == 2  # not a checkout: named, with what is missing
+    err = capsys.readouterr().err
+    assert f"--authors-repo {tmp_path.resolve()}: not a checkout of" in err and "voxel_models.py" in err
+
+
+def test_import_stubs_stand_in_only_for_modules_that_fail_to_import():
+    vs = _bench_module("bench_vs_authors")
+    stubbed = vs.install_stubs(("dlp3d_bench_no_such_module", "json"))
+    assert stubbed == ["dlp3d_bench_no_such_module"]  # json imports, so it stays the real one
+    import dlp3d_bench_no_such_module as m
+    from dlp3d_bench_no_such_module.ops import nms  # noqa: F401  (any submodule and name resolves)
+
+    class Net(m.nn.Module):  # a base class from a stub still defines a class
+        pass
+
+    assert Net() is not None and callable(m.transforms.Compose([]))

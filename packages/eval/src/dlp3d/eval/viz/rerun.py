@@ -23,8 +23,9 @@ Particle i has the same colour (:func:`dlp3d.eval.viz.scene.particle_colors`) in
 keypoint and its box, and in the PNG figures. :func:`record_decomposition` logs every sample of the batch on
 the time line ``sample`` (the dataset index) and saves a default blueprint that lays the views out side by
 side: input | reconstruction (with keypoints and boxes) | particles coloured by particle (with keypoints and
-boxes) | background (RGB-D: the same per view, plus the two depth images). ``<root>`` is ``world`` for a
-decomposition and ``world/before`` / ``world/after`` for :func:`log_edit` (its blueprint: before | after).
+boxes; RGB-D: drawn over the input image) | background (RGB-D: the same per view, plus the two depth
+images). ``<root>`` is ``world`` for a decomposition and ``world/before`` / ``world/after`` for
+:func:`log_edit` (its blueprint: before | after).
 Verify a file with :func:`verify_recording` (the SDK's own ``rerun rrd verify`` and ``rerun rrd print``);
 :func:`recording_point_counts` reads it back (``rerun.dataframe``).
 """
@@ -58,17 +59,25 @@ __all__ = [
 #: a voxel/pixel belongs to the particle with the largest mask share when that share is at least this
 MASK_THRESHOLD = 0.1
 TIMELINE = "sample"
+PIXEL_RADIUS = 0.71  # a pixel's dot covers its whole square (half its diagonal)
 
 
-def open_recording(path: str | os.PathLike, name: str = "dlp3d", blueprint=None):
+def open_recording(path: str | os.PathLike, name: str = "dlp3d", blueprint=None, app: str = "dlp3d"):
     """A rerun RecordingStream saving to ``path`` (parent folders created), with ``blueprint`` as the file's
-    default layout. Call ``close_recording`` after."""
+    layout (default and active). Call ``close_recording`` after.
+
+    ``app`` is rerun's application id: the viewer keeps one active layout per application, so recordings
+    with different layouts (voxel / RGB-D decompositions, edits) get their own ids
+    (``dlp3d-voxels``, ``dlp3d-rgbd``, ``dlp3d-edit``), and a file opened into a running viewer shows its
+    own layout."""
     import rerun as rr
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    rec = rr.RecordingStream("dlp3d", recording_id=name)
+    rec = rr.RecordingStream(app, recording_id=name)
     rec.save(str(path), default_blueprint=blueprint)
+    if blueprint is not None:
+        rec.send_blueprint(blueprint, make_active=True, make_default=True)
     return rec
 
 
@@ -211,14 +220,14 @@ def log_decomposition(
                 rows, cols_ = np.nonzero(a == e)
                 if rows.size:
                     pix = np.stack([cols_ + 0.5, rows + 0.5], 1)
-                    lg.log(path, rr.Points2D(pix, colors=np.tile(pal[e], (rows.size, 1)), radii=0.5))
+                    lg.log(path, rr.Points2D(pix, colors=np.tile(pal[e], (rows.size, 1)), radii=PIXEL_RADIUS))
                 else:
                     lg.clear(path)
             rows, cols_ = np.nonzero(a == E)
             if bg is not None and rows.size:
                 pix = np.stack([cols_ + 0.5, rows + 0.5], 1)
                 colour = _u8(np.moveaxis(recs[v, :3], 0, -1)[rows, cols_])
-                lg.log(f"{vr}/background", rr.Points2D(pix, colors=colour, radii=0.5))
+                lg.log(f"{vr}/background", rr.Points2D(pix, colors=colour, radii=PIXEL_RADIUS))
             else:
                 lg.clear(f"{vr}/background")
         if kp is not None and views.shape[0] == 1 and kp.shape[-1] == 2:
@@ -237,7 +246,10 @@ def log_decomposition(
 
 def decomposition_blueprint(kind: str, n_views: int = 1, root: str = "/world"):
     """The default layout of a decomposition recording: the views side by side (see the module docstring),
-    the time line over the samples open below."""
+    the time line over the samples open below.
+
+    (RGB-D: the particles are drawn over the input image, which frames that view like the others; explicit
+    ``VisualBounds2D`` would do it too, but rerun-sdk 0.23.1 cannot build them with numpy < 2.)"""
     import rerun.blueprint as rrb
 
     if kind == "voxels":
@@ -251,20 +263,22 @@ def decomposition_blueprint(kind: str, n_views: int = 1, root: str = "/world"):
             rrb.Spatial3DView(name="background", origin=root, contents=[f"{root}/background"]),
         )
         return rrb.Blueprint(row, rrb.TimePanel(expanded=True), collapse_panels=False)
+
+    def view2d(name: str, origin: str, contents: list[str]):
+        return rrb.Spatial2DView(name=name, origin=origin, contents=contents)
+
     rows = []
     for v in range(n_views):
         vr = f"{root}/view{v}"
         marks = [f"{vr}/keypoints", f"{vr}/boxes"]
         rows.append(
             rrb.Horizontal(
-                rrb.Spatial2DView(name=f"view {v}: input", origin=vr, contents=[f"{vr}/rgb"]),
-                rrb.Spatial2DView(name="reconstruction", origin=vr, contents=[f"{vr}/recon_rgb", *marks]),
-                rrb.Spatial2DView(
-                    name="particles (colour = particle)", origin=vr, contents=[f"{vr}/particles/**", *marks]
-                ),
-                rrb.Spatial2DView(name="background", origin=vr, contents=[f"{vr}/background"]),
-                rrb.Spatial2DView(name="depth", origin=vr, contents=[f"{vr}/depth"]),
-                rrb.Spatial2DView(name="reconstructed depth", origin=vr, contents=[f"{vr}/recon_depth"]),
+                view2d(f"view {v}: input", vr, [f"{vr}/rgb"]),
+                view2d("reconstruction", vr, [f"{vr}/recon_rgb", *marks]),
+                view2d("particles (colour = particle)", vr, [f"{vr}/rgb", f"{vr}/particles/**", *marks]),
+                view2d("background", vr, [f"{vr}/background"]),
+                view2d("depth", vr, [f"{vr}/depth"]),
+                view2d("reconstructed depth", vr, [f"{vr}/recon_depth"]),
             )
         )
     return rrb.Blueprint(rrb.Vertical(*rows), rrb.TimePanel(expanded=True), collapse_panels=False)
@@ -283,7 +297,8 @@ def record_decomposition(
     line ``sample`` (the batch's dataset ``index`` where it has one), with the side-by-side blueprint."""
     x = batch["x"]
     n_views = 1 if kind == "voxels" or x.dim() == 4 else int(x.shape[1])
-    rec = open_recording(path, name, blueprint=decomposition_blueprint(kind, n_views))
+    bp = decomposition_blueprint(kind, n_views)
+    rec = open_recording(path, name, blueprint=bp, app=f"dlp3d-{kind}")
     index = batch.get("index")
     logged: set[str] = set()
     try:
@@ -324,7 +339,8 @@ def log_edit(
         else rrb.Spatial2DView(name=f"{tag}", origin=f"/world/{tag}/view0")
         for tag in ("before", "after")
     ]
-    rec = open_recording(path, name, blueprint=rrb.Blueprint(rrb.Horizontal(*views), collapse_panels=False))
+    bp = rrb.Blueprint(rrb.Horizontal(*views), collapse_panels=False)
+    rec = open_recording(path, name, blueprint=bp, app="dlp3d-edit")
     try:
         log_decomposition(rec, "world/before", batch["x"], before, kind=kind, batch=batch, sample=sample)
         edited_x = after.recon

@@ -432,7 +432,9 @@ def rerun_command(path: str | os.PathLike) -> str:
         cli = _rerun_cli()
     except FileNotFoundError:
         cli = "rerun"
-    return f"{cli} {Path(path).resolve()}"
+    import shlex
+
+    return f"{shlex.quote(cli)} {shlex.quote(str(Path(path).resolve()))}"
 
 
 def has_display() -> bool:

@@ -87,15 +87,11 @@ def test_leaderboard_cli_and_corrupt(tmp_path):
     from dlp3d.eval.cli import main
 
     p = _write(tmp_path / "r", 0, [10.0], [0.5])
-    assert main(["leaderboard", "--results", str(tmp_path / "r"), "--out", str(tmp_path / "lb")]) == 0
+    cmd = ["leaderboard", "--results", str(tmp_path / "r"), "--out", str(tmp_path / "lb"), "--no-plots"]
+    assert main(cmd) == 0  # (the plots: test_leaderboard_plots.py)
     p.write_text(p.read_text()[:50])
-    assert main(["leaderboard", "--results", str(tmp_path / "r"), "--out", str(tmp_path / "lb")]) == 1
-    assert (
-        main(
-            ["leaderboard", "--results", str(tmp_path / "r"), "--out", str(tmp_path / "lb"), "--skip-corrupt"]
-        )
-        == 0
-    )
+    assert main(cmd) == 1
+    assert main([*cmd, "--skip-corrupt"]) == 0
 
 
 def test_git_column_names_the_training_revision(tmp_path):

@@ -98,7 +98,7 @@ def read_labelled_ply(path: Path, label_property: str = "label") -> tuple[PointC
     try:
         cloud = read_ply(path, label_property=label_property)
     except CorruptFileError as e:
-        raise SourceFileError(path, f"not a readable PLY point cloud ({e.problem})") from e
+        raise SourceFileError(path, f"not a readable PLY point cloud: {e.problem}") from e
     except (OSError, ValueError) as e:
         raise SourceFileError(path, f"not a readable PLY point cloud ({e})") from e
     if cloud.labels is not None:

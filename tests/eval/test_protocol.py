@@ -47,7 +47,7 @@ def test_recon_protocol_skips_results_and_rerun(tmp_path):
     assert len(files) == 2
     rec = read_result(files[0])
     assert rec["num_samples"] == 3 and len(rec["per_sample"]["masked_psnr"]) == 3
-    assert set(rec["metrics"]) == {"masked_psnr", "iou", "fg_ari"}
+    assert set(rec["metrics"]) == {"masked_psnr", "iou", "fg_ari", "object_recall"}
     assert rec["table"] == "recon_rgb_voxels" and rec["config"]["train"]["seed"] == 0
     assert rec["hardware"]["torch"] and rec["wall_time_s"]["total"] > 0 and rec["preset"] == "smoke"
     ck_meta = json.loads((out / rec["checkpoint"] / "config.json").read_text())
@@ -236,7 +236,9 @@ def test_a_resizable_rgbd_dataset_is_loaded_at_the_presets_image_size(tmp_path):
         size = GENERATE_DEFAULTS[preset]["image_size"]
         assert dataset_overrides("mimicgen-rgbd", preset) == (f"data.options.image_size={size}",)
         assert dataset_overrides("generic-shapes-rgbd", preset) == ()
-        assert dataset_overrides("mimicgen", preset) == ()  # voxels: data.resolution does this
+        # voxels: data.resolution sets the size; at the cpu preset the robot voxel datasets get the tight crop
+        want = ("data.options.crop=tight",) if preset == "cpu" else ()
+        assert dataset_overrides("mimicgen", preset) == dataset_overrides("mimicgen-occ", preset) == want
         over = dataset_overrides("mimicgen-rgbd", preset)
         job = Job("recon", "mimicgen-rgbd", "3d-dlp-d", 0, preset, str(tmp_path), "t", overrides=over)
         cfg = run_config_for(job)

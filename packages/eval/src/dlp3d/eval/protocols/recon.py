@@ -47,7 +47,8 @@ def dataset_overrides(dataset: str, preset: str) -> tuple[str, ...]:
     """Overrides every job on ``dataset`` gets (before ``--set`` and a setting's own): a resizable RGB-D
     dataset (one whose images are captured at another size, e.g. ``mimicgen-rgbd``) is loaded at the preset's
     image size — the size the generated RGB-D datasets have at that preset — so every method sees the same
-    images and the image models' ``model.image_size`` matches."""
+    images and the image models' ``model.image_size`` matches; a robot voxel dataset is loaded on the preset's
+    named workspace crop (:data:`CROP_DEFAULTS`), for every method alike."""
     from dlp3d.core.data.registry import get_dataset_spec
 
     try:
@@ -57,7 +58,16 @@ def dataset_overrides(dataset: str, preset: str) -> tuple[str, ...]:
     size = GENERATE_DEFAULTS.get(preset, {}).get("image_size")
     if spec.kind == "rgbd" and spec.resizable and size is not None:
         return (f"data.options.image_size={int(size)}",)
+    crop = CROP_DEFAULTS.get(preset, {}).get(dataset)
+    if crop is not None:
+        return (f"data.options.crop={crop}",)
     return ()
+
+
+#: Per preset, the named workspace crop (``dlp3d.policy.frames.refuse.CROPS``) every job on a robot voxel
+#: dataset uses: at the cpu preset's 32³ the tight 0.3 m box makes a 4 cm cube about 4 voxels wide instead
+#: of 2 (the paper's 64³ keeps the task box).
+CROP_DEFAULTS: dict[str, dict[str, str]] = {"cpu": {"mimicgen": "tight", "mimicgen-occ": "tight"}}
 
 
 #: Per preset, datasets with these tags are not generated automatically (they are used when present): robot

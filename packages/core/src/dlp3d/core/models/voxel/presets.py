@@ -55,6 +55,21 @@ _PAPER_TABLE: dict[str, tuple[Any, ...]] = {
 _PRIOR_TABLE = {0.25: (0.2, 0.3), 0.125: (0.1, 0.15)}
 
 
+# cpu preset, robot frames (the mimicgen family): what made the particles take the cubes and the arm instead
+# of leaving the whole scene to the background (probes in docs/results/2026-12-20-mimicgen-particles.md)
+_ROBOT_CPU: dict[str, Any] = {
+    "selection_offset_weight": 0.0,  # keep proposals by covariance trace: the untrained offset term hid cubes
+    "static_background": True,  # the background paints the static table only, not the moving arm or cubes
+    "occupied_weight": 20.0,  # occupied voxels outweigh the empty ones inside each particle's window
+    "posterior_init": "prior",  # start the offset / scale posteriors at the priors' width, not std 1
+}
+
+
+def _robot_cpu(variant: str) -> dict[str, Any]:
+    """The robot-frame fields for ``variant`` (the occupied-voxel weight is an RGB loss weight)."""
+    return {k: v for k, v in _ROBOT_CPU.items() if variant == "rgb" or k != "occupied_weight"}
+
+
 def _family(dataset: str) -> str:
     d = dataset.lower()
     if d.startswith("robosuite-objects"):
@@ -130,6 +145,7 @@ def presets(preset: str, dataset: str, variant: str):
             fg_mults=(1, 2, 4),
             bg_mults=(1, 1, 2, 4),
             hidden_dim=128,
+            **(_robot_cpu(variant) if _family(dataset) == "mimicgen" else {}),
         )
         train = TrainConfig(
             steps=3000,

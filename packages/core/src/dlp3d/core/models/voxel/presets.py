@@ -62,12 +62,17 @@ _ROBOT_CPU: dict[str, Any] = {
     "static_background": True,  # the background paints the static table only, not the moving arm or cubes
     "occupied_weight": 20.0,  # occupied voxels outweigh the empty ones inside each particle's window
     "posterior_init": "prior",  # start the offset / scale posteriors at the priors' width, not std 1
+    "alpha_bias_init": 0.3,  # with a static background the particles must paint the arm: start less faint
 }
 
 
 def _robot_cpu(variant: str) -> dict[str, Any]:
-    """The robot-frame fields for ``variant`` (the occupied-voxel weight is an RGB loss weight)."""
-    return {k: v for k, v in _ROBOT_CPU.items() if variant == "rgb" or k != "occupied_weight"}
+    """The robot-frame fields for ``variant`` (the occupied-voxel weight and the alpha init are RGB-only)."""
+    return {
+        k: v
+        for k, v in _ROBOT_CPU.items()
+        if variant == "rgb" or k not in ("occupied_weight", "alpha_bias_init")
+    }
 
 
 def _family(dataset: str) -> str:

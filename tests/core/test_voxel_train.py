@@ -107,3 +107,29 @@ def test_edit_command_writes_before_after(data_root, tmp_path):
         ["--checkpoint", str(run), "--particle", "99", "--remove", "--out", str(out), "--no-rerun"]
     )
     assert edit_cmd.run(bad) == 2
+
+
+def test_training_logs_per_label_diagnostics_and_the_probe_scripts_read_them(
+    data_root, tmp_path, load_script
+):
+    from dlp3d.core.presets import get_run_config
+    from dlp3d.core.train import train
+
+    cfg = get_run_config(
+        "3d-dlp-vc",
+        "generic-shapes-rgb",
+        "smoke",
+        [f"data.root={json.dumps(str(data_root))}", "train.eval_every=0"],
+    )
+    train(cfg, tmp_path / "run", resume=False, progress=False)
+    rows = _rows(tmp_path / "run" / "metrics.jsonl")
+    for k in ("diag/on", "diag/objects/fg", "diag/objects/m_bg", "diag/objects/sel", "diag/table/m_bg"):
+        assert all(k in r for r in rows), k
+    assert all(0.0 <= r["diag/objects/m_bg"] <= 1.0 and r["diag/on"] <= cfg.model.num_particles for r in rows)
+    text = load_script("diag_summary").summary(tmp_path / "run")
+    assert "objects:fg" in text and len(text.splitlines()) == 1 + len(rows)
+    res = load_script("probe_eval").probe_eval(tmp_path / "run", frames=3, batch=2)
+    assert 1 <= res["frames"] <= 3 and res["step"] == cfg.train.steps
+    for k in ("masked_psnr", "iou", "fg_ari", "object_recall", "diag/objects/fg"):
+        assert k in res, k
+    assert "fg_ari_objects" not in res  # GenericShapes has no robot

@@ -51,7 +51,11 @@ def test_suites_match_the_paper_tables():
         paper_tasks = {r["dataset_or_task"] for r in rows if r["table"] == table}
         assert paper_tasks == set(tasks), suite
     methods = {r["method"] for r in rows if r["table"] == "policy_mimicgen12"}
-    assert set(PAPER_METHOD.values()) == methods
+    from dlp3d.policy.methods import POLICY_METHODS
+
+    assert {PAPER_METHOD[n] for n, m in POLICY_METHODS.items() if m.in_paper} == methods
+    ours = [PAPER_METHOD[n] for n, m in POLICY_METHODS.items() if not m.in_paper]
+    assert ours and all("not in the paper" in label for label in ours)
     sp = get_suite_preset("paper")
     assert sp.seeds == [42, 123, 456] and sp.n_rollouts == 50 and sp.max_steps == 500
 

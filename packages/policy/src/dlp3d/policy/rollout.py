@@ -38,6 +38,7 @@ from .tokens_dataset import Representation
 __all__ = [
     "RolloutConfig",
     "ParticleAgent",
+    "StateAgent",
     "VoxelAgent",
     "RolloutRecorder",
     "run_episode",
@@ -193,6 +194,27 @@ class ParticleAgent:
         dev = next(self.policy.parameters()).device
         lang, mask = (None, None) if self.lang is None else (self.lang[0].to(dev), self.lang[1].to(dev))
         plan = self.policy.plan({k: v.to(dev) for k, v in obs.items()}, lang, mask, generator=generator)
+        return plan.actions[0].cpu().numpy(), plan
+
+
+class StateAgent:
+    """EC-Diffuser on simulator-state tokens (the ``oracle`` method, :mod:`dlp3d.policy.oracle`): no cameras,
+    the same token function as the training data's replay of the demos' stored states."""
+
+    def __init__(self, policy: ECDiffuserPolicy):
+        self.policy = policy.eval()
+        self.n_exe = policy.cfg.n_exe_steps
+        self.rep = None
+
+    def observe(self, env) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        from .oracle import state_observation
+
+        spec = env.dlp3d_task
+        return state_observation(env), {"pmin": np.asarray(spec.pmin), "pmax": np.asarray(spec.pmax)}
+
+    def act(self, obs: dict[str, torch.Tensor], generator: torch.Generator):
+        dev = next(self.policy.parameters()).device
+        plan = self.policy.plan({k: v.to(dev) for k, v in obs.items()}, generator=generator)
         return plan.actions[0].cpu().numpy(), plan
 
 

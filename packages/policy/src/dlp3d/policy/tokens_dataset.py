@@ -1,6 +1,7 @@
 """Token trajectories: a frozen representation run over a task's frames, with actions and proprio.
 
-Methods (the policy tables' rows; the representation is the only variable):
+Particle methods (rows of the policy tables, declared in :mod:`dlp3d.policy.methods`; the representation is
+the only variable):
 
 - ``3d-dlp``    — 3D-DLP-VC on the fused RGB voxel grid (both cameras), 12-d voxel particle tokens;
 - ``2d-dlp``    — 2D-DLP on the first camera's image (``agentview``; RLBench: ``front``) (single view);
@@ -40,6 +41,7 @@ from dlp3d.core.io import CorruptFileError, atomic_write_bytes, atomic_write_jso
 from dlp3d.core.particles import Particles
 
 from .frames.images import rgb_to_model_input
+from .methods import POLICY_METHODS, method_names
 
 __all__ = [
     "METHODS",
@@ -52,9 +54,10 @@ __all__ = [
     "TOKENS_FORMAT",
 ]
 
-METHODS = ("3d-dlp", "2d-dlp", "2d-dlp-mv")
-#: registry name of the frozen representation each method uses
-REPRESENTATION_MODEL = {"3d-dlp": "3d-dlp-vc", "2d-dlp": "2d-dlp", "2d-dlp-mv": "2d-dlp"}
+#: the particle-token methods (:data:`dlp3d.policy.methods.POLICY_METHODS` with ``tokens == "particles"``)
+METHODS = method_names("particles")
+#: registry name of the frozen representation each particle method uses
+REPRESENTATION_MODEL = {n: POLICY_METHODS[n].representation for n in METHODS}
 TOKENS_FORMAT = 1
 
 
@@ -144,7 +147,7 @@ class Representation:
     def views(self) -> list[int]:
         """Camera indices the representation sees: the first camera (``agentview`` / RLBench ``front``)
         for the single-view method, all cameras otherwise."""
-        return [0] if self.method == "2d-dlp" else list(range(len(self.cameras)))
+        return [0] if POLICY_METHODS[self.method].views == "first" else list(range(len(self.cameras)))
 
     @property
     def n_views(self) -> int:

@@ -17,8 +17,8 @@ most; success from the environment; no scripted help). One result file per seed 
 rollout); interrupted runs resume. Finally the leaderboard is regenerated next to the paper's numbers (PerAct:
 published numbers only).
 
-methods:  3d-dlp (3D-DLP-VC tokens), 2d-dlp (2D-DLP, agentview), 2d-dlp-mv (2D-DLP, both cameras),
-          equidiff (C4-equivariant diffusion policy on the RGB voxel grid)
+methods:
+{methods}
 presets:  smoke (seconds-minutes: 3 demos, 16^3, 1 rollout/seed), cpu (20 demos, 32^3, 5 rollouts/seed),
           paper (200 demos, 64^3, 50 rollouts/seed, the paper's policy table)
 rlbench10 needs RLBench + PyRep + CoppeliaSim; without them it stops at once with the install steps.
@@ -26,14 +26,29 @@ rlbench10 needs RLBench + PyRep + CoppeliaSim; without them it stops at once wit
 examples:
   dlp3d-eval policy --suite mimicgen12 --tasks stack --methods 3d-dlp,2d-dlp --preset cpu
   dlp3d-eval policy --suite mimicgen12 --tasks stack --methods equidiff --preset smoke --record
-  dlp3d-eval policy --suite mimicgen12 --tasks stack --representation 3d-dlp=runs/vc/checkpoints"""
+  dlp3d-eval policy --suite mimicgen12 --tasks stack --representation 3d-dlp=runs/vc/checkpoints
+  dlp3d-eval policy --suite mimicgen12 --tasks stack --methods oracle --preset cpu
+      --set policy.train.steps=8000 --set policy.train.lr_schedule=cosine --set suite.n_rollouts=10
+
+--set KEY=VALUE: policy.model.<field> / policy.train.<field> (EC-Diffuser or EquiDiff configs), suite.<field>
+(the suite preset: n_demos, n_rollouts, demo_noise, ...), anything else the representation's run config; all
+recorded in the result files, part of the policy's folder key and of the stale-result check."""
+
+
+def _methods_help() -> str:
+    from dlp3d.policy.methods import POLICY_METHODS
+
+    return "\n".join(f"  {m.name:<10} {m.summary}" for m in POLICY_METHODS.values())
+
+
+DESCRIPTION = DESCRIPTION.replace("{methods}", _methods_help())
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--suite", required=True, choices=["mimicgen12", "rlbench10"], help="task suite")
     parser.add_argument("--tasks", action="append", help="task names, comma separated (default: the suite's)")
     parser.add_argument(
-        "--methods", action="append", help="methods, comma separated: 3d-dlp,2d-dlp,2d-dlp-mv,equidiff"
+        "--methods", action="append", help="methods, comma separated (see the list above)"
     )
     parser.add_argument(
         "--preset", default="smoke", choices=["smoke", "cpu", "paper"], help="(default smoke)"
@@ -57,7 +72,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override of the representation's run config, e.g. train.steps=50 (repeatable)",
+        help="config override (repeatable): policy.train.steps=8000, policy.model.n_layers=4, "
+        "suite.n_rollouts=10, or the representation's run config, e.g. train.steps=50",
     )
     parser.add_argument("--leaderboard", help="leaderboard output directory (default: <out>/leaderboard)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")

@@ -33,7 +33,8 @@ from typing import Any
 
 import torch
 
-from dlp3d.core.config import Config, ConfigError, doc
+from dlp3d.core.config import Config, ConfigError, apply_overrides, compat_values, doc
+from dlp3d.policy.methods import POLICY_METHODS, get_method, method_names
 
 __all__ = [
     "SUITES",
@@ -51,6 +52,9 @@ __all__ = [
     "stage_progress",
     "policy_config_drift",
     "policy_result_drift",
+    "split_overrides",
+    "policy_configs",
+    "POLICY_OVERRIDE_PREFIXES",
 ]
 
 SUITES = {
@@ -87,16 +91,19 @@ SUITES = {
         ],
     ),
 }
-METHODS = ("3d-dlp", "2d-dlp", "2d-dlp-mv", "equidiff")
-PAPER_METHOD = {
-    "3d-dlp": "3D-DLP",
-    "2d-dlp": "2D-DLP single-view",
-    "2d-dlp-mv": "2D-DLP multi-view",
-    "equidiff": "EquiDiff (voxel only)",
-}
+#: every policy method, in the order of :data:`dlp3d.policy.methods.POLICY_METHODS` (declared there, once)
+METHODS = tuple(POLICY_METHODS)
+#: the leaderboard's method name of each method (the paper's name for the paper's methods)
+PAPER_METHOD = {n: m.label for n, m in POLICY_METHODS.items()}
 #: registered frames datasets (dlp3d.policy.data) the representations are trained on; the task, the frames
 #: directory and (2D) the camera choice are passed as dataset options
-REPRESENTATION_DATASET = {"3d-dlp-vc": "mimicgen", "2d-dlp": "mimicgen-rgbd"}
+REPRESENTATION_DATASET = {m.representation: m.dataset for m in POLICY_METHODS.values() if m.representation}
+#: ``--set`` prefixes of the policy's configs (the rest go to the representation's run config)
+POLICY_OVERRIDE_PREFIXES = ("policy.model.", "policy.train.", "suite.")
+#: model-config fields set from the token data, not by a preset (not compared by the drift checks)
+DATA_WIDTH_FIELDS = frozenset(
+    {f"policy.{k}" for k in ("particle_dim", "action_dim", "proprio_dim", "bg_dim", "language_dim")}
+)
 TEXT_ENCODER_NONE = "none (task-specific policy, not language conditioned)"
 
 
@@ -110,6 +117,12 @@ class PolicySuitePreset(Config):
     n_rollouts: int = doc(50, "rollouts per seed (paper: 50)")
     seeds: list[int] = doc(lambda: [42, 123, 456], "evaluation seeds", factory=True)
     max_steps: int = doc(500, "environment steps per rollout at most")
+    demo_noise: float = doc(
+        0.0,
+        "std of the Gaussian noise on the scripted demonstrator's executed arm actions (DART; the recorded "
+        "labels are the clean actions); 0: noise-free demonstrations",
+        compat=0.0,
+    )
 
 
 def get_suite_preset(preset: str) -> PolicySuitePreset:
@@ -140,24 +153,41 @@ def _log(msg: str) -> None:
     print(f"[policy] {msg}", flush=True)
 
 
-def preset_data_root(data_root: Path, preset: str) -> Path:
-    """Data root of one preset's demos and frames (the ``mimicgen`` datasets' layout under it)."""
-    return data_root / f"policy-{preset}"
+def preset_data_root(data_root: Path, preset: str, sp: PolicySuitePreset | None = None) -> Path:
+    """Data root of one preset's demos and frames (the ``mimicgen`` datasets' layout under it):
+    ``policy-<preset>``, or ``policy-<preset>-n<demos>[-noise<std>]`` for a suite preset whose
+    demonstrations differ from the named preset's (``--set suite.n_demos=...``), so that data is never
+    mixed with the preset's."""
+    base = data_root / f"policy-{preset}"
+    if sp is None:
+        return base
+    ref = get_suite_preset(preset)
+    if (sp.n_demos, sp.demo_noise) == (ref.n_demos, ref.demo_noise):
+        return base
+    return base.with_name(
+        base.name + f"-n{sp.n_demos}" + (f"-noise{sp.demo_noise:g}" if sp.demo_noise else "")
+    )
 
 
-def _ensure_frames(task: str, sp: PolicySuitePreset, root: Path, demos: str | None, progress: bool):
+def _ensure_demos(task: str, sp: PolicySuitePreset, root: Path, demos: str | None, progress: bool) -> Path:
+    """The demonstrations file (``--demos``, or scripted ones collected into the data root when missing)."""
     from dlp3d.policy.demos import collect_demos
-    from dlp3d.policy.frames.extract import extract_frames
-    from dlp3d.policy.frames.store import FrameStore
 
-    base = root / "mimicgen" / task
-    src = Path(demos) if demos else base / "demos.hdf5"
+    src = Path(demos) if demos else root / "mimicgen" / task / "demos.hdf5"
     if not src.exists():
         if demos:
             raise FileNotFoundError(f"--demos {demos}: no such file")
         _log(f"{task}: collecting {sp.n_demos} scripted demonstrations -> {src}")
-        collect_demos(task, sp.n_demos, src, seed=0, progress=progress)
-    out = base / "frames"
+        collect_demos(task, sp.n_demos, src, seed=0, noise=sp.demo_noise, progress=progress)
+    return src
+
+
+def _ensure_frames(task: str, sp: PolicySuitePreset, root: Path, demos: str | None, progress: bool):
+    from dlp3d.policy.frames.extract import extract_frames
+    from dlp3d.policy.frames.store import FrameStore
+
+    src = _ensure_demos(task, sp, root, demos, progress)
+    out = root / "mimicgen" / task / "frames"
     if not (out / "manifest.json").exists() or not FrameStore(out).manifest.get("complete", False):
         _log(f"{task}: extracting frames -> {out}")
         extract_frames(
@@ -191,10 +221,11 @@ def representation_run_config(
 
     model_name = REPRESENTATION_MODEL[method]
     opts = [f"data.options.task={task}", f"data.options.frames_dir={frames_root}", f"data.root={data_root}"]
-    if model_name == "3d-dlp-vc":
+    camera = get_method(method).camera
+    if not camera:
         opts.append(f"data.resolution={sp.resolution}")
     else:  # single view: the agentview images; multi-view: one shared model on both cameras' images
-        opts.append(f"data.options.camera={'agentview' if method == '2d-dlp' else 'each'}")
+        opts.append(f"data.options.camera={camera}")
     cfg = get_run_config(model_name, REPRESENTATION_DATASET[model_name], preset, opts + list(overrides))
     if model_name != "3d-dlp-vc":
         cfg = apply_run_overrides(cfg, [f"data.options.image_size={int(cfg.model.image_size)}"])
@@ -259,6 +290,54 @@ def policy_dir(parent: Path, mcfg, tcfg, rep_ckpt: str) -> Path:
     return prefer_existing_legacy(new, Path(parent, f"{mcfg.hash()}-{tcfg.hash()}-rep{path_key}"))
 
 
+def state_policy_dir(parent: Path, mcfg, tcfg, demos: Path, n_demos: int) -> Path:
+    """Folder of a state-token (oracle) policy: its configs' hashes and the identity of its training data
+    (the demonstrations file's fingerprint and the number of demos used)."""
+    from dlp3d.policy.frames.extract import file_fingerprint
+
+    return Path(parent, f"{mcfg.hash()}-{tcfg.hash()}-state{file_fingerprint(demos)[:8]}n{n_demos}")
+
+
+def split_overrides(overrides: list[str] | None) -> dict[str, list[str]]:
+    """``--set`` values by target: ``representation`` (no policy prefix: the representation's run config),
+    ``model`` (``policy.model.X`` -> the EC-Diffuser / EquiDiff model config), ``train`` (``policy.train.X``)
+    and ``suite`` (``suite.X`` -> :class:`PolicySuitePreset`), prefixes removed."""
+    out: dict[str, list[str]] = {"representation": [], "model": [], "train": [], "suite": []}
+    for item in overrides or []:
+        for prefix, key in zip(POLICY_OVERRIDE_PREFIXES, ("model", "train", "suite"), strict=True):
+            if item.startswith(prefix):
+                out[key].append(item[len(prefix) :])
+                break
+        else:
+            if item.startswith("policy."):
+                raise ConfigError(
+                    f"--set {item!r}: policy overrides are policy.model.<field>=... or "
+                    "policy.train.<field>=..."
+                )
+            out["representation"].append(item)
+    return out
+
+
+def suite_preset_with(preset: str, overrides: list[str] | None) -> PolicySuitePreset:
+    """The named suite preset with the ``suite.X=...`` overrides applied."""
+    return apply_overrides(get_suite_preset(preset), split_overrides(overrides)["suite"])
+
+
+def policy_configs(method: str, preset: str, task: str, overrides: list[str] | None = None):
+    """``(model config, training config)`` of ``method``'s policy at ``preset`` for ``task`` with the
+    ``policy.model.X`` / ``policy.train.X`` overrides applied (token widths are set later from the data)."""
+    ov = split_overrides(overrides)
+    if get_method(method).tokens == "voxels":
+        from dlp3d.baselines.equidiff import get_equidiff_preset
+
+        mcfg, tcfg = get_equidiff_preset(preset, *_horizon(task))
+    else:
+        from dlp3d.policy.ec_diffuser import get_policy_preset
+
+        mcfg, tcfg = get_policy_preset(preset, task)
+    return apply_overrides(mcfg, ov["model"]), apply_overrides(tcfg, ov["train"])
+
+
 def _result_meta(task, method, seed, preset, suite_table):
     return dict(
         protocol="policy",
@@ -271,6 +350,15 @@ def _result_meta(task, method, seed, preset, suite_table):
         seed=seed,
         preset=preset,
     )
+
+
+def _split_heldout(eps: list, n: int, what: str) -> tuple[list, list]:
+    """(training episodes, the last ``n`` held out)."""
+    if n <= 0:
+        return eps, []
+    if n >= len(eps):
+        raise ConfigError(f"policy.train.heldout_demos={n}: {what} has only {len(eps)} demos")
+    return eps[:-n], eps[-n:]
 
 
 def run_task_method(
@@ -288,19 +376,32 @@ def run_task_method(
     progress: bool = True,
     suite_preset: PolicySuitePreset | None = None,
 ) -> list[Path]:
-    """One (task, method) of the protocol; returns the result files (one per seed)."""
+    """One (task, method) of the protocol; returns the result files (one per seed).
+
+    ``overrides``: ``--set`` values (:func:`split_overrides`): the policy's (``policy.model.X``,
+    ``policy.train.X``), the suite preset's (``suite.X``) and the representation's (the rest)."""
     from dlp3d.eval.results import checkpoint_revision, make_result, read_result, result_path, write_result
     from dlp3d.policy.envs import make_env
-    from dlp3d.policy.rollout import ParticleAgent, RolloutConfig, RolloutRecorder, VoxelAgent, evaluate_seeds
+    from dlp3d.policy.rollout import (
+        ParticleAgent,
+        RolloutConfig,
+        RolloutRecorder,
+        StateAgent,
+        VoxelAgent,
+        evaluate_seeds,
+    )
 
+    m = get_method(method)
     table = SUITES[suite][0]
-    sp = suite_preset or get_suite_preset(preset)
+    ov = split_overrides(overrides)
+    sp = apply_overrides(suite_preset or get_suite_preset(preset), ov["suite"])
+    mcfg, tcfg = policy_configs(method, preset, task, overrides)
     files = {s: result_path(out, "policy", task, method, "", s, preset) for s in sp.seeds}
     done = []
     given_rep = (representation or {}).get(method)
     for s, f in files.items():
         if f.exists():
-            why = policy_result_drift(read_result(f), preset, task, method, sp, given_rep)  # verifies
+            why = policy_result_drift(read_result(f), preset, task, method, sp, given_rep, mcfg, tcfg)
             if not why:
                 done.append(s)
                 continue
@@ -313,66 +414,99 @@ def run_task_method(
         return list(files.values())
     t0 = time.time()
     device = "cuda" if torch.cuda.is_available() else "cpu"
-    data_root = preset_data_root(data_root, preset)
-    store = _ensure_frames(task, sp, data_root, demos, progress)
-    h, exe = _horizon(task)
-    meta: dict[str, Any] = {"task": task, "method": method, "frames": str(store.root), "preset": preset}
-    if method == "equidiff":
-        from dlp3d.baselines.equidiff import EquiDiffPolicy, VoxelWindows, get_equidiff_preset, train_equidiff
+    data_root = preset_data_root(data_root, preset, sp)
+    meta: dict[str, Any] = {"task": task, "method": method, "preset": preset}
+    fit = fit_heldout = None
+    heldout_curve: list[dict[str, float]] = []
+    rep_ckpt = None
+    if m.uses_cameras:
+        store = _ensure_frames(task, sp, data_root, demos, progress)
+        meta["frames"] = str(store.root)
+    else:
+        src = _ensure_demos(task, sp, data_root, demos, progress)
+        meta["demos"] = str(src)
+    if m.tokens == "voxels":
+        from dlp3d.baselines.equidiff import EquiDiffPolicy, VoxelWindows, train_equidiff
         from dlp3d.policy.tokens_dataset import voxel_episodes
 
-        mcfg, tcfg = get_equidiff_preset(preset, h, exe)
         center = [(a + b) / 2 for a, b in zip(store.pmin[:2], store.pmax[:2])]
         mcfg = mcfg.replace(rotation_center_xy=center)
         eps = voxel_episodes(store, sp.resolution, progress=progress)
         pol = EquiDiffPolicy(mcfg)
-        pdir = out / "checkpoints" / task / "policy-equidiff" / f"{mcfg.hash()}-{tcfg.hash()}"
-        _log(f"{task}/equidiff: policy -> {pdir}")
+        pdir = out / "checkpoints" / task / f"policy-{method}" / f"{mcfg.hash()}-{tcfg.hash()}"
+        _log(f"{task}/{method}: policy -> {pdir}")
         res = train_equidiff(
             pol, VoxelWindows(eps, mcfg.horizon), tcfg, pdir, meta=meta, progress=progress, device=device
         )
-        agent, rep_ckpt, rep = VoxelAgent(pol, sp.resolution), None, None
-        fit = None
+        agent = VoxelAgent(pol, sp.resolution)
     else:
-        from dlp3d.policy.ec_diffuser import (
-            ECDiffuserPolicy,
-            WindowSampler,
-            action_fit,
-            get_policy_preset,
-            train_policy,
-        )
-        from dlp3d.policy.tokens_dataset import build_token_episodes
+        from dlp3d.policy.ec_diffuser import ECDiffuserPolicy, WindowSampler, action_fit, train_policy
 
-        rep, rep_ckpt = _representation(
-            method, task, preset, sp, store, out, representation or {}, overrides or [], data_root, progress
-        )
-        eps = build_token_episodes(rep, store, cache_dir=out / "cache" / "tokens", progress=progress)
-        mcfg, tcfg = get_policy_preset(preset, task)
+        parent = out / "checkpoints" / task / f"policy-{method}"
+        if m.tokens == "particles":
+            from dlp3d.policy.tokens_dataset import build_token_episodes
+
+            rep, rep_ckpt = _representation(
+                method,
+                task,
+                preset,
+                sp,
+                store,
+                out,
+                representation or {},
+                ov["representation"],
+                data_root,
+                progress,
+            )
+            eps = build_token_episodes(rep, store, cache_dir=out / "cache" / "tokens", progress=progress)
+            meta.update(representation=rep_ckpt, text_encoder=TEXT_ENCODER_NONE)
+        else:  # simulator-state tokens from the demos' stored states
+            from dlp3d.policy.oracle import state_episodes
+
+            eps = state_episodes(src, sp.n_demos, progress=progress)
+            meta.update(text_encoder=TEXT_ENCODER_NONE)
         mcfg = mcfg.replace(
             particle_dim=int(eps[0]["particles"].shape[-1]),
-            bg_dim=int(eps[0]["bg"].shape[-1]),
+            bg_dim=int(eps[0]["bg"].shape[-1]) if "bg" in eps[0] else 0,
             action_dim=int(eps[0]["action"].shape[-1]),
             proprio_dim=int(eps[0]["proprio"].shape[-1]),
         )
-        meta.update(representation=rep_ckpt, text_encoder=TEXT_ENCODER_NONE)
+        train_eps, held_eps = _split_heldout(eps, tcfg.heldout_demos, f"{task}/{method}")
         pol = ECDiffuserPolicy(mcfg)
-        pdir = policy_dir(out / "checkpoints" / task / f"policy-{method}", mcfg, tcfg, rep_ckpt)
+        if m.tokens == "particles":
+            pdir = policy_dir(parent, mcfg, tcfg, rep_ckpt)
+        else:
+            pdir = state_policy_dir(parent, mcfg, tcfg, src, sp.n_demos)
         _log(f"{task}/{method}: policy -> {pdir}")
-        windows = WindowSampler(eps, mcfg.horizon)
-        res = train_policy(pol, windows, tcfg, pdir, meta=meta, progress=progress, device=device)
+        windows = WindowSampler(train_eps, mcfg.horizon)
+        held = WindowSampler(held_eps, mcfg.horizon) if held_eps else None
+        res = train_policy(
+            pol, windows, tcfg, pdir, meta=meta, progress=progress, device=device, heldout=held
+        )
         fit = action_fit(pol, windows)
         _log(
             f"{task}/{method}: planned vs demo actions on training windows: L1 {fit['action_l1']:.3f} vs "
             f"{fit['mean_action_l1']:.3f} for the mean action (ratio {fit['ratio']:.2f})"
         )
-        agent = ParticleAgent(rep, pol)
+        if held is not None:
+            fit_heldout = action_fit(pol, held)
+            heldout_curve = [
+                {k: h[k] for k in ("step", "heldout_ratio", "heldout_gripper") if k in h}
+                for h in res.history
+                if "heldout_ratio" in h
+            ]
+            _log(
+                f"{task}/{method}: on {len(held_eps)} held-out demos: ratio {fit_heldout['ratio']:.3f}, "
+                f"gripper sign agreement {fit_heldout['gripper_sign_agreement']:.2f}"
+            )
+        agent = ParticleAgent(rep, pol) if m.tokens == "particles" else StateAgent(pol)
     t_train = time.time() - t0
     rcfg = RolloutConfig(
         seeds=list(sp.seeds), n_rollouts=sp.n_rollouts, max_steps=sp.max_steps, image_size=sp.image_size
     )
     rec_path = out / "recordings" / "policy" / preset / task / f"{method}.rrd"
     recorder = RolloutRecorder(rec_path) if record else None
-    env = make_env(task, seed=0, image_size=sp.image_size)
+    env = make_env(task, seed=0, image_size=sp.image_size, render_cameras=m.uses_cameras)
     written: list[Path] = [files[s] for s in done]
     cfg_dict = {"suite_preset": sp.to_dict(), "policy": mcfg.to_dict(), "train": tcfg.to_dict()}
     train_rev = checkpoint_revision(res.checkpoint)
@@ -380,6 +514,20 @@ def run_task_method(
     def on_seed(r) -> None:
         per = {"success_rate_pct": [100.0 * s for s in r.successes], "episode_steps": r.steps}
         per.update(stage_progress(task, r.episodes))
+        extra = {
+            "representation_checkpoint": rep_ckpt,
+            "text_encoder": TEXT_ENCODER_NONE,
+            "n_rollouts": rcfg.n_rollouts,
+            "max_steps": rcfg.max_steps,
+            "episode_seeds": [r.seed * 10_000 + i for i in range(len(r.successes))],
+            "recording": str(rec_path) if record else None,
+            "scripted_help": False,
+            "action_fit": fit,  # dlp3d.policy.ec_diffuser.action_fit on the training windows
+        }
+        if fit_heldout is not None:  # on the windows of demos held out of training, and at every checkpoint
+            extra.update(action_fit_heldout=fit_heldout, action_fit_heldout_history=heldout_curve)
+        if not m.uses_cameras:
+            extra["demos"] = meta["demos"]
         rec = make_result(
             **_result_meta(task, method, r.seed, preset, table),
             per_sample=per,
@@ -388,19 +536,11 @@ def run_task_method(
             num_samples=len(r.successes),
             config=cfg_dict,
             config_hash=f"{mcfg.hash()}-{tcfg.hash()}",
+            overrides=list(overrides or []),
             checkpoint=os.path.relpath(res.checkpoint, out),
             train_git_revision=train_rev,
             wall_time_s={"train": t_train, "eval": r.seconds, "total": t_train + r.seconds},
-            extra={
-                "representation_checkpoint": rep_ckpt,
-                "text_encoder": TEXT_ENCODER_NONE,
-                "n_rollouts": rcfg.n_rollouts,
-                "max_steps": rcfg.max_steps,
-                "episode_seeds": [r.seed * 10_000 + i for i in range(len(r.successes))],
-                "recording": str(rec_path) if record else None,
-                "scripted_help": False,
-                "action_fit": fit,  # dlp3d.policy.ec_diffuser.action_fit on the training windows
-            },
+            extra=extra,
         )
         written.append(write_result(files[r.seed], rec))
         n_ok, n = sum(r.successes), len(r.successes)
@@ -418,12 +558,20 @@ def run_task_method(
 
 
 def policy_config_drift(
-    rec: dict[str, Any], preset: str, task: str, suite: PolicySuitePreset | None = None
+    rec: dict[str, Any],
+    preset: str,
+    task: str,
+    suite: PolicySuitePreset | None = None,
+    model=None,
+    train=None,
 ) -> list[str] | None:
-    """``key=value`` (the result's values) where a policy result's training config or suite preset differs
-    from what ``preset`` gives today (execution-only fields such as ``ckpt_every`` ignored), or None when
-    today's preset cannot be built; ``suite``: the suite preset to compare with (default: ``preset``'s).
-    Used by the protocol (stale results) and the leaderboard (row labels)."""
+    """``key=value`` (the result's values) where a policy result's model or training config or suite preset
+    differs from what ``preset`` gives today (execution-only fields such as ``ckpt_every`` and the token
+    widths set from the data ignored; fields added later compared at their ``compat`` value), or None when
+    today's preset cannot be built. ``suite`` / ``model`` / ``train``: the configs to compare with (default:
+    ``preset``'s; the protocol passes its run's, ``--set`` overrides applied). Used by the protocol (stale
+    results) and the leaderboard (row labels: a result made with overrides reads
+    ``cpu + train.steps=...``)."""
     from dlp3d.core.config import config_diff
     from dlp3d.core.train.config import EXECUTION_FIELDS
 
@@ -431,31 +579,51 @@ def policy_config_drift(
     if not isinstance(cfg, dict):
         return None
     try:
-        if rec.get("method") == "equidiff":
-            from dlp3d.baselines.equidiff import get_equidiff_preset
-
-            train_now = get_equidiff_preset(preset, *_horizon(task))[1]
-        else:
-            from dlp3d.policy.ec_diffuser import get_policy_preset
-
-            train_now = get_policy_preset(preset, task)[1]
-        now = {"train": train_now.to_dict(), "suite_preset": (suite or get_suite_preset(preset)).to_dict()}
+        method = rec.get("method")
+        if method not in POLICY_METHODS:  # a record without a known method: an EC-Diffuser policy
+            method = "3d-dlp"
+        if model is None or train is None:
+            model_now, train_now = policy_configs(method, preset, task)
+            model, train = model or model_now, train or train_now
+        suite = suite or get_suite_preset(preset)
     except Exception:  # noqa: BLE001 — no current preset to compare against
         return None
+    now = {"train": train.to_dict(), "suite_preset": suite.to_dict(), "policy": model.to_dict()}
+    compat = {
+        **compat_values(train, "train."),
+        **compat_values(suite, "suite_preset."),
+        **compat_values(model, "policy."),
+    }
     was = {k: cfg[k] for k in now if k in cfg}
-    changed = config_diff(json.loads(json.dumps(was)), json.loads(json.dumps(now)), EXECUTION_FIELDS)
+    if not was.get("policy"):  # not recorded (or a test's stub): compare the rest
+        was.pop("policy", None)
+        now.pop("policy")
+    ignore = EXECUTION_FIELDS | DATA_WIDTH_FIELDS | _DERIVED_MODEL_FIELDS
+    changed = config_diff(json.loads(json.dumps(was)), json.loads(json.dumps(now)), ignore, compat)
     return [f"{k}={json.dumps(v)}" for k, (v, _) in changed.items()]
 
 
+#: EquiDiff model fields the protocol sets from the task's data (the workspace box)
+_DERIVED_MODEL_FIELDS = frozenset({"policy.rotation_center_xy"})
+
+
 def policy_result_drift(
-    rec: dict[str, Any], preset: str, task: str, method: str, sp: PolicySuitePreset, given_rep: str | None
+    rec: dict[str, Any],
+    preset: str,
+    task: str,
+    method: str,
+    sp: PolicySuitePreset,
+    given_rep: str | None,
+    model=None,
+    train=None,
 ) -> list[str]:
-    """Why an existing policy result is not this run's (empty: it is): another training config or suite
-    preset (:func:`policy_config_drift`; a run with a custom ``suite_preset`` compares with that), or
-    another representation checkpoint than the one given with ``--representation``."""
-    why = list(policy_config_drift(rec, preset, task, sp) or [])
+    """Why an existing policy result is not this run's (empty: it is): another model or training config or
+    suite preset (:func:`policy_config_drift`, compared with this run's configs: a run with a custom
+    ``suite_preset`` or ``--set`` overrides compares with those), or another representation checkpoint than
+    the one given with ``--representation``."""
+    why = list(policy_config_drift(rec, preset, task, sp, model, train) or [])
     was_rep = (rec.get("extra") or {}).get("representation_checkpoint")
-    if given_rep is not None and method != "equidiff" and was_rep != str(given_rep):
+    if given_rep is not None and get_method(method).tokens == "particles" and was_rep != str(given_rep):
         why.append(f"representation {was_rep}")
     return why
 
@@ -505,11 +673,14 @@ def run_policy_protocol(
     bad = [t for t in tasks if t not in all_tasks]
     if bad:
         raise ConfigError(f"tasks {bad} are not in suite {suite}; its tasks are {all_tasks}")
-    methods = methods or (list(METHODS) if suite == "mimicgen12" else ["3d-dlp", "2d-dlp", "2d-dlp-mv"])
+    methods = methods or list(method_names(suite=suite))
     bad = [m for m in methods if m not in METHODS]
     if bad:
         raise ConfigError(f"unknown methods {bad}; choose from {list(METHODS)}")
-    get_suite_preset(preset)
+    suite_preset_with(preset, overrides)  # an unknown preset or a bad suite.X override fails here
+    for task in tasks:
+        for method in methods:
+            policy_configs(method, preset, task, overrides)  # ... and a bad policy.X override here
     if suite == "rlbench10":
         from dlp3d.policy.rlbench import RLBenchUnavailableError, require_rlbench
 

@@ -1,5 +1,9 @@
 """Recording scripted demonstrations into robomimic HDF5, and measuring the demonstrators' success rate.
 
+With ``noise > 0`` the executed actions carry Gaussian noise while the recorded ``actions`` are the
+demonstrator's clean ones (DART-style collection: the demonstrations visit the states a slightly imperfect
+policy reaches and label them with the correction).
+
 Episode ``i`` of a run with seed ``s`` starts from the initial state of episode seed ``s + i`` (see
 :func:`dlp3d.policy.envs.seed_env`); only successful episodes are kept as demonstrations (MimicGen keeps only
 successful generated episodes too), and the attempts are recorded in the file's attributes.
@@ -46,12 +50,12 @@ def run_episode(env, task: str, seed: int, *, record: bool, noise: float = 0.0, 
     n_steps = 0
     for _step in range(max_steps):
         n_steps += 1
-        a = pol.act(env)
+        a = pol.act(env)  # the demonstrator's (clean) action: the label
         if record:
             states.append(np.array(env.sim.get_state().flatten()))
             obs_log.append({k: np.array(v) for k, v in obs.items()})
             actions.append(a)
-        obs, r, _, _ = env.step(a)
+        obs, r, _, _ = env.step(pol.perturb(a))  # executed: with noise > 0, perturbed (DART)
         if record:
             rewards.append(float(r))
         if success:
@@ -95,7 +99,8 @@ def collect_demos(
     Args:
         task: a task with a scripted demonstrator (stack, stack_three, square, nut_assembly, pick_place).
         n: successful demonstrations to keep. seed: episode ``i`` uses episode seed ``seed + i``.
-        noise: std of Gaussian noise on the arm actions (0: the deterministic demonstrator).
+        noise: std of Gaussian noise on the executed arm actions (0: the deterministic demonstrator); the
+            recorded actions are the clean ones (DART).
         max_attempts: give up after this many episodes (default ``2 n``).
         valid_fraction: last ``round(valid_fraction * n)`` demos are ``mask/valid``, the rest ``mask/train``.
 
@@ -138,6 +143,7 @@ def collect_demos(
         "steps_mean": float(np.mean([len(d) for d in demos])),
         "seed": int(seed),
         "noise": float(noise),
+        "labels": "clean demonstrator actions (noise only on the executed ones)",
         "source": "dlp3d scripted demonstrator",
     }
     env_a = env_args(env)

@@ -115,7 +115,7 @@ class ScriptedPolicy:
     max_phase_steps: int = 120
     max_regrasps: int = 2  # re-grasps per pick after a missed grasp (the object did not rise with the hand)
     seed: int = 0
-    noise: float = 0.0  # std of Gaussian action noise (diversity of demos); 0: deterministic
+    noise: float = 0.0  # std of the Gaussian noise perturb() adds to executed actions; 0: deterministic
     _i: int = 0
     _hist: list = field(default_factory=list)
     _hover_z: float = 0.0
@@ -320,10 +320,19 @@ class ScriptedPolicy:
         a[:3] = np.clip((target - eef) / POS_SCALE, -1, 1)
         R_des = _rz(yaw_t) @ self._down
         a[3:6] = np.clip(_rotvec(R_des @ R.T) / ROT_SCALE, -1, 1)
-        if self.noise > 0:
-            a[:6] = np.clip(a[:6] + self._rng.normal(0, self.noise, 6), -1, 1)
         a[6] = grip
         return a
+
+    def perturb(self, a: np.ndarray) -> np.ndarray:
+        """The action to execute for the clean action ``a``: ``a`` plus Gaussian noise of std ``noise`` on the
+        arm dimensions (clipped to [-1, 1]), drawn from this policy's seeded generator; ``a`` itself when
+        ``noise == 0``. Executing the perturbed action while recording the clean one as the label is DART
+        (the demonstrator's correction from the states that noise leads to)."""
+        if self.noise <= 0:
+            return a
+        out = np.array(a, dtype=np.float64)
+        out[:6] = np.clip(out[:6] + self._rng.normal(0, self.noise, 6), -1, 1)
+        return out
 
 
 # ---------------------------------------------------------------------------------------------- env probes

@@ -4,12 +4,15 @@ from dlp3d.policy.ec_diffuser import ECDiffuserConfig, ECDiffuserPolicy, get_pol
 """
 
 from .configuration_ec_diffuser import (
+    ACTION_WEIGHT_SLOTS,
+    LR_SCHEDULES,
     PRESETS,
     TASK_HORIZONS,
     ECDiffuserConfig,
     PolicyTrainConfig,
     get_policy_preset,
     horizon_for_task,
+    lr_at,
 )
 from .evaluation import action_fit
 from .modeling_ec_diffuser import ECDiffuserPolicy, PINTDenoiser, Plan, cosine_beta_schedule
@@ -18,6 +21,9 @@ from .training import KIND, PolicyTrainResult, load_policy, read_meta, save_poli
 from .windows import WindowSampler
 
 __all__ = [
+    "ACTION_WEIGHT_SLOTS",
+    "LR_SCHEDULES",
+    "lr_at",
     "PRESETS",
     "TASK_HORIZONS",
     "ECDiffuserConfig",

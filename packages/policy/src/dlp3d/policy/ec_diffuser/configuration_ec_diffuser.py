@@ -15,6 +15,7 @@ Presets: ``smoke`` (seconds, tests), ``cpu`` (the policy part of one task x one 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from dlp3d.core.config import Config, ConfigError, doc
@@ -26,7 +27,13 @@ __all__ = [
     "horizon_for_task",
     "get_policy_preset",
     "PRESETS",
+    "LR_SCHEDULES",
+    "ACTION_WEIGHT_SLOTS",
+    "lr_at",
 ]
+
+LR_SCHEDULES = ("constant", "cosine")
+ACTION_WEIGHT_SLOTS = ("all", "first")
 
 # (planning horizon H, executed steps exe) per MimicGen task, from the authors' per-task configs.
 TASK_HORIZONS: dict[str, tuple[int, int]] = {
@@ -76,7 +83,13 @@ class ECDiffuserConfig(Config):
     mlp_ratio: float = doc(4.0, "MLP hidden width / transformer width inside each block")
     dropout: float = doc(0.0, "dropout in attention and MLP")
     diffusion_steps: int = doc(5, "T: DDPM steps (cosine schedule, x0 prediction, full ancestral sampling)")
-    action_weight: float = doc(50.0, "L1 weight of the action dimensions (all slots); every other entry 1")
+    action_weight: float = doc(50.0, "L1 weight of the action dimensions (see action_weight_slots)")
+    action_weight_slots: str = doc(
+        "all",
+        "which slots' actions get action_weight: 'all' (every slot) or 'first' (only a_0, the reference "
+        "diffuser's loss weighting; the other slots' actions weigh 1)",
+        compat="all",
+    )
 
     def validate(self) -> None:
         for name in (
@@ -95,6 +108,11 @@ class ECDiffuserConfig(Config):
         for name in ("proprio_dim", "bg_dim", "language_dim"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"ECDiffuserConfig.{name}: must be >= 0, got {getattr(self, name)}")
+        if self.action_weight_slots not in ACTION_WEIGHT_SLOTS:
+            raise ConfigError(
+                f"ECDiffuserConfig.action_weight_slots: {self.action_weight_slots!r} not in "
+                f"{list(ACTION_WEIGHT_SLOTS)}"
+            )
         if self.n_exe_steps > self.horizon:
             raise ConfigError(
                 f"ECDiffuserConfig.n_exe_steps: {self.n_exe_steps} exceeds the horizon {self.horizon}"
@@ -117,6 +135,19 @@ class PolicyTrainConfig(Config):
     ema_start: int = doc(
         1000, "steps before the EMA starts tracking (copied from the live weights until then)"
     )
+    lr_schedule: str = doc(
+        "constant",
+        "'constant' or 'cosine' (decay to lr_min at the last step), after the warm-up",
+        compat="constant",
+    )
+    warmup_steps: int = doc(0, "linear learning-rate warm-up steps (0: none)", compat=0)
+    lr_min: float = doc(0.0, "final learning rate of the cosine schedule", compat=0.0)
+    heldout_demos: int = doc(
+        0,
+        "the last N demos are held out of training; action_fit is measured on their windows at every "
+        "checkpoint and reported (0: none held out, action_fit on training windows)",
+        compat=0,
+    )
     grad_clip: float = doc(1.0, "gradient-norm clip; 0 disables")
     log_every: int = doc(100, "steps between progress-bar loss updates / loss-history entries")
     ckpt_every: int = doc(5000, "steps between checkpoints (atomic; resume continues from the last)")
@@ -128,11 +159,32 @@ class PolicyTrainConfig(Config):
         for name in ("batch_size", "steps", "log_every", "ckpt_every"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"PolicyTrainConfig.{name}: must be positive, got {getattr(self, name)}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(
+                f"PolicyTrainConfig.lr_schedule: {self.lr_schedule!r} not in {list(LR_SCHEDULES)}"
+            )
+        if self.warmup_steps < 0 or self.heldout_demos < 0 or self.lr_min < 0:
+            raise ConfigError("PolicyTrainConfig: warmup_steps, heldout_demos and lr_min must be >= 0")
         if not 0.0 <= self.ema_decay < 1.0:
             raise ConfigError(f"PolicyTrainConfig.ema_decay: must be in [0, 1), got {self.ema_decay}")
 
 
 PRESETS = ("smoke", "cpu", "paper")
+
+
+def lr_at(cfg: PolicyTrainConfig, step: int) -> float:
+    """Learning rate of optimisation step ``step`` (0-based: the step that is about to be taken).
+
+    Linear warm-up from ``lr / warmup_steps`` to ``lr`` over the first ``warmup_steps`` steps, then
+    ``constant`` (``lr``) or ``cosine`` (from ``lr`` at the end of the warm-up to ``lr_min`` at ``steps``).
+    A pure function of the step, so a resumed run follows the same schedule."""
+    if cfg.warmup_steps > 0 and step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    if cfg.lr_schedule == "constant":
+        return cfg.lr
+    span = max(1, cfg.steps - cfg.warmup_steps)
+    p = min(1.0, (step - cfg.warmup_steps) / span)
+    return cfg.lr_min + 0.5 * (cfg.lr - cfg.lr_min) * (1.0 + math.cos(math.pi * p))
 
 
 def get_policy_preset(preset: str, task: str = "stack") -> tuple[ECDiffuserConfig, PolicyTrainConfig]:

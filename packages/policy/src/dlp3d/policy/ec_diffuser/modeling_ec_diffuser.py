@@ -293,10 +293,13 @@ class ECDiffuserPolicy(nn.Module):
         return out
 
     def loss_weights(self, x: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Per-entry L1 weights: ``action_weight`` on actions, 1 elsewhere, 0 on the inpainted slot 0."""
+        """Per-entry L1 weights: ``action_weight`` on actions (every slot, or only a_0 with
+        ``action_weight_slots="first"``), 1 elsewhere, 0 on the inpainted slot 0."""
         w = {}
         for k, v in x.items():
             wk = torch.full_like(v[:1], self.cfg.action_weight if k == "action" else 1.0)
+            if k == "action" and self.cfg.action_weight_slots == "first":
+                wk[:, 1:] = 1.0
             if k in OBS_STREAMS:
                 wk[:, 0] = 0.0
             w[k] = wk

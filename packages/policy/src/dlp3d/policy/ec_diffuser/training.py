@@ -6,8 +6,14 @@ Checkpoints use the suite's format (:mod:`dlp3d.core.train.checkpoint`): ``<out>
 ``{"kind": "ec-diffuser", "model": ..., "train": ...}``, config hash, git revision, checksums, plus caller
 metadata such as the representation and the text encoder under ``meta``).
 
-Batches are drawn with a generator seeded by ``(seed, step)``, so a resumed run sees exactly the batches and
-noise an uninterrupted run would have.
+Batches are drawn with a generator seeded by ``(seed, step)``, and the learning rate is a function of the step
+(:func:`~dlp3d.policy.ec_diffuser.configuration_ec_diffuser.lr_at`: warm-up, then constant or cosine), so a
+resumed run sees exactly the batches, noise and learning rates an uninterrupted run would have.
+
+With ``heldout`` windows (demos held out of training), :func:`~dlp3d.policy.ec_diffuser.evaluation.action_fit`
+of the EMA weights on them is measured at every checkpoint (seeded, so resuming does not change it) and
+stored in the loss history (``heldout_ratio``, ``heldout_gripper``): the curve to judge a run by before any
+rollout.
 """
 
 from __future__ import annotations
@@ -29,7 +35,8 @@ from dlp3d.core.train.checkpoint import (
     save_checkpoint,
 )
 
-from .configuration_ec_diffuser import ECDiffuserConfig, PolicyTrainConfig
+from .configuration_ec_diffuser import ECDiffuserConfig, PolicyTrainConfig, lr_at
+from .evaluation import action_fit
 from .modeling_ec_diffuser import ECDiffuserPolicy
 from .windows import WindowSampler
 
@@ -96,6 +103,18 @@ def read_meta(path: str | Path) -> dict[str, Any]:
     return load_checkpoint(resolve_checkpoint(path)).meta.get("meta", {})
 
 
+def _log_heldout_fit(policy, heldout: WindowSampler, step: int, history: list[dict[str, float]]) -> None:
+    """Adds the EMA policy's action fit on the held-out windows to the history entry of ``step``."""
+    policy.eval()
+    fit = action_fit(policy, heldout)
+    policy.train()
+    if not history or history[-1].get("step") != step:
+        history.append({"step": step})
+    history[-1]["heldout_ratio"] = fit["ratio"]
+    if fit["gripper_sign_agreement"] is not None:
+        history[-1]["heldout_gripper"] = fit["gripper_sign_agreement"]
+
+
 def train_policy(
     policy: ECDiffuserPolicy,
     windows: WindowSampler,
@@ -106,8 +125,10 @@ def train_policy(
     meta: dict[str, Any] | None = None,
     progress: bool = True,
     device: str | torch.device = "cpu",
+    heldout: WindowSampler | None = None,
 ) -> PolicyTrainResult:
-    """Fits the normaliser (fresh runs), trains ``cfg.steps`` steps and writes checkpoints to ``out_dir``."""
+    """Fits the normaliser (fresh runs), trains ``cfg.steps`` steps and writes checkpoints to ``out_dir``;
+    ``heldout``: windows of held-out demos, whose action fit is logged at every checkpoint."""
     out = Path(out_dir)
     dev = torch.device(device)
     policy.to(dev)
@@ -131,6 +152,8 @@ def train_policy(
     running: dict[str, float] = {}
     last = float("nan")
     while step < cfg.steps:
+        for group in opt.param_groups:
+            group["lr"] = lr_at(cfg, step)
         g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
         idx = torch.randint(0, len(windows), (cfg.batch_size,), generator=g)
         batch = {k: v.to(dev) for k, v in windows.batch(idx, generator=g).items()}
@@ -163,10 +186,13 @@ def train_policy(
             bar.set_postfix({k: f"{v:.4f}" for k, v in entry.items() if k != "step"})
         bar.update(1)
         if step % cfg.ckpt_every == 0 or step == cfg.steps:
+            if heldout is not None:
+                _log_heldout_fit(policy, heldout, step, history)
             save_policy(policy, out, train_cfg=cfg, step=step, history=history, optimizer=opt, meta=meta)
     bar.close()
     policy.eval()
-    if history:
-        last = history[-1]["loss"]
+    losses_logged = [h["loss"] for h in history if "loss" in h]
+    if losses_logged:
+        last = losses_logged[-1]
     ckpt_path = find_resume_checkpoint(out / "checkpoints")
     return PolicyTrainResult(out, ckpt_path, step, last, time.time() - t0, history)

@@ -151,3 +151,78 @@ def test_policy_protocol_end_to_end_smoke_resumes_and_supersedes(tmp_path):
     )
     assert {p: p.read_bytes() for p in files} == before
     assert json.loads(files[0].read_text())["extra"]["representation_checkpoint"] == rep
+
+
+def test_policy_overrides_reach_the_configs_the_folder_key_and_the_stale_check(tmp_path):
+    from dlp3d.eval.leaderboard.build import preset_label
+    from dlp3d.eval.protocols.policy import (
+        policy_configs,
+        policy_result_drift,
+        split_overrides,
+        state_policy_dir,
+        suite_preset_with,
+    )
+
+    sets = ["policy.train.steps=7", "policy.model.n_layers=2", "suite.n_rollouts=10", "train.steps=50"]
+    assert split_overrides(sets) == {
+        "representation": ["train.steps=50"],
+        "model": ["n_layers=2"],
+        "train": ["steps=7"],
+        "suite": ["n_rollouts=10"],
+    }
+    m0, t0 = policy_configs("oracle", "cpu", "stack")
+    m1, t1 = policy_configs("oracle", "cpu", "stack", sets)
+    assert (t1.steps, m1.n_layers, t1.lr) == (7, 2, t0.lr)
+    sp = suite_preset_with("cpu", sets)
+    assert sp.n_rollouts == 10 and sp.n_demos == get_suite_preset("cpu").n_demos
+    demos = tmp_path / "demos.hdf5"
+    demos.write_bytes(b"not really hdf5, only fingerprinted")
+    k0 = state_policy_dir(tmp_path, m0, t0, demos, 20)
+    assert (
+        state_policy_dir(tmp_path, m1, t1, demos, 20) != k0 != state_policy_dir(tmp_path, m0, t0, demos, 30)
+    )
+    with pytest.raises(ConfigError, match="policy.model"):
+        split_overrides(["policy.steps=3"])
+    with pytest.raises(ConfigError, match="unknown field"):
+        policy_configs("oracle", "cpu", "stack", ["policy.train.nope=1"])
+    # a result made with the overrides is this run's; without them it is stale; the leaderboard names them
+    rec = {
+        "method": "oracle",
+        "protocol": "policy",
+        "preset": "cpu",
+        "dataset": "stack",
+        "config": {"train": t1.to_dict(), "suite_preset": sp.to_dict(), "policy": m1.to_dict()},
+        "extra": {"representation_checkpoint": None},
+    }
+    assert policy_result_drift(rec, "cpu", "stack", "oracle", sp, None, m1, t1) == []
+    base = get_suite_preset("cpu")
+    assert policy_result_drift(rec, "cpu", "stack", "oracle", base, None, m0, t0) == [
+        "policy.n_layers=2",
+        "suite_preset.n_rollouts=10",
+        "train.steps=7",
+    ]
+    assert preset_label(rec) == "cpu + policy.n_layers=2, suite_preset.n_rollouts=10, train.steps=7"
+
+
+def test_oracle_end_to_end_smoke_with_heldout_fit(tmp_path):
+    """Demos -> state tokens (no frames, no representation) -> EC-Diffuser -> live rollouts without cameras;
+    the held-out action fit and the overrides are in the result files."""
+    pytest.importorskip("robosuite")
+    from dlp3d.eval.results import iter_results, read_result
+
+    sets = ["policy.train.heldout_demos=1", "policy.train.lr_schedule=cosine", "policy.train.warmup_steps=5"]
+    kw = dict(out=tmp_path / "out", data_root=tmp_path / "data", progress=False, overrides=sets)
+    assert run_policy_protocol("mimicgen12", ["stack"], ["oracle"], "smoke", **kw) == 0
+    assert not (tmp_path / "data" / "policy-smoke" / "mimicgen" / "stack" / "frames").exists()
+    files = sorted(p for p, _ in iter_results(tmp_path / "out" / "results"))
+    rec = read_result(files[0])
+    assert rec["method"] == "oracle" and "not in the paper" in rec["paper_method"]
+    assert rec["overrides"] == sets and rec["config"]["train"]["lr_schedule"] == "cosine"
+    fit = rec["extra"]["action_fit_heldout"]
+    assert fit["n_windows"] > 0 and [h["step"] for h in rec["extra"]["action_fit_heldout_history"]] == [
+        15,
+        30,
+    ]
+    before = {p: p.read_bytes() for p in files}
+    assert run_policy_protocol("mimicgen12", ["stack"], ["oracle"], "smoke", **kw) == 0
+    assert {p: p.read_bytes() for p in files} == before  # same overrides: every seed done

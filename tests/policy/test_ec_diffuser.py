@@ -263,3 +263,90 @@ def test_presets_and_horizons():
         get_policy_preset("huge")
     with pytest.raises(ConfigError, match="n_exe_steps"):
         ECDiffuserConfig(horizon=4, n_exe_steps=8).validate()
+
+
+def test_lr_schedule_values():
+    from dlp3d.policy.ec_diffuser import lr_at
+
+    cfg = PolicyTrainConfig(
+        lr=1e-3, steps=110, warmup_steps=10, lr_schedule="cosine", lr_min=1e-5, ema_start=0
+    )
+    assert lr_at(cfg, 0) == pytest.approx(1e-4)  # warm-up: lr * (step + 1) / warmup_steps
+    assert lr_at(cfg, 4) == pytest.approx(5e-4)
+    assert lr_at(cfg, 9) == pytest.approx(1e-3)
+    assert lr_at(cfg, 10) == pytest.approx(1e-3)  # cosine from lr ...
+    assert lr_at(cfg, 60) == pytest.approx(1e-5 + 0.5 * (1e-3 - 1e-5))  # ... half way: the midpoint
+    assert lr_at(cfg, 110) == pytest.approx(1e-5)  # ... to lr_min at the last step
+    const = PolicyTrainConfig(lr=3e-4, steps=50)
+    assert {lr_at(const, s) for s in (0, 25, 49)} == {3e-4}  # the presets' schedule: unchanged
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        PolicyTrainConfig(lr_schedule="linear").validate()
+
+
+def test_new_training_fields_keep_the_presets_hashes():
+    """Fields added with their ``compat`` value (constant lr, no warm-up, no held-out demos, every slot's
+    action weighted) leave the hashes, so existing policy folders and result files stay valid."""
+    import json
+    from pathlib import Path
+
+    rec = json.loads(
+        (Path(__file__).parents[2] / "leaderboard/results/policy/cpu/stack/3d-dlp/seed42.json").read_text()
+    )
+    m = ECDiffuserConfig.from_dict(rec["config"]["policy"])
+    t = PolicyTrainConfig.from_dict(rec["config"]["train"])
+    assert (m.action_weight_slots, t.lr_schedule, t.warmup_steps, t.heldout_demos) == (
+        "all",
+        "constant",
+        0,
+        0,
+    )
+    assert f"{m.hash()}-{t.hash()}" == rec["config_hash"]
+
+
+def test_first_slot_action_weight():
+    pol = _fitted_policy(_cfg(action_weight=50.0, action_weight_slots="first"))
+    w = pol.loss_weights(pol.normalizer.normalize_all(_window()))["action"]
+    assert torch.all(w[:, 0] == 50.0) and torch.all(w[:, 1:] == 1.0)
+    with pytest.raises(ConfigError, match="action_weight_slots"):
+        _cfg(action_weight_slots="last").validate()
+
+
+def test_resume_with_schedule_ema_and_heldout_fit_matches_uninterrupted(tmp_path):
+    """Warm-up + cosine, EMA and the held-out action fit at every checkpoint: a run resumed from its
+    half-way checkpoint ends with the same weights (live and EMA) and the same history."""
+    eps = _demos(n=3, t=10)
+    cfg = _cfg(bg_dim=0, horizon=4, n_exe_steps=2, hidden_dim=16, n_layers=1, n_heads=2)
+    w, held = WindowSampler(eps[:2], cfg.horizon), WindowSampler(eps[2:], cfg.horizon)
+    full = PolicyTrainConfig(
+        batch_size=4,
+        lr=1e-3,
+        steps=8,
+        warmup_steps=3,
+        lr_schedule="cosine",
+        lr_min=1e-5,
+        ema_decay=0.9,
+        ema_start=2,
+        log_every=2,
+        ckpt_every=4,
+    )
+    torch.manual_seed(0)
+    p_full = ECDiffuserPolicy(cfg)
+    r_full = train_policy(p_full, w, full, tmp_path / "a", progress=False, heldout=held)
+    torch.manual_seed(0)
+    p_half = ECDiffuserPolicy(cfg)
+    train_policy(p_half, w, full.replace(steps=4), tmp_path / "b", progress=False, heldout=held)
+    torch.manual_seed(7)
+    p_res = ECDiffuserPolicy(cfg)
+    r_res = train_policy(p_res, w, full, tmp_path / "b", progress=False, heldout=held)
+    for (k, a), b in zip(p_full.state_dict().items(), p_res.state_dict().values()):
+        assert torch.equal(a, b), k
+    assert not torch.equal(p_full.ema.heads["action"].weight, p_full.denoiser.heads["action"].weight)
+    assert r_full.history == r_res.history
+    fits = [h for h in r_full.history if "heldout_ratio" in h]
+    assert [h["step"] for h in fits] == [4, 8]
+    # the EMA weights are in the checkpoint: the reloaded policy plans like the trained one
+    pol2, _ = load_policy(tmp_path / "a")
+    obs = {"particles": eps[2]["particles"][:2], "proprio": eps[2]["proprio"][:2]}
+    a = p_full.eval().plan(obs, generator=torch.Generator().manual_seed(1)).actions
+    b = pol2.plan(obs, generator=torch.Generator().manual_seed(1)).actions
+    assert torch.equal(a, b)

@@ -47,9 +47,7 @@ DESCRIPTION = DESCRIPTION.replace("{methods}", _methods_help())
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--suite", required=True, choices=["mimicgen12", "rlbench10"], help="task suite")
     parser.add_argument("--tasks", action="append", help="task names, comma separated (default: the suite's)")
-    parser.add_argument(
-        "--methods", action="append", help="methods, comma separated (see the list above)"
-    )
+    parser.add_argument("--methods", action="append", help="methods, comma separated (see the list above)")
     parser.add_argument(
         "--preset", default="smoke", choices=["smoke", "cpu", "paper"], help="(default smoke)"
     )

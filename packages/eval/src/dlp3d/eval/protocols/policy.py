@@ -1,6 +1,6 @@
 """The imitation-learning protocol: representation -> token trajectories -> policy -> seeded live rollouts.
 
-For every (task, method) of a suite:
+For every (task, method) of a suite (methods: :data:`dlp3d.policy.methods.POLICY_METHODS`):
 
 1. **demonstrations and frames** (``mimicgen12``): ``<data_root>/policy-<preset>/mimicgen/<task>/demos.hdf5``
    (scripted, :func:`dlp3d.policy.demos.collect_demos`) and ``frames/`` (fused voxel + RGB-D frames,
@@ -9,9 +9,13 @@ For every (task, method) of a suite:
 2. **representation** (particle methods): a checkpoint given with ``--representation METHOD=PATH``, else
    trained with the suite trainer on the registered frames dataset (:data:`REPRESENTATION_DATASET`) at the
    preset, in ``<out>/checkpoints/<task>/<model>/<config hash>/`` (reused by hash, resumed if interrupted);
-3. **token trajectories** of every demo with the frozen representation (cached);
-4. **policy**: EC-Diffuser (particle methods) or EquiDiff (``equidiff``) at the preset, in
-   ``<out>/checkpoints/<task>/policy-<method>/<config hash>/`` (reused / resumed);
+3. **token trajectories** of every demo with the frozen representation (cached); the ``oracle`` method reads
+   its tokens from the demos' stored simulator states instead (:mod:`dlp3d.policy.oracle`: no frames, no
+   representation, no cameras in its rollouts);
+4. **policy**: EC-Diffuser (particle and state tokens) or EquiDiff (``equidiff``) at the preset with the
+   ``--set policy.model.X / policy.train.X`` overrides, in ``<out>/checkpoints/<task>/policy-<method>/<config
+   hashes>-<data identity>/`` (reused / resumed); with ``policy.train.heldout_demos`` the action fit on the
+   held-out demos is logged at every checkpoint and reported;
 5. **rollouts**: seeds {42, 123, 456} x N live closed-loop episodes (500 steps max, success from the env, no
    scripted help); one result file per seed (``dlp3d.eval.results`` schema, table ``policy_mimicgen12``,
    metric ``success_rate_pct`` per rollout, so the file's mean is the seed's rate); seeds with a valid result

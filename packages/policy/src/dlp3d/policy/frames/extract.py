@@ -161,29 +161,44 @@ def _write_shard(path: Path, demo, frames: list, resolutions, cameras) -> str:
         h.create_dataset(
             "T_wc", data=np.stack([np.stack([fr.cameras[c].T_wc for c in cameras]) for fr in frames])
         )
-        for r in resolutions:
-            g = h.create_group(vox_key(r))
-            coords, cols, labs, offs, stats = [], [], [], [0], []
-            for fr in frames:
-                vg = fr.grids[int(r)]
-                idx = vg.occupied_indices()
-                coords.append(idx.astype(np.int16))
-                cols.append(np.clip(np.rint(vg.grid[:3, idx[:, 0], idx[:, 1], idx[:, 2]].T * 255), 0, 255))
-                lab = (
-                    vg.labels[idx[:, 0], idx[:, 1], idx[:, 2]]
-                    if vg.labels is not None
-                    else np.zeros(len(idx))
-                )
-                labs.append(lab.astype(np.int16))
-                offs.append(offs[-1] + len(idx))
-                stats.append([fr.n_points, fr.n_outside, vg.n_occupied])
-            g.attrs["shape"] = list(grid_shape(int(r)))
-            g.create_dataset("coords", data=np.concatenate(coords), compression="gzip")
-            g.create_dataset("rgb", data=np.concatenate(cols).astype(np.uint8), compression="gzip")
-            g.create_dataset("labels", data=np.concatenate(labs), compression="gzip")
-            g.create_dataset("offsets", data=np.asarray(offs, dtype=np.int64))
-            g.create_dataset("stats", data=np.asarray(stats, dtype=np.int64))
+        vox = VoxelShardWriter(resolutions)
+        for fr in frames:
+            vox.add(fr.grids, fr.n_points, fr.n_outside)
+        vox.write(h)
     return sha256_file(path)
+
+
+class VoxelShardWriter:
+    """Collects frames' voxel grids in order and writes a shard's ``vox_DxHxW`` groups (the sparse layout of
+    the module docstring); used by the extraction and by re-fusing onto another box."""
+
+    def __init__(self, resolutions):
+        self.resolutions = [int(r) for r in resolutions]
+        self._acc = {
+            r: {"coords": [], "rgb": [], "labels": [], "offsets": [0], "stats": []} for r in self.resolutions
+        }
+
+    def add(self, grids: dict, n_points: int, n_outside: int) -> None:
+        """One frame: ``grids {resolution: VoxelGrid}`` and its fused / outside-the-box point counts."""
+        for r in self.resolutions:
+            vg, acc = grids[r], self._acc[r]
+            idx = vg.occupied_indices()
+            acc["coords"].append(idx.astype(np.int16))
+            acc["rgb"].append(np.clip(np.rint(vg.grid[:3, idx[:, 0], idx[:, 1], idx[:, 2]].T * 255), 0, 255))
+            lab = vg.labels[idx[:, 0], idx[:, 1], idx[:, 2]] if vg.labels is not None else np.zeros(len(idx))
+            acc["labels"].append(lab.astype(np.int16))
+            acc["offsets"].append(acc["offsets"][-1] + len(idx))
+            acc["stats"].append([n_points, n_outside, vg.n_occupied])
+
+    def write(self, h: h5py.File) -> None:
+        for r, acc in self._acc.items():
+            g = h.create_group(vox_key(r))
+            g.attrs["shape"] = list(grid_shape(r))
+            g.create_dataset("coords", data=np.concatenate(acc["coords"]), compression="gzip")
+            g.create_dataset("rgb", data=np.concatenate(acc["rgb"]).astype(np.uint8), compression="gzip")
+            g.create_dataset("labels", data=np.concatenate(acc["labels"]), compression="gzip")
+            g.create_dataset("offsets", data=np.asarray(acc["offsets"], dtype=np.int64))
+            g.create_dataset("stats", data=np.asarray(acc["stats"], dtype=np.int64))
 
 
 def _settings(src: Path, task: str, env_name: str, resolutions, image_size, source_kind: str, box) -> dict:

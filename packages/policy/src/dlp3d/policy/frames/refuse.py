@@ -28,11 +28,10 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from dlp3d.core.data.format import read_manifest, write_manifest
-from dlp3d.core.geometry.coords import grid_shape
 from dlp3d.core.io import sha256_file
 
 from ..envs.capture import CameraFrame
-from .extract import vox_key
+from .extract import VoxelShardWriter
 from .fuse import fuse_capture
 from .store import FrameStore
 
@@ -71,9 +70,7 @@ def _refuse_shard(src: Path, dst: Path, pmin, pmax, resolutions) -> tuple[str, i
                 del h[k]
             K = np.asarray(h["K"])
             has_seg = "seg" in h
-            per_res: dict[int, dict[str, list]] = {
-                r: {"coords": [], "rgb": [], "labels": [], "offsets": [0], "stats": []} for r in resolutions
-            }
+            vox = VoxelShardWriter(resolutions)
             for t in range(T):
                 rgb, depth, T_wc = h["rgb"][t], h["depth"][t], h["T_wc"][t]
                 seg = h["seg"][t] if has_seg else None
@@ -83,30 +80,8 @@ def _refuse_shard(src: Path, dst: Path, pmin, pmax, resolutions) -> tuple[str, i
                 }
                 labels = {c: seg[v].astype(np.int64) for v, c in enumerate(cams)} if has_seg else None
                 _, grids, n_pts, n_out = fuse_capture(frames, pmin, pmax, resolutions, labels)
-                for r in resolutions:
-                    vg, acc = grids[r], per_res[r]
-                    idx = vg.occupied_indices()
-                    acc["coords"].append(idx.astype(np.int16))
-                    acc["rgb"].append(
-                        np.clip(np.rint(vg.grid[:3, idx[:, 0], idx[:, 1], idx[:, 2]].T * 255), 0, 255)
-                    )
-                    lab = (
-                        vg.labels[idx[:, 0], idx[:, 1], idx[:, 2]]
-                        if vg.labels is not None
-                        else np.zeros(len(idx))
-                    )
-                    acc["labels"].append(lab.astype(np.int16))
-                    acc["offsets"].append(acc["offsets"][-1] + len(idx))
-                    acc["stats"].append([n_pts, n_out, vg.n_occupied])
-            for r in resolutions:
-                acc = per_res[r]
-                g = h.create_group(vox_key(r))
-                g.attrs["shape"] = list(grid_shape(int(r)))
-                g.create_dataset("coords", data=np.concatenate(acc["coords"]), compression="gzip")
-                g.create_dataset("rgb", data=np.concatenate(acc["rgb"]).astype(np.uint8), compression="gzip")
-                g.create_dataset("labels", data=np.concatenate(acc["labels"]), compression="gzip")
-                g.create_dataset("offsets", data=np.asarray(acc["offsets"], dtype=np.int64))
-                g.create_dataset("stats", data=np.asarray(acc["stats"], dtype=np.int64))
+                vox.add(grids, n_pts, n_out)
+            vox.write(h)
         os.replace(tmp, dst)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

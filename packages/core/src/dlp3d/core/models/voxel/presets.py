@@ -132,7 +132,7 @@ def presets(preset: str, dataset: str, variant: str):
         )
         data = DataConfig(dataset=dataset, resolution=64)
     elif preset == "cpu":
-        model = DLP3DVoxelConfig(
+        fields: dict[str, Any] = dict(
             variant=variant,
             num_proposals=27,
             num_particles=12,
@@ -151,8 +151,10 @@ def presets(preset: str, dataset: str, variant: str):
             fg_mults=(1, 2, 4),
             bg_mults=(1, 1, 2, 4),
             hidden_dim=128,
-            **(_robot_cpu(variant) if _family(dataset) == "mimicgen" else {}),
         )
+        if _family(dataset) == "mimicgen":
+            fields.update(_robot_cpu(variant))
+        model = DLP3DVoxelConfig(**fields)
         train = TrainConfig(
             steps=3000,
             batch_size=4,

@@ -356,3 +356,17 @@ def test_fields_added_later_keep_hashes_diffs_and_resume():
         _check_resumable(
             {"model": old}, {"model": New(gate=False).to_dict()}, Path("ck"), {"model.gate": True}
         )
+
+
+def test_bf16_warning_names_the_fp32_override_on_cpus_without_native_bf16(monkeypatch):
+    import torch
+
+    from dlp3d.core.train import trainer
+
+    cpu = torch.device("cpu")
+    monkeypatch.setattr(trainer, "cpu_has_native_bf16", lambda: False)
+    msg = trainer.bf16_warning(cpu, True)
+    assert msg is not None and "train.bf16=false" in msg
+    assert trainer.bf16_warning(cpu, False) is None  # fp32 runs say nothing
+    monkeypatch.setattr(trainer, "cpu_has_native_bf16", lambda: True)
+    assert trainer.bf16_warning(cpu, True) is None  # AMX / AVX512-BF16: bf16 is the fast path

@@ -245,6 +245,31 @@ def _autocast(device: torch.device, enabled: bool):
     return torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=enabled)
 
 
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU computes bf16 matmuls / convolutions natively (AVX512-BF16 or AMX, through oneDNN).
+
+    Without it (e.g. an AVX2-only CPU) bf16 autocast is emulated and runs many times slower than fp32."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # a torch build without oneDNN: look at the CPU flags instead
+        try:
+            flags = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return False
+        return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
+def bf16_warning(device: torch.device, bf16: bool) -> str | None:
+    """The warning to print when ``train.bf16`` is on for a CPU that has no native bf16 (else None)."""
+    if not bf16 or device.type != "cpu" or cpu_has_native_bf16():
+        return None
+    return (
+        f"warning: train.bf16=true on a CPU without native bf16 (torch CPU capability "
+        f"{torch.backends.cpu.get_cpu_capability()}; no AVX512-BF16 / AMX): autocast is emulated and can be "
+        "10-50x slower than fp32. Pass --set train.bf16=false (recorded with the run) to train in fp32."
+    )
+
+
 def _set_threads(cfg_threads: int) -> None:
     n = cfg_threads or int(os.environ.get("DLP3D_THREADS", "0") or 0)
     if n > 0:
@@ -567,6 +592,9 @@ def _train(
         say(f"resuming from {ck.path} (step {start})")
         if start >= tc.steps:
             say(f"the run is already complete ({start} >= train.steps = {tc.steps}); nothing to train")
+    warn = bf16_warning(device, tc.bf16)
+    if warn:
+        say(warn)
     if main:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_json(out / "run_config.json", run_dict)

@@ -63,7 +63,6 @@ _ROBOT_CPU: dict[str, Any] = {
     "occupied_weight": 20.0,  # occupied voxels outweigh the empty ones inside each particle's window
     "posterior_init": "prior",  # start the offset / scale posteriors at the priors' width, not std 1
     "alpha_bias_init": 0.3,  # with a static background the particles must paint the arm: start less faint
-    "num_particles": 8,  # M of the K = 27 proposals: fewer particles must each claim an object, not a table patch
 }
 
 

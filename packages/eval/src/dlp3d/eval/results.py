@@ -1,7 +1,9 @@
 """The result-file schema shared by every protocol (``recon``, ``ablate``, ``policy``) and the leaderboard.
 
 One JSON file per (protocol, dataset, method, setting, seed, preset), written atomically and checksummed. The
-leaderboard is regenerated from these files only. Schema (``format_version`` 1)::
+leaderboard is regenerated from these files only: what labels and groups a row (``preset_drift``,
+``config_key``; :mod:`dlp3d.eval.protocols.labels`) is written here when the result is evaluated.
+Schema (``format_version`` 1)::
 
     {
       "schema": "dlp3d.result",            # marks a result file
@@ -20,6 +22,11 @@ leaderboard is regenerated from these files only. Schema (``format_version`` 1):
       "higher_is_better": {"<name>": bool},
       "split": "test", "num_samples": int,
       "config": {...},  "config_hash": "…",          # the full run config and its hash
+      "overrides": ["key=value", ...],               # the overrides the job was given
+      "preset_drift": ["key=value", ...] | null,     # where the config differed from its preset when it
+                                                     # was evaluated (null: no preset to compare with)
+      "config_key": "…",                             # hash of what the run computed (seed, execution and
+                                                     # data-location fields left out)
       "data_checksum": "…" | null,                   # manifest checksum of the evaluated data (null: none)
       "checkpoint": "…",                             # checkpoint directory, relative to the result root
       "git_revision": "…", "hardware": {...},         # the evaluating code's revision; see hardware_info()

@@ -8,15 +8,20 @@ the paper's published mean ± std, with the hardware, dates and git revisions of
 (the revision that trained each checkpoint where the result file records it, else the evaluating one).
 Paper rows we have not reproduced are listed with "—" for ours.
 
-The output depends only on the result files' content: rows and columns are sorted, nothing about the time of
-generation is written, so regenerating from the same files is byte-identical.
+A row's preset label is the preset plus how the run's config differed from it when it was evaluated, as the
+protocol wrote it into the result file (``preset_drift``; :mod:`dlp3d.eval.protocols.labels`); results of
+one label but different configs (``config_key``: a preset that changed between them) are separate rows,
+marked ``@<key>``. Nothing here asks the presets or the protocols what a result ran with.
+
+The output depends only on the result files' content (and the packaged paper table): rows and columns are
+sorted, nothing about the time of generation is written, so regenerating from the same files is
+byte-identical.
 """
 
 from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import os
 from collections import defaultdict
@@ -25,9 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from dlp3d.core.config import compat_values, config_diff
 from dlp3d.core.io import atomic_write_text
-from dlp3d.core.train.config import RESULT_INVARIANT_FIELDS
 
 from ..results import iter_results
 from .paper import TABLES, paper_rows, table_info
@@ -81,73 +84,20 @@ def _hw(h: dict[str, Any]) -> str:
     return f"{dev}, {h.get('torch_threads', '?')} threads, torch {h.get('torch', '?')}"
 
 
-# Not compared: what the protocol's stale check ignores too (core's RESULT_INVARIANT_FIELDS: how a run
-# executed, where its data lives), and the seed (the axis results are aggregated over).
-_RUNTIME_KEYS = RESULT_INVARIANT_FIELDS | {"train.seed"}
-
-
-def _setting_overrides(r: dict[str, Any]) -> list[str]:
-    """An ablation result's setting overrides (it is compared with its preset *and* its setting, so the row
-    reads ``cpu`` rather than repeating the setting column); [] for other protocols or unknown settings."""
-    proto = str(r.get("protocol", ""))
-    if not proto.startswith("ablate/"):
-        return []
-    from ..protocols.ablate import setting_overrides
-
-    try:
-        return list(setting_overrides(proto.split("/", 1)[1], r["setting"], r["dataset"], r["preset"]))
-    except KeyError:
-        return []
-
-
-def config_drift(r: dict[str, Any]) -> list[str] | None:
-    """``key=value`` (the result's values) for every training-relevant field where the result's recorded
-    config differs from what its preset gives today, or None when the current preset cannot be built (an
-    unregistered model or dataset, a foreign config). A run made before a preset changed is then labelled
-    with what it actually trained with, instead of being averaged with runs of the new preset."""
-    cfg = r.get("config")
-    if not isinstance(cfg, dict) or "train" not in cfg:
-        return None
-    if r.get("protocol") == "policy":
-        return _policy_drift(r, cfg)
-    if "model_name" not in cfg:
-        return None
-    try:
-        from dlp3d.core.presets import get_run_config
-
-        from ..protocols.recon import dataset_overrides
-
-        # the config the protocol gave the job: the dataset's overrides, then the setting's
-        over = [*dataset_overrides(r["dataset"], r["preset"]), *_setting_overrides(r)]
-        now_cfg = get_run_config(cfg["model_name"], r["dataset"], r["preset"], over)
-    except Exception:  # noqa: BLE001 — any failure means "no current preset to compare against"
-        return None
-    now = json.loads(json.dumps(now_cfg.to_dict()))
-    changed = config_diff(json.loads(json.dumps(cfg)), now, _RUNTIME_KEYS, compat_values(now_cfg))
-    return [f"{k}={json.dumps(was)}" for k, (was, _) in changed.items()]
-
-
-def _policy_drift(r: dict[str, Any], cfg: dict[str, Any]) -> list[str] | None:
-    """Policy results: the policy's training config and the protocol's suite preset are compared with
-    today's (:func:`dlp3d.eval.protocols.policy.policy_config_drift`; execution-only fields skipped)."""
-    from ..protocols.policy import policy_config_drift
-
-    return policy_config_drift({**r, "config": cfg}, r["preset"], r["dataset"])
-
-
 def preset_label(r: dict[str, Any]) -> str:
-    """The preset a result ran with, plus how its config differs from that preset today
-    (:func:`config_drift`; ``cpu + model.beta_rec=0.03125``), or its recorded overrides when the current
-    preset cannot be built. Results of one preset with different configs are different rows, never averaged
-    together."""
-    drift = config_drift(r)
+    """The preset a result ran with, plus how its config differed from that preset when it was evaluated
+    (its ``preset_drift``, written by the protocol: ``cpu + model.beta_rec=0.03125``), or its recorded
+    overrides where it has no drift (none was written, or no preset could be built to compare with)."""
+    drift = r.get("preset_drift")
     ov = drift if drift is not None else (r.get("overrides") or [])
     return r["preset"] + (" + " + ", ".join(ov) if ov else "")
 
 
 def aggregate(results: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:
-    """Groups result records by (table, paper_dataset, paper_method, setting, dataset, method, preset,
-    data checksum): runs on differently generated data (another camera, another seed) are never averaged.
+    """Groups result records by (table, paper_dataset, paper_method, setting, dataset, method, preset label,
+    data checksum, config key): runs on differently generated data (another camera, another seed) or of
+    different configs under one label (a preset that changed between them: their ``config_key`` differs)
+    are never averaged.
 
     Returns ``{key: {"seeds": [...], "metrics": {m: (mean, std, n)}, "hardware": [...], "dates": [...],
     "git": [...]}}``; a (key, seed) present twice keeps the first record in path order.
@@ -163,6 +113,7 @@ def aggregate(results: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:
             r["method"],
             preset_label(r),
             r.get("data_checksum") or "",
+            r.get("config_key") or "",
         )
         groups[key].setdefault(int(r["seed"]), r)
     out: dict[tuple, dict[str, Any]] = {}
@@ -226,20 +177,25 @@ def _render(
     for pk in paper_keys:
         matches = sorted(
             (k for k in ours if (k[1], k[2], k[3]) == pk),
-            key=lambda k: (k[4], k[5], PRESET_ORDER.get(k[6], 9), k[6], k[7]),
+            key=lambda k: (k[4], k[5], PRESET_ORDER.get(k[6], 9), k[6], k[7], k[8]),
         )
         rows += [(pk, k) for k in matches] or [(pk, None)]
     rest = sorted(
         (k for k in ours if (k[1], k[2], k[3]) not in set(paper_keys)),
-        key=lambda k: (k[1], k[2], k[3], k[4], k[5], PRESET_ORDER.get(k[6], 9), k[6], k[7]),
+        key=lambda k: (k[1], k[2], k[3], k[4], k[5], PRESET_ORDER.get(k[6], 9), k[6], k[7], k[8]),
     )
     rows += [((k[1], k[2], k[3]), k) for k in rest]
     checksums: dict[str, set[str]] = defaultdict(set)
+    config_keys: dict[tuple, set[str]] = defaultdict(set)
     for k in ours:
         checksums[k[4]].add(k[7])
+        config_keys[k[1:8]].add(k[8])
 
     def data_cell(k: tuple) -> str:  # the data checksum is shown only where a table mixes two versions
         return k[4] + (f" @{k[7][:8] or '?'}" if len(checksums[k[4]]) > 1 else "")
+
+    def preset_cell(k: tuple) -> str:  # the config key is shown only where one label has two configs
+        return k[6] + (f" @{k[8][:8] or '?'}" if len(config_keys[k[1:8]]) > 1 else "")
 
     head = ["Dataset", "Method"] + (["Setting"] if has_setting else []) + ["Ours: data / preset", "Seeds"]
     for m in pm:
@@ -282,7 +238,7 @@ def _render(
     for (pds, pmeth, setting), k in rows:
         g = ours.get(k) if k else None
         cells = [pds, pmeth] + ([setting or "—"] if has_setting else [])
-        cells += [f"{data_cell(k)} / {k[6]}" if k else "—", str(len(g["seeds"])) if g else "0"]
+        cells += [f"{data_cell(k)} / {preset_cell(k)}" if k else "—", str(len(g["seeds"])) if g else "0"]
         for m in pm + extra:
             if g and m in g["metrics"] and g["metrics"][m][0] is not None:
                 mean, std, _ = g["metrics"][m]
@@ -302,7 +258,7 @@ def _render(
                         setting,
                         data_cell(k) if k else "",
                         k[5] if k else "",
-                        k[6] if k else "",
+                        preset_cell(k) if k else "",
                         len(g["seeds"]) if g else 0,
                         m,
                         "" if mean is None else repr(round(mean, 6)),

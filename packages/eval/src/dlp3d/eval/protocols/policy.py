@@ -395,6 +395,8 @@ def run_task_method(
         evaluate_seeds,
     )
 
+    from .labels import policy_label_fields
+
     m = get_method(method)
     table = SUITES[suite][0]
     ov = split_overrides(overrides)
@@ -541,6 +543,7 @@ def run_task_method(
             config=cfg_dict,
             config_hash=f"{mcfg.hash()}-{tcfg.hash()}",
             overrides=list(overrides or []),
+            **policy_label_fields(cfg_dict, method=method, preset=preset, task=task),
             checkpoint=os.path.relpath(res.checkpoint, out),
             train_git_revision=train_rev,
             wall_time_s={"train": t_train, "eval": r.seconds, "total": t_train + r.seconds},

@@ -12,8 +12,9 @@ resumable:
    identical config — from any protocol — reuses the same checkpoint, and an interrupted training resumes
    from its last checkpoint (the trainer's resume);
 3. the trained model is evaluated in eval mode under ``torch.no_grad()`` on the dataset's test split;
-4. the result file is written atomically (:mod:`dlp3d.eval.results`), then (for the first seed) a rerun
-   recording and PNG figures of one test sample.
+4. the result file is written atomically (:mod:`dlp3d.eval.results`), with how its config differs from
+   the preset and a key of what it computed (:mod:`.labels`: what the leaderboard labels and groups it by),
+   then (for the first seed) a rerun recording and PNG figures of one test sample.
 
 A job killed at any point leaves either no result file or a complete one; re-running the protocol finishes the
 missing jobs only. Jobs are plain picklable dataclasses, so they run in-process or as submitit jobs.
@@ -241,6 +242,7 @@ def _run(job: Job, t0: float) -> JobOutcome:
 
     from ..metrics import HIGHER_IS_BETTER
     from ..results import checkpoint_revision, hardware_info, make_result, write_result
+    from .labels import label_fields
 
     cfg = run_config_for(job)
     ckdir = checkpoint_dir(job, cfg)
@@ -275,6 +277,9 @@ def _run(job: Job, t0: float) -> JobOutcome:
         data_checksum=ctx["data_checksum"],
         train_git_revision=checkpoint_revision(tr.checkpoint),
         overrides=list(job.overrides),
+        **label_fields(
+            cfg.to_dict(), protocol=job.protocol, dataset=job.dataset, preset=job.preset, setting=job.setting
+        ),
         checkpoint=str(Path(tr.checkpoint).resolve().relative_to(Path(job.out).resolve()))
         if Path(tr.checkpoint).resolve().is_relative_to(Path(job.out).resolve())
         else str(tr.checkpoint),

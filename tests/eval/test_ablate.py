@@ -64,22 +64,18 @@ def test_setting_filter_and_the_leaderboard_label_of_an_ablation_row(tmp_path):
     )
     assert [j.setting for j in plan.jobs] == ["M=8"]
     assert [(s.what, s.name) for s in plan.skipped if s.what == "setting"] == [("setting", "M=99")]
-    # an ablation result is compared with its preset plus its setting: the row is not relabelled with the
-    # setting's own override (it is in the Setting column already); a real drift still is
+    # an ablation result is compared with its preset plus its setting: its recorded drift does not repeat
+    # the setting's own override (it is in the Setting column already); a real drift is recorded
     from dlp3d.core.presets import get_run_config
-    from dlp3d.eval.leaderboard.build import preset_label
+    from dlp3d.eval.protocols.labels import label_fields
 
     ov = ["model.chroma=false"]
     cfg = get_run_config("3d-dlp-vc", "generic-shapes-rgb", "cpu", ov).to_dict()
-    rec = {
-        "protocol": "ablate/chroma",
-        "setting": "no_chroma",
-        "dataset": "generic-shapes-rgb",
-        "preset": "cpu",
-    }
-    assert preset_label({**rec, "config": cfg}) == "cpu"
+    kw = dict(protocol="ablate/chroma", setting="no_chroma", dataset="generic-shapes-rgb", preset="cpu")
+    assert label_fields(cfg, **kw)["preset_drift"] == []
+    assert label_fields(cfg, **{**kw, "protocol": "recon"})["preset_drift"] == ["model.chroma=false"]
     cfg["train"]["lr"] = 0.5
-    assert preset_label({**rec, "config": cfg}) == "cpu + train.lr=0.5"
+    assert label_fields(cfg, **kw)["preset_drift"] == ["train.lr=0.5"]
 
 
 def test_ablation_runs_end_to_end(tmp_path):

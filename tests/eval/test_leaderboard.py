@@ -138,56 +138,153 @@ def test_results_on_differently_generated_data_are_their_own_rows(tmp_path):
 
 
 def test_a_run_of_an_older_preset_is_labelled_with_what_it_trained_with():
-    """The label compares the recorded config with today's preset: a run made before the preset changed is
-    its own row (``cpu + train.steps=...``); seed and runtime settings (threads, data root) don't count."""
+    """The protocol records how a run's config differs from its preset (seed and runtime settings such as
+    threads and the data root don't count) and a key of what it computed; the label is made of that."""
     from dlp3d.core.presets import get_run_config
-    from dlp3d.eval.leaderboard.build import config_drift, preset_label
+    from dlp3d.eval.leaderboard.build import preset_label
+    from dlp3d.eval.protocols.labels import label_fields, record_label_fields
 
     cur = get_run_config("3d-dlp-vc", "generic-shapes-rgb", "cpu")
-    rec = {"preset": "cpu", "dataset": "generic-shapes-rgb", "overrides": ["train.seed=3"]}
+    kw = dict(protocol="recon", dataset="generic-shapes-rgb", preset="cpu")
     same = get_run_config(
         "3d-dlp-vc", "generic-shapes-rgb", "cpu", ["train.seed=3", "train.threads=1", "data.root=/elsewhere"]
     )
-    assert preset_label({**rec, "config": same.to_dict()}) == "cpu"
+    plain = label_fields(same.to_dict(), **kw)
+    assert plain["preset_drift"] == [] and plain == label_fields(cur.to_dict(), **kw)
+    assert preset_label({"preset": "cpu", "overrides": ["train.seed=3"], **plain}) == "cpu"
     old = get_run_config("3d-dlp-vc", "generic-shapes-rgb", "cpu", [f"train.steps={cur.train.steps + 500}"])
-    assert preset_label({**rec, "config": old.to_dict()}) == f"cpu + train.steps={cur.train.steps + 500}"
-    # no current preset to compare against (a foreign config): the recorded overrides label the row
-    assert config_drift({**rec, "config": {"a": 1}}) is None
-    assert preset_label({**rec, "config": {"a": 1}}) == "cpu + train.seed=3"
+    longer = label_fields(old.to_dict(), **kw)
+    assert longer["preset_drift"] == [f"train.steps={cur.train.steps + 500}"]
+    assert longer["config_key"] != plain["config_key"]
+    assert preset_label({"preset": "cpu", **longer}) == f"cpu + train.steps={cur.train.steps + 500}"
+    # no preset to compare against (a foreign config): nothing to record, the recorded overrides label it
+    rec = {"protocol": "recon", "preset": "cpu", "dataset": "generic-shapes-rgb"}
+    rec["overrides"] = ["train.seed=3"]
+    assert record_label_fields({**rec, "config": {"a": 1}}) == {}
+    assert preset_label(rec) == "cpu + train.seed=3"
+
+
+def test_a_field_at_its_compat_value_does_not_change_the_config_key():
+    """A field added later is missing from older configs: at its ``compat`` value it keys the same, so runs
+    before and after the field existed stay one row."""
+    from dlp3d.core.config import compat_values
+    from dlp3d.core.presets import get_run_config
+    from dlp3d.core.train.config import RESULT_INVARIANT_FIELDS
+    from dlp3d.eval.protocols.labels import config_key
+
+    cfg = get_run_config("3d-dlp-vc", "mimicgen", "cpu")
+    compat = compat_values(cfg)
+    d = cfg.to_dict()
+    field, value = next((k, v) for k, v in compat.items() if k.startswith("model."))
+    leaf = field.split(".", 1)[1]
+    d["model"][leaf] = value
+    older = {**d, "model": {k: v for k, v in d["model"].items() if k != leaf}}
+    ignore = RESULT_INVARIANT_FIELDS
+    assert config_key(d, compat, ignore) == config_key(older, compat, ignore)
+    assert config_key(d, {}, ignore) != config_key(older, {}, ignore)
 
 
 def test_a_resizable_rgbd_result_is_compared_with_the_protocols_job_config():
     """mimicgen-rgbd jobs carry the protocol's image-size override: that is the preset, not drift; another
     size still is."""
     from dlp3d.core.presets import get_run_config
-    from dlp3d.eval.leaderboard.build import preset_label
+    from dlp3d.eval.protocols.labels import label_fields
 
-    rec = {"preset": "cpu", "dataset": "mimicgen-rgbd", "overrides": []}
+    kw = dict(protocol="recon", dataset="mimicgen-rgbd", preset="cpu")
     job = get_run_config("3d-dlp-d", "mimicgen-rgbd", "cpu", ["data.options.image_size=64"])
-    assert preset_label({**rec, "config": job.to_dict()}) == "cpu"
+    assert label_fields(job.to_dict(), **kw)["preset_drift"] == []
     big = get_run_config(
         "3d-dlp-d", "mimicgen-rgbd", "cpu", ["data.options.image_size=128", "model.image_size=128"]
     )
-    label = preset_label({**rec, "config": big.to_dict()})
-    assert label.startswith("cpu + ") and "128" in label
+    drift = label_fields(big.to_dict(), **kw)["preset_drift"]
+    assert drift and all("128" in d for d in drift)
 
 
 def test_a_policy_result_of_an_older_policy_preset_is_labelled():
-    """Policy results compare the policy's training config and the suite preset with today's; the
-    checkpoint cadence does not count."""
-    from dlp3d.eval.leaderboard.build import preset_label
+    """Policy results compare the policy's training config and the suite preset with the preset's; the
+    checkpoint cadence does not count (neither in the drift nor in the key)."""
+    from dlp3d.eval.protocols.labels import policy_label_fields
     from dlp3d.eval.protocols.policy import get_suite_preset
     from dlp3d.policy.ec_diffuser import get_policy_preset
 
     _, train = get_policy_preset("cpu", "stack")
     suite = get_suite_preset("cpu").to_dict()
-    rec = {"protocol": "policy", "preset": "cpu", "dataset": "stack"}
+    kw = dict(method="3d-dlp", preset="cpu", task="stack")
     now = {"train": {**train.to_dict(), "ckpt_every": 7}, "suite_preset": suite, "policy": {}}
-    assert preset_label({**rec, "config": now}) == "cpu"
+    plain = policy_label_fields(now, **kw)
+    assert plain["preset_drift"] == []
+    assert plain == policy_label_fields({**now, "train": train.to_dict()}, **kw)
     old = {**now, "train": {**train.to_dict(), "steps": train.steps // 2}}
-    assert preset_label({**rec, "config": old}) == f"cpu + train.steps={train.steps // 2}"
+    assert policy_label_fields(old, **kw)["preset_drift"] == [f"train.steps={train.steps // 2}"]
     fewer = {**now, "suite_preset": {**suite, "n_demos": 3}}
-    assert preset_label({**rec, "config": fewer}) == "cpu + suite_preset.n_demos=3"
+    assert policy_label_fields(fewer, **kw)["preset_drift"] == ["suite_preset.n_demos=3"]
+
+
+def test_labels_and_groups_come_from_the_result_files(tmp_path):
+    """The recorded drift labels a row; without one the recorded overrides do; one label with two config
+    keys (a preset that changed between the runs) is two rows, each marked with its key."""
+    res = tmp_path / "runs"
+    _write(res, 0, [10.0], [0.2], preset_drift=["model.beta_rec=0.5"], config_key="k1", overrides=["x=1"])
+    _write(res, 1, [11.0], [0.2], preset_drift=["model.beta_rec=0.5"], config_key="k1", overrides=["x=1"])
+    _write(res, 0, [20.0], [0.2], method="ae", paper_method="AE", overrides=["model.z=2"])
+    build_leaderboard(res, tmp_path / "lb")
+    md = (tmp_path / "lb" / "recon_rgb_voxels.md").read_text().splitlines()
+    dlp = next(line for line in md if line.startswith("| GenericShapes | 3D-DLP-VC |"))
+    assert "generic-shapes-rgb / cpu + model.beta_rec=0.5 | 2 |" in dlp and "@k1" not in dlp
+    ae = next(line for line in md if line.startswith("| GenericShapes | AE |"))
+    assert "generic-shapes-rgb / cpu + model.z=2 |" in ae
+    # a third seed under the same label, but another config: not averaged in
+    _write(res, 2, [30.0], [0.2], preset_drift=["model.beta_rec=0.5"], config_key="k2", overrides=["x=1"])
+    build_leaderboard(res, tmp_path / "lb")
+    md = (tmp_path / "lb" / "recon_rgb_voxels.md").read_text().splitlines()
+    rows = [line for line in md if line.startswith("| GenericShapes | 3D-DLP-VC |")]
+    assert len(rows) == 2
+    assert any("cpu + model.beta_rec=0.5 @k1 | 2 |" in r and "10.50 ± 0.71" in r for r in rows)
+    assert any("cpu + model.beta_rec=0.5 @k2 | 1 |" in r and "30.00 ± 0.00" in r for r in rows)
+
+
+_BLOCKED = (
+    "dlp3d.eval.protocols",
+    "dlp3d.core.presets",
+    "dlp3d.core.models",
+    "dlp3d.core.data",
+    "dlp3d.policy",
+    "dlp3d.baselines",
+)
+
+
+def test_the_committed_tables_are_rebuilt_from_the_result_files_alone(tmp_path):
+    """With the protocols, the presets, the models, the dataset registry and the policy and baseline
+    packages unimportable, the leaderboard module imports and rebuilds every committed table (Markdown and
+    CSV) byte for byte from the committed result files."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[2]
+    code = (
+        "import sys\n"
+        f"for name in {_BLOCKED!r}:\n"
+        "    sys.modules[name] = None\n"
+        "from dlp3d.eval.leaderboard import build_leaderboard\n"
+        "build_leaderboard(sys.argv[1], sys.argv[2])\n"
+        "bad = sorted(m for m in sys.modules if m.startswith(" + repr(_BLOCKED) + ") and sys.modules[m])\n"
+        "assert not bad, bad\n"
+    )
+    out = tmp_path / "lb"
+    run = subprocess.run(
+        [sys.executable, "-c", code, str(repo / "leaderboard" / "results"), str(out)],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    tables = sorted(p for p in (repo / "leaderboard").iterdir() if p.suffix in (".md", ".csv"))
+    tables = [p for p in tables if p.name != "README.md"]  # the committed index embeds the plots
+    assert len(tables) >= 20
+    for p in tables:
+        assert (out / p.name).read_bytes() == p.read_bytes(), p.name
 
 
 def test_policy_table_shows_stage_progress_columns(tmp_path):

@@ -154,7 +154,7 @@ def test_policy_protocol_end_to_end_smoke_resumes_and_supersedes(tmp_path):
 
 
 def test_policy_overrides_reach_the_configs_the_folder_key_and_the_stale_check(tmp_path):
-    from dlp3d.eval.leaderboard.build import preset_label
+    from dlp3d.eval.protocols.labels import policy_label_fields
     from dlp3d.eval.protocols.policy import (
         policy_configs,
         policy_result_drift,
@@ -201,7 +201,12 @@ def test_policy_overrides_reach_the_configs_the_folder_key_and_the_stale_check(t
         "suite_preset.n_rollouts=10",
         "train.steps=7",
     ]
-    assert preset_label(rec) == "cpu + policy.n_layers=2, suite_preset.n_rollouts=10, train.steps=7"
+    labels = policy_label_fields(rec["config"], method="oracle", preset="cpu", task="stack")
+    assert labels["preset_drift"] == [
+        "policy.n_layers=2",
+        "suite_preset.n_rollouts=10",
+        "train.steps=7",
+    ]
 
 
 def test_oracle_end_to_end_smoke_with_heldout_fit(tmp_path):

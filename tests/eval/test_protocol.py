@@ -50,6 +50,8 @@ def test_recon_protocol_skips_results_and_rerun(tmp_path):
     assert set(rec["metrics"]) == {"masked_psnr", "iou", "fg_ari", "object_recall"}
     assert rec["table"] == "recon_rgb_voxels" and rec["config"]["train"]["seed"] == 0
     assert rec["hardware"]["torch"] and rec["wall_time_s"]["total"] > 0 and rec["preset"] == "smoke"
+    # what the leaderboard labels and groups by is recorded: no drift from the preset, one key for both seeds
+    assert rec["preset_drift"] == [] and rec["config_key"] == read_result(files[1])["config_key"]
     ck_meta = json.loads((out / rec["checkpoint"] / "config.json").read_text())
     assert "train_git_revision" in rec and rec["train_git_revision"] == ck_meta["git_revision"]
     rrd = out / "recordings" / "recon" / "smoke" / "test-eval-blobs" / f"{M}.rrd"
@@ -217,9 +219,12 @@ def test_a_result_of_another_config_is_stale_kept_and_recomputed(tmp_path):
     assert result_state(threads.jobs[0])[0] == "done"
     outcomes = run_jobs(again.jobs)
     assert [o.status for o in outcomes] == ["done"]
-    assert read_result(job.result_file())["config"]["train"]["steps"] == 3
+    new = read_result(job.result_file())
+    assert new["config"]["train"]["steps"] == 3 and new["preset_drift"] == ["train.steps=3"]
     kept = list(job.result_file().parent.glob("seed0.json.superseded-*"))
     assert len(kept) == 1 and kept[0].read_bytes() == old  # nothing lost
+    assert json.loads(old)["preset_drift"] == ["train.steps=2"]
+    assert json.loads(old)["config_key"] != new["config_key"]
     assert len(list(iter_results(out / "results"))) == 1  # the leaderboard reads the new one only
 
 

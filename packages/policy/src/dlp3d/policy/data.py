@@ -38,6 +38,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from dlp3d.core.data.families import MIMICGEN
 from dlp3d.core.data.registry import DatasetSpec, DatasetUnavailableError, data_root, register_dataset
 
 from .frames.images import resize_nearest, rgb_to_model_input, scale_intrinsics
@@ -344,7 +345,8 @@ register_dataset(
         generate=generate_mimicgen,
         instructions=_INSTRUCTIONS,
         summary="MimicGen task frames: agentview + sideview RGB-D fused and voxelised (RGB voxels)",
-        tags=("robot", "mimicgen"),
+        tags=("robot", "mimicgen", "paper:MimicGen"),
+        family=MIMICGEN,
     )
 )
 register_dataset(
@@ -357,7 +359,8 @@ register_dataset(
         generate=generate_mimicgen,
         instructions=_INSTRUCTIONS,
         summary="MimicGen task frames as occupancy voxels",
-        tags=("robot", "mimicgen"),
+        tags=("robot", "mimicgen", "paper:MimicGen"),
+        family=MIMICGEN,
     )
 )
 register_dataset(
@@ -370,7 +373,8 @@ register_dataset(
         generate=generate_mimicgen,
         instructions=_INSTRUCTIONS,
         summary="MimicGen task frames as RGB-D images (agentview / sideview / both)",
-        tags=("robot", "mimicgen"),
+        tags=("robot", "mimicgen", "paper:MimicGen"),
         resizable=True,
+        family=MIMICGEN,
     )
 )

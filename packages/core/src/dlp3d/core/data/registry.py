@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .families import DEFAULT_FAMILY, check_family
+
 __all__ = [
     "DatasetSpec",
     "DatasetUnavailableError",
@@ -46,6 +48,12 @@ class DatasetSpec:
     tags: tuple[str, ...] = field(default_factory=tuple)
     # RGB-D only: ``load(..., image_size=N)`` resizes the images to N×N (fixed-size datasets: False)
     resizable: bool = False
+    # the paper's dataset family whose hyperparameters its presets use (:mod:`.families`; declared, never
+    # inferred from the name)
+    family: str = DEFAULT_FAMILY
+
+    def __post_init__(self) -> None:
+        check_family(self.family, self.name)
 
 
 _DATASETS: dict[str, DatasetSpec] = {}

@@ -22,19 +22,6 @@ PAPER_METHOD = {
     "slate": "SLATE",
 }
 
-# Our dataset name (prefix) -> the paper's dataset name. Ours are regenerated locally, not the authors' files:
-# the leaderboard always prints our dataset name next to the paper's.
-_PAPER_DATASET = [
-    ("generic-shapes-rgbd", "BlenderShapes"),
-    ("2d-generic-shapes", "2DGenericShapes"),
-    ("generic-shapes", "GenericShapes"),
-    ("shapenet-scenes", "ShapeNetScenes"),
-    ("rgbd-scenes-v2", "RGB-D-SD-v2"),
-    ("uw-rgbd", "RGB-D-SD-v2"),
-    ("mimicgen-stack", "MimicGen"),
-    ("mimicgen", "MimicGen"),
-]
-
 #: Default methods per dataset kind (models absent from this checkout are reported and skipped).
 DEFAULT_METHODS = {
     "rgb_voxels": ["3d-dlp-vc", "ae", "vae"],
@@ -48,13 +35,13 @@ def paper_method(method: str) -> str:
 
 
 def paper_dataset(name: str, tags: tuple[str, ...] = ()) -> str:
-    """The paper's name for our dataset: a ``paper:<Name>`` spec tag wins, else a name prefix."""
+    """The paper's name for our dataset, as its registration declares it (a ``paper:<Name>`` spec tag), else
+    our name: nothing is guessed from the name, so a dataset the paper does not have (an imported one) is
+    never put next to a paper dataset's rows. Ours are regenerated locally, not the authors' files: the
+    leaderboard always prints our dataset name next to the paper's."""
     for t in tags:
         if t.startswith("paper:"):
             return t.removeprefix("paper:")
-    for prefix, paper in _PAPER_DATASET:
-        if name.startswith(prefix):
-            return paper
     return name
 
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from ..families import GENERIC_SHAPES, RGBD_SD_V2, SHAPENET_SCENES
 from ..format import MANIFEST_NAME
 from ..readers import MissingResolutionError, VoxelDataset
 from ..registry import DatasetSpec, DatasetUnavailableError, register_dataset
@@ -205,6 +206,7 @@ register_dataset(
         instructions=INSTRUCTIONS["rgbd-scenes-v2"],
         summary="UW RGB-D Scenes v2 tabletops, 5 collision-free rearrangements per scene, RGB voxels",
         tags=("external", "real", "voxels", "rgb", "paper:RGB-D-SD-v2"),
+        family=RGBD_SD_V2,
     )
 )
 register_dataset(
@@ -217,6 +219,7 @@ register_dataset(
         instructions=INSTRUCTIONS["shapenet-scenes"],
         summary="ShapeNetScenes: 2-5 ShapeNetCore v2 models (5 categories) on a table, RGB voxels",
         tags=("external", "voxels", "rgb", "paper:ShapeNetScenes"),
+        family=SHAPENET_SCENES,
     )
 )
 register_dataset(
@@ -229,6 +232,7 @@ register_dataset(
         instructions=INSTRUCTIONS["shapenet-scenes"],
         summary="ShapeNetScenes occupancy voxels (same files as shapenet-scenes)",
         tags=("external", "voxels", "occupancy", "paper:ShapeNetScenes"),
+        family=SHAPENET_SCENES,
     )
 )
 register_dataset(
@@ -242,6 +246,7 @@ register_dataset(
         instructions=INSTRUCTIONS["robosuite-objects"],
         summary="2-5 of robosuite's textured object meshes on a table (not ShapeNet)",
         tags=("synthetic", "voxels", "rgb", "paper:robosuite-objects (not in the paper)"),
+        family=SHAPENET_SCENES,  # real-mesh object scenes on the GenericShapes table, like ShapeNetScenes
     )
 )
 register_dataset(
@@ -254,5 +259,6 @@ register_dataset(
         instructions=INSTRUCTIONS["rlbench"],
         summary="RLBench demos: front/overhead/shoulder RGB-D fused into RGB voxels on the fixed box",
         tags=("external", "robot", "voxels", "rgb", "paper:RLBench"),
+        family=GENERIC_SHAPES,
     )
 )

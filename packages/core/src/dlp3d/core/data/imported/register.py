@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ..families import DEFAULT_FAMILY
 from ..format import MANIFEST_NAME
 from ..readers import MissingResolutionError, RGBDDataset, VoxelDataset
 from ..registry import DatasetSpec
@@ -80,6 +81,7 @@ def imported_spec(name: str, info: dict) -> DatasetSpec:
             instructions=how,
             summary=f"your RGB-D frames (imported, {home})",
             tags=("imported", "rgbd"),
+            family=DEFAULT_FAMILY,  # the generic defaults: no paper family is assumed for your data
             resizable=True,
         )
     channels = "occ" if info["channels"] == "occ" else "rgb"
@@ -105,4 +107,5 @@ def imported_spec(name: str, info: dict) -> DatasetSpec:
         instructions=how,
         summary=f"your {'RGB' if channels == 'rgb' else 'occupancy'} voxels from {info['from']} ({home})",
         tags=("imported", "voxels", channels),
+        family=DEFAULT_FAMILY,  # the generic defaults: no paper family is assumed for your data
     )

@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from ..families import GENERIC_SHAPES
 from ..format import MANIFEST_NAME
 from ..readers import MissingResolutionError, RGBDDataset, VoxelDataset
 from ..registry import DatasetSpec, register_dataset
@@ -159,7 +160,8 @@ register_dataset(
         generate=generate_voxels,
         instructions=f"generated locally: {_VOX_HOW}",
         summary="GenericShapes RGB voxels: 3-7 coloured primitives on a table, mean RGB per voxel",
-        tags=("synthetic", "voxels", "rgb"),
+        tags=("synthetic", "voxels", "rgb", "paper:GenericShapes"),
+        family=GENERIC_SHAPES,
     )
 )
 register_dataset(
@@ -172,7 +174,8 @@ register_dataset(
         generate=generate_voxels,
         instructions=f"generated locally: {_VOX_HOW}",
         summary="GenericShapes occupancy voxels (same scenes and files as generic-shapes-rgb)",
-        tags=("synthetic", "voxels", "occupancy"),
+        tags=("synthetic", "voxels", "occupancy", "paper:GenericShapes"),
+        family=GENERIC_SHAPES,
     )
 )
 register_dataset(
@@ -185,7 +188,8 @@ register_dataset(
         generate=_generate_rgbd("generic"),
         instructions="generated locally: `dlp3d-eval data generic-shapes-rgbd --count N --image-size 64`",
         summary="GenericShapes scenes rendered to RGB-D (MuJoCo) with per-pixel instance masks",
-        tags=("synthetic", "rgbd"),
+        tags=("synthetic", "rgbd", "paper:BlenderShapes"),
+        family=GENERIC_SHAPES,
     )
 )
 register_dataset(
@@ -198,6 +202,7 @@ register_dataset(
         generate=_generate_rgbd("2d"),
         instructions="generated locally: `dlp3d-eval data 2d-generic-shapes --count N --image-size 64`",
         summary="flat 2D shapes placed in 3D above a table, rendered to RGB-D with instance masks",
-        tags=("synthetic", "rgbd"),
+        tags=("synthetic", "rgbd", "paper:2DGenericShapes"),
+        family=GENERIC_SHAPES,
     )
 )

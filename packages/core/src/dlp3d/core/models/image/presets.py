@@ -1,12 +1,16 @@
 """Named presets of the image particle models: ``smoke`` (seconds), ``cpu`` (15–30 min here), ``paper``.
 
-``paper`` follows the paper's 3D-DLP-D hyperparameter table (appendix), chosen by dataset family:
+``paper`` follows the paper's 3D-DLP-D hyperparameter table (appendix), the column of the dataset's family
+(declared by its registration, :mod:`dlp3d.core.data.families`):
 
-| family (dataset names)                         | M  | K (patch)  | β_KL | β_obj | glimpse | FG mult   |
-|------------------------------------------------|----|------------|------|-------|---------|-----------|
-| GenericShapes (``*generic-shapes*``, default)  | 30 | 64 (8)     | 0.08 | 0.08  | 0.25    | (1, 4, 8) |
-| MimicGen / robot tasks (``mimicgen*``, tasks)  | 16 | 64 (8)     | 0.02 | 0.01  | 0.25    | (1, 2, 4) |
-| RGB-D Scenes v2 (``*uw*``, ``*rgbd-scenes*``)  | 64 | 256 (4)    | 0.02 | 0.02  | 0.125   | (2, 4, 8) |
+| column (families)                                   | M  | K (patch)  | β_KL | β_obj | glimpse | FG mult   |
+|-----------------------------------------------------|----|------------|------|-------|---------|-----------|
+| GenericShapes (generic-shapes, shapenet-scenes)     | 30 | 64 (8)     | 0.08 | 0.08  | 0.25    | (1, 4, 8) |
+| MimicGen (mimicgen)                                 | 16 | 64 (8)     | 0.02 | 0.01  | 0.25    | (1, 2, 4) |
+| RGB-D Scenes v2 (rgbd-sd-v2)                        | 64 | 256 (4)    | 0.02 | 0.02  | 0.125   | (2, 4, 8) |
+
+The table has no ShapeNetScenes column, so that family reads GenericShapes'; a dataset no registration
+declares a family for (an imported one) gets GenericShapes', the generic defaults.
 
 all with 64×64 images, base CNN width 32, β_f 0.005, d_obj = d_bg = 4, BG mult (1, 1, 1, 2, 4), Adam 8e-5, and
 the prior table's σ's for the glimpse ratio (0.2 / 0.3, or 0.1 / 0.15 at ratio 0.125). The paper states
@@ -34,37 +38,20 @@ the current default framing (0.62 m, 62°, 13 %).
 from __future__ import annotations
 
 from dlp3d.core.config import ConfigError
+from dlp3d.core.data.families import GENERIC_SHAPES, MIMICGEN, RGBD_SD_V2, SHAPENET_SCENES, dataset_family
 from dlp3d.core.train.config import DataConfig, RunConfig, TrainConfig
 
 from .config import DLP2DConfig, DLP3DDConfig, ImageDLPConfig
 
-__all__ = ["image_presets", "paper_model_fields", "family_of"]
+__all__ = ["image_presets", "paper_model_fields"]
 
-_ROBOT_TASKS = (
-    "stack",
-    "coffee",
-    "threading",
-    "square",
-    "nut",
-    "pick",
-    "mug",
-    "hammer",
-    "kitchen",
-    "assembly",
-    "mimicgen",
-    "robosuite",
-    "robot",
-)
-
-
-def family_of(dataset: str) -> str:
-    """Paper-table column of a dataset name: 'generic-shapes', 'mimicgen' or 'rgbd-scenes'."""
-    d = dataset.lower()
-    if "uw" in d or "rgbd-scenes" in d or "rgb-d-sd" in d:
-        return "rgbd-scenes"
-    if any(t in d for t in _ROBOT_TASKS):
-        return "mimicgen"
-    return "generic-shapes"
+#: The column of the image table each dataset family reads.
+_COLUMN = {
+    GENERIC_SHAPES: GENERIC_SHAPES,
+    SHAPENET_SCENES: GENERIC_SHAPES,
+    MIMICGEN: MIMICGEN,
+    RGBD_SD_V2: RGBD_SD_V2,
+}
 
 
 def paper_model_fields(dataset: str) -> dict:
@@ -80,8 +67,8 @@ def paper_model_fields(dataset: str) -> dict:
         interaction_dim=256,
         prior_channels=32,
     )
-    fam = family_of(dataset)
-    if fam == "mimicgen":
+    column = _COLUMN[dataset_family(dataset)]
+    if column == MIMICGEN:
         return {
             **common,
             "n_particles": 16,
@@ -91,7 +78,7 @@ def paper_model_fields(dataset: str) -> dict:
             "glimpse_ratio": 0.25,
             "fg_ch_mult": (1, 2, 4),
         }
-    if fam == "rgbd-scenes":
+    if column == RGBD_SD_V2:
         return {
             **common,
             "n_particles": 64,

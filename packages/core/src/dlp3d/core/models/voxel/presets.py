@@ -1,8 +1,10 @@
 """Named presets of 3D-DLP-VC / 3D-DLP-V: ``presets(preset, dataset, variant) -> RunConfig``.
 
-* ``paper`` — the paper's voxel hyperparameter table for the dataset (64³, K = 64, 5 K-means iterations,
-  N_keep 4000, n_samp 2048, base 32 channels, Adam 8e-5 / eps 1e-6, batch 32) with the prior table of its
-  glimpse ratio; placement windows for scales up to 2 × the glimpse ratio; glimpse-CNN stem stride 2.
+* ``paper`` — the paper's voxel hyperparameter table, the column of the dataset's family (declared by its
+  registration, :mod:`dlp3d.core.data.families`; generic-shapes for a dataset none declares): 64³, K = 64,
+  5 K-means iterations, N_keep 4000, n_samp 2048, base 32 channels, Adam 8e-5 / eps 1e-6, batch 32, with the
+  prior table of its glimpse ratio; placement windows for scales up to 2 × the glimpse ratio; glimpse-CNN
+  stem stride 2.
   Steps = epochs × ceil(0.8 · N / 32) with the paper's dataset sizes N (GenericShapes and
   ShapeNetScenes ≈ 40 000 scenes, MimicGen ≈ 180 000 frames, RGB-D-SD-v2 14 scenes × 5 augmentations).
   Meant for a GPU.
@@ -40,16 +42,18 @@ import math
 from typing import Any
 
 from dlp3d.core.config import ConfigError
+from dlp3d.core.data.families import GENERIC_SHAPES, MIMICGEN, RGBD_SD_V2, SHAPENET_SCENES, dataset_family
 from dlp3d.core.models.voxel.config import DLP3DVoxelConfig
 
 __all__ = ["paper_model_config", "presets"]
 
-# paper: (M, beta_kl, beta_f, beta_obj, glimpse ratio, d_obj, d_bg, fg mults, bg mults, epochs, dataset size)
+# paper, per dataset family (dlp3d.core.data.families, declared by each dataset's registration):
+# (M, beta_kl, beta_f, beta_obj, glimpse ratio, d_obj, d_bg, fg mults, bg mults, epochs, dataset size)
 _PAPER_TABLE: dict[str, tuple[Any, ...]] = {
-    "mimicgen": (40, 0.02, 0.005, 0.02, 0.25, 4, 4, (2, 2, 4), (1, 1, 1, 2, 4), 16, 180_000),
-    "rgbd-sd-v2": (24, 0.2, 0.005, 0.02, 0.125, 4, 4, (1, 2, 4), (1, 1, 1, 2, 4), 15, 70),
-    "generic-shapes": (16, 0.2, 0.005, 0.02, 0.25, 4, 4, (1, 2, 4), (1, 1, 1, 2, 4), 18, 40_000),
-    "shapenet-scenes": (24, 0.02, 0.005, 0.02, 0.25, 5, 5, (1, 2, 4), (1, 1, 1, 2, 8), 200, 40_000),
+    MIMICGEN: (40, 0.02, 0.005, 0.02, 0.25, 4, 4, (2, 2, 4), (1, 1, 1, 2, 4), 16, 180_000),
+    RGBD_SD_V2: (24, 0.2, 0.005, 0.02, 0.125, 4, 4, (1, 2, 4), (1, 1, 1, 2, 4), 15, 70),
+    GENERIC_SHAPES: (16, 0.2, 0.005, 0.02, 0.25, 4, 4, (1, 2, 4), (1, 1, 1, 2, 4), 18, 40_000),
+    SHAPENET_SCENES: (24, 0.02, 0.005, 0.02, 0.25, 5, 5, (1, 2, 4), (1, 1, 1, 2, 8), 200, 40_000),
 }
 # prior table per glimpse ratio: (offset σ, scale σ)
 _PRIOR_TABLE = {0.25: (0.2, 0.3), 0.125: (0.1, 0.15)}
@@ -76,22 +80,9 @@ def _robot_cpu(variant: str) -> dict[str, Any]:
     }
 
 
-def _family(dataset: str) -> str:
-    d = dataset.lower()
-    if d.startswith("robosuite-objects"):
-        return "shapenet-scenes"  # real-mesh object scenes on the GenericShapes table, like ShapeNetScenes
-    if "mimicgen" in d or "robosuite" in d or d.startswith("mg-"):
-        return "mimicgen"
-    if "uw" in d or "rgbd-sd" in d or "rgb-d-sd" in d or "scenes-v2" in d:
-        return "rgbd-sd-v2"
-    if "shapenet" in d:
-        return "shapenet-scenes"
-    return "generic-shapes"
-
-
 def paper_model_config(dataset: str, variant: str) -> tuple[DLP3DVoxelConfig, int]:
     """The paper's model config for ``dataset`` and its number of training steps at batch 32."""
-    M, bkl, bf, bobj, gr, dobj, dbg, fg, bg, epochs, size = _PAPER_TABLE[_family(dataset)]
+    M, bkl, bf, bobj, gr, dobj, dbg, fg, bg, epochs, size = _PAPER_TABLE[dataset_family(dataset)]
     off_std, sc_std = _PRIOR_TABLE[gr]
     cfg = DLP3DVoxelConfig(
         variant=variant,
@@ -152,7 +143,7 @@ def presets(preset: str, dataset: str, variant: str):
             bg_mults=(1, 1, 2, 4),
             hidden_dim=128,
         )
-        if _family(dataset) == "mimicgen":
+        if dataset_family(dataset) == MIMICGEN:
             fields.update(_robot_cpu(variant))
         model = DLP3DVoxelConfig(**fields)
         train = TrainConfig(

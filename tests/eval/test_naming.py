@@ -1,0 +1,43 @@
+"""The paper's dataset names come from the datasets' registrations (``paper:<Name>`` tags), never from
+matching our dataset names."""
+
+import json
+
+from dlp3d.core.data import registry
+from dlp3d.core.data.registry import get_dataset_spec, list_registered
+from dlp3d.eval.protocols.naming import paper_dataset
+
+PAPER_DATASET = {
+    "2d-generic-shapes": "2DGenericShapes",
+    "generic-shapes-occ": "GenericShapes",
+    "generic-shapes-rgb": "GenericShapes",
+    "generic-shapes-rgbd": "BlenderShapes",
+    "mimicgen": "MimicGen",
+    "mimicgen-occ": "MimicGen",
+    "mimicgen-rgbd": "MimicGen",
+    "rgbd-scenes-v2": "RGB-D-SD-v2",
+    "rlbench": "RLBench",
+    "robosuite-objects": "robosuite-objects (not in the paper)",
+    "shapenet-scenes": "ShapeNetScenes",
+    "shapenet-scenes-occ": "ShapeNetScenes",
+}
+
+
+def _paper(name: str) -> str:
+    return paper_dataset(name, tuple(get_dataset_spec(name).tags))
+
+
+def test_every_registered_dataset_has_the_paper_name_it_had():
+    names = [d for d in list_registered() if "test" not in get_dataset_spec(d).tags]
+    assert {d: _paper(d) for d in names} == PAPER_DATASET
+
+
+def test_an_imported_dataset_keeps_its_own_name(tmp_path, monkeypatch):
+    """Named like a paper dataset, it is still not the paper's: it is not put next to the paper's rows."""
+    monkeypatch.setenv("DLP3D_DATA", str(tmp_path))
+    monkeypatch.setattr(registry, "_IMPORTED", {})
+    for name in ("generic-shapes-kitchen", "mimicgen-mine"):
+        (tmp_path / name).mkdir()
+        manifest = {"name": name, "kind": "voxels", "imported": {"from": "ply", "channels": "rgb"}}
+        (tmp_path / name / "manifest.json").write_text(json.dumps(manifest))
+        assert _paper(name) == name

@@ -51,8 +51,9 @@ def _worker(results: str) -> None:
 
 
 def _drift_at(rev: str, results: str) -> dict[str, list[str] | None]:
+    here = Path(__file__).resolve().parent
     repo = subprocess.run(
-        ["git", "rev-parse", "--show-toplevel"], capture_output=True, text=True, check=True
+        ["git", "-C", str(here), "rev-parse", "--show-toplevel"], capture_output=True, text=True, check=True
     ).stdout.strip()
     with tempfile.TemporaryDirectory() as tmp:
         tar = Path(tmp, "src.tar")

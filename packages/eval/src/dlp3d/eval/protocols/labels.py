@@ -25,18 +25,14 @@ import hashlib
 import json
 from typing import Any
 
+from dlp3d.core.train.config import RESULT_INVARIANT_FIELDS
+
 __all__ = ["RUNTIME_KEYS", "config_key", "label_fields", "policy_label_fields", "record_label_fields"]
-
-
-def _runtime_keys() -> frozenset[str]:
-    from dlp3d.core.train.config import RESULT_INVARIANT_FIELDS
-
-    return RESULT_INVARIANT_FIELDS | {"train.seed"}
 
 
 #: Not compared and not keyed: what the protocol's stale check ignores too (how a run executed, where its
 #: data lives), and the seed.
-RUNTIME_KEYS = _runtime_keys()
+RUNTIME_KEYS = RESULT_INVARIANT_FIELDS | {"train.seed"}
 
 
 def config_key(config: dict[str, Any], compat: dict[str, Any], ignore: frozenset[str], n: int = 12) -> str:

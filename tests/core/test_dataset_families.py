@@ -7,15 +7,15 @@ chosen by matching substrings of the name): declaring them changed no registered
 """
 
 import json
+import subprocess
+import sys
 
 import pytest
 
 from dlp3d.core.data import registry
 from dlp3d.core.data.families import DEFAULT_FAMILY, FAMILIES, dataset_family
-from dlp3d.core.data.registry import DatasetSpec, get_dataset_spec, list_registered
-from dlp3d.core.models.registry import get_model_entry, list_models
-from dlp3d.core.presets import get_run_config, list_presets
-from dlp3d.core.train.config import run_key
+from dlp3d.core.data.registry import DatasetSpec, get_dataset_spec
+from dlp3d.core.presets import get_run_config
 
 FAMILY = {
     "2d-generic-shapes": "generic-shapes",
@@ -115,25 +115,41 @@ RUN_KEYS = {
 }
 
 
-def _registered() -> list[str]:
-    return [d for d in list_registered() if "test" not in get_dataset_spec(d).tags]
+_BUILTIN = """
+import json
+from dlp3d.core.data.families import dataset_family
+from dlp3d.core.data.registry import get_dataset_spec, list_registered
+from dlp3d.core.models.registry import get_model_entry, list_models
+from dlp3d.core.presets import get_run_config, list_presets
+from dlp3d.core.train.config import run_key
+
+families, keys = {}, {}
+for d in list_registered():
+    families[d] = dataset_family(d)
+    for m in list_models():
+        if get_dataset_spec(d).kind in get_model_entry(m).kinds:
+            keys.setdefault(d, {})[m] = [run_key(get_run_config(m, d, p)) for p in list_presets()]
+print(json.dumps({"presets": list_presets(), "families": families, "run_keys": keys}))
+"""
 
 
-def test_every_registered_dataset_declares_the_family_it_had():
-    assert {d: dataset_family(d) for d in _registered()} == FAMILY
+@pytest.fixture(scope="module")
+def builtin() -> dict:
+    """Families and run keys of the built-in datasets, computed in a fresh interpreter (other test modules
+    register datasets and models of their own in this one)."""
+    out = subprocess.run([sys.executable, "-c", _BUILTIN], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads(out.stdout)
+
+
+def test_every_registered_dataset_declares_the_family_it_had(builtin):
+    assert builtin["families"] == FAMILY
     assert set(FAMILY.values()) == set(FAMILIES)
 
 
-def test_every_registered_dataset_keeps_its_run_configs():
-    got: dict[str, dict[str, tuple[str, ...]]] = {}
-    for d in _registered():
-        kind = get_dataset_spec(d).kind
-        for m in list_models():
-            if kind in get_model_entry(m).kinds:
-                keys = tuple(run_key(get_run_config(m, d, p)) for p in list_presets())
-                got.setdefault(d, {})[m] = keys
-    assert list_presets() == ["smoke", "cpu", "paper"]
-    assert got == RUN_KEYS
+def test_every_registered_dataset_keeps_its_run_configs(builtin):
+    assert builtin["presets"] == ["smoke", "cpu", "paper"]
+    assert {d: {m: tuple(k) for m, k in ms.items()} for d, ms in builtin["run_keys"].items()} == RUN_KEYS
 
 
 def test_an_unknown_family_is_refused():

@@ -40,13 +40,8 @@ Run `dlp3d-eval <command> --help` for each command's flags."""
 
 
 def _load(name: str):
-    modname = f"dlp3d.eval.commands.{name}"
-    try:
-        return importlib.import_module(modname)
-    except ModuleNotFoundError as e:
-        if e.name == modname:
-            return None
-        raise
+    """The command module ``dlp3d.eval.commands.<name>`` (every name in :data:`COMMANDS` has one)."""
+    return importlib.import_module(f"dlp3d.eval.commands.{name}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,23 +57,13 @@ def build_parser() -> argparse.ArgumentParser:
         mod = _load(name)
         p = sub.add_parser(
             name,
-            help=getattr(mod, "HELP", help_text) if mod else help_text + " [not implemented yet]",
-            description=(
-                (getattr(mod, "DESCRIPTION", None) or getattr(mod, "HELP", help_text)) if mod else help_text
-            ),
+            help=getattr(mod, "HELP", help_text),
+            description=getattr(mod, "DESCRIPTION", None) or getattr(mod, "HELP", help_text),
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
-        if mod is not None:
-            mod.add_arguments(p)
-            p.set_defaults(_run=mod.run)
-        else:
-            p.set_defaults(_run=lambda args, _n=name: _not_implemented(_n))
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
     return parser
-
-
-def _not_implemented(name: str) -> int:
-    print(f"dlp3d-eval {name}: not implemented yet", file=sys.stderr)
-    return 2
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -133,15 +133,10 @@ def get_suite_preset(preset: str) -> PolicySuitePreset:
     """Sizes of a named preset.
 
     - ``smoke``: minutes; 3 demos, 16³, 1 rollout of 16 steps per seed (tests, CI).
-    - ``cpu``: one task × one method in about an hour on the shared 2-core machine: 20 scripted demos
-      (≈ 2200 frames), 32³ grids, 128² captures (2D models get them resized to their 64²), **5 rollouts per
-      seed** (15 per method over the 3 seeds, 500 steps max each). Stage costs measured here (2026-12-14,
-      stack, one thread, load 5–9 on 2 cores): demos 0.5 min, frames 5.7 min (shared by all methods of a
-      task), representation 2D-DLP 800 steps in 13.6 min, 3D-DLP-VC ≈ 1.5 s/step (its preset's 3000 steps
-      ≈ 75–80 min at that load, ≈ 20 min idle), tokens 1–2 min, EC-Diffuser 1000 steps in 14 min, a failed
-      500-step rollout 52–66 s (2D; 3D adds fuse + voxelise at every replan). With 10 rollouts per seed and
-      2000 policy steps a method took ≈ 80 min, so both were halved; per-seed rates over 5 episodes are
-      coarse (steps of 20 points) — ``paper`` keeps 50. docs/POLICY.md has the measured results.
+    - ``cpu``: one task × one method in about an hour on 2 CPU cores: 20 scripted demos (≈ 2200 frames),
+      32³ grids, 128² captures (2D models get them resized to their 64²), 5 rollouts per seed (15 per method
+      over the 3 seeds, 500 steps max each); per-seed rates over 5 episodes are coarse (steps of 20 points),
+      so ``--set suite.n_rollouts=10`` for rows that matter. Stage costs: docs/POLICY.md.
     - ``paper``: the paper's counts (200 demos, 64³, 50 rollouts per seed).
     """
     if preset == "smoke":

@@ -352,9 +352,9 @@ def run_jobs(
 
     ``cluster``: submitit's AutoExecutor cluster (``None`` = auto-detect SLURM, ``"local"``, ``"debug"``);
     ``slurm``: executor parameters (e.g. ``{"timeout_min": 60, "slurm_partition": "gpu"}``).
-    ``fn``: the job function (default :func:`run_job`). Other protocols (``dlp3d-eval policy``) reuse this
-    launcher with their own picklable job objects — anything with ``result_file()``, ``label``, ``out``,
-    ``protocol``, ``preset`` and ``progress`` — and a module-level ``fn(job) -> JobOutcome``.
+    ``fn``: the job function (default :func:`run_job`); another protocol may pass its own picklable job
+    objects — anything with ``result_file()``, ``label``, ``out``, ``protocol``, ``preset`` and ``progress``
+    — with a module-level ``fn(job) -> JobOutcome``.
     """
     fn = fn or run_job
     if launcher == "local":

@@ -18,18 +18,14 @@ epochs (18 / 20 / 15), not steps or batch size; ``paper`` uses batch 32 and 20 0
 35k-image training split); set ``train.steps`` for your dataset size. 2D-DLP uses the same table (it is the
 architecture 3D-DLP-D extends) on the RGB channels.
 
-``cpu`` (GenericShapes-RGB-D, 64×64, measured here on the shared 2-core machine): the paper's structure with
-narrower networks — base width 16, FG mult (1, 2, 4), BG mult (1, 1, 2, 2, 4), prior CNN 16, MLP 128,
-interaction width 64 — M = 12 particles (the scenes hold 3–7 objects) of K = 64 proposals, batch 8, 2000
-steps, lr 4e-4 (5× the paper's 8e-5 for a run of 10× fewer steps), fp32 and ONE intra-op thread (oneDNN
-threads stall when the shared cores are oversubscribed; override ``train.threads=2`` on an idle machine),
-and a Gumbel-top-M selection temperature of 1 (``selection_temperature``; the paper's rule is the τ = 0 limit,
-which ``paper`` keeps). The paper's β's are kept. 2000 steps took 16 min here with one other run on the
-two cores (0.45 s/step) and 22 min with two. What each choice changed is measured in docs/EVALUATION.md
-(3D-DLP-D). At 800 steps with a zero-padded prior and τ = 0, the particles locked onto the same patches in
-every scene (FG-ARI 0.026). With the replicate-padded prior, τ = 1 and 2000 steps, FG-ARI is 0.187 / 0.003 /
-0.000 over seeds 0–2 on the first framing (camera at 1 m, objects 6 % of the pixels) and 0.371 ± 0.041 on
-the current default framing (0.62 m, 62°, 13 %).
+``cpu`` (15–30 minutes on 2 CPU cores): the paper's structure with narrower networks — base width 16, FG
+mult (1, 2, 4), BG mult (1, 1, 2, 2, 4), prior CNN 16, MLP 128, interaction width 64 — M = 12 particles (the
+GenericShapes scenes hold 3–7 objects) of K = 64 proposals, batch 8, 2000 steps, lr 4e-4 (5× the paper's 8e-5
+for a run of 10× fewer steps), fp32 and one intra-op thread (oneDNN threads stall when shared cores are
+oversubscribed; ``train.threads=2`` on an idle machine), and a Gumbel-top-M selection temperature of 1
+(``selection_temperature``; the paper's rule is the τ = 0 limit, which ``paper`` keeps): with τ = 0 at this
+budget the particles lock onto the same patches in every scene. The paper's β's are kept. What each choice
+changed is measured in docs/EVALUATION.md (3D-DLP-D).
 
 ``smoke``: 32×32 images, K = 16, M = 4, base width 4 — a forward/backward in well under a second; for tests
 (its dataset must be generated at 32×32, or override ``model.image_size``).

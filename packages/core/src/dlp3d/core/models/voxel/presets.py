@@ -8,31 +8,21 @@
   Steps = epochs × ceil(0.8 · N / 32) with the paper's dataset sizes N (GenericShapes and
   ShapeNetScenes ≈ 40 000 scenes, MimicGen ≈ 180 000 frames, RGB-D-SD-v2 14 scenes × 5 augmentations).
   Meant for a GPU.
-* ``cpu`` — a scaled-down model for 2 CPU cores (15–30 minutes), chosen from measured step costs here:
-  32³ grids (8× fewer voxels than 64³: glimpse 8³, patch 8³), base 16 channels (≈ 4× fewer conv FLOPs),
-  K = 27 proposals (a cube, so the SSM ablations run with the same K) and M = 12 particles (GenericShapes has
-  3–7 objects plus the table), background CNN 16·(1, 1, 2, 4) (four levels take 32³ to 2³), hidden width
-  128, glimpse-CNN stem stride 2 (as in ``paper``: the full-resolution 3-channel first conv is the least
-  efficient layer on CPUs), batch 4, 3000 steps (≈ 0.28 s of CPU per step here, single-threaded), Adam lr
-  3e-4 (the run is ~100× shorter than the paper's, so it needs larger steps; 8e-5 barely moves in 3000
-  steps), a transparency warm-up of 300 steps (without it every particle was switched off within ~250 steps
-  here and the background explained the scene); for 3D-DLP-V the z_t posterior's KL starts only at the end
-  of the warm-up (``transparency_warmup_kl=False``: with it trained during the warm-up, seeds 1 and 2 ended
-  it with every transparency logit at −4.6 and every particle off for good; without, seeds 0–1 measured
-  FG-ARI 0.429 / 0.364 instead of 0.358 / 0.000). Three choices were measured on GenericShapes-RGB here
-  (docs/VOXEL_MODELS.md):
-
-  - N_keep 4000 / n_samp 2048, the paper's values, which at 32³ keep every occupied voxel of a scene
-    (≈ 3000). Scaled down to 2000, the top-N_keep-by-L* rule dropped every object darker than the grey
-    table: only 76 % of the test objects had a K-means proposal (99 % with 4000) and 30 % of the objects
-    ended up in the background.
-  - β_rec = 1/32 = 1/D: the reconstruction sum divided by the grid side, as the authors' code does (the
-    paper writes a plain sum). With the plain sum the KL terms are < 1 % of the loss, the prior is ignored and
-    every scale runs to ``max_scale``.
-  - ``max_scale`` 1.0 (box up to the whole grid side): the workspace is 0.82 × 0.62 × 0.20 m, so a 15 cm tall
-    object spans 1.5 of the 2 normalised units in z; at 0.5 tall objects had to be split.
-
-  β, the prior table and the remaining K-means parameters are the paper's.
+* ``cpu`` — a scaled-down model for 2 CPU cores (15–45 minutes of training): 32³ grids (glimpse 8³, patch
+  8³), base 16 channels, K = 27 proposals (a cube, so the SSM ablations share K) and M = 12 particles
+  (GenericShapes has 3–7 objects plus the table), background CNN 16·(1, 1, 2, 4) (four levels take 32³ to
+  2³), hidden width 128, glimpse-CNN stem stride 2 (as in ``paper``), batch 4, 3000 steps, Adam lr 3e-4 (the
+  run is ~100× shorter than the paper's, so it needs larger steps), and a transparency warm-up of 300 steps
+  (without one the background takes the scene before the particles learn). For 3D-DLP-V the z_t posterior's
+  KL starts only at the end of the warm-up (``transparency_warmup_kl=False``), because with it on during the
+  warm-up the transparency logits can all reach the floor and stay there. Kept from the paper on purpose:
+  N_keep 4000 / n_samp 2048 (at 32³ they keep every occupied voxel; fewer drops dark objects before
+  K-means), β, the prior table. Departures: β_rec = 1/D (the reconstruction sum divided by the grid side, as
+  the authors' code does; with the paper's plain sum the KL terms are ignored) and ``max_scale`` 1.0 (tall
+  objects span most of the normalised z range of a flat workspace). Robot frames (the ``mimicgen`` family)
+  also get :data:`_ROBOT_CPU`, the fields that let the particles take the cubes and the arm instead of
+  leaving the scene to the background. Every choice's measurement: docs/VOXEL_MODELS.md and
+  docs/results/2026-12-20-mimicgen-particles.md.
 * ``smoke`` — seconds: 16³, K = 8, M = 4, 4 base channels, 4 steps (tests and CI).
 """
 

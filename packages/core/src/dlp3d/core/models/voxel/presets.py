@@ -1,36 +1,28 @@
 """Named presets of 3D-DLP-VC / 3D-DLP-V: ``presets(preset, dataset, variant) -> RunConfig``.
 
-* ``paper`` — the paper's voxel hyperparameter table for the dataset (64³, K = 64, 5 K-means iterations,
-  N_keep 4000, n_samp 2048, base 32 channels, Adam 8e-5 / eps 1e-6, batch 32) with the prior table of its
-  glimpse ratio; placement windows for scales up to 2 × the glimpse ratio; glimpse-CNN stem stride 2.
+* ``paper`` — the paper's voxel hyperparameter table, the column of the dataset's family (declared by its
+  registration, :mod:`dlp3d.core.data.families`; generic-shapes for a dataset none declares): 64³, K = 64,
+  5 K-means iterations, N_keep 4000, n_samp 2048, base 32 channels, Adam 8e-5 / eps 1e-6, batch 32, with the
+  prior table of its glimpse ratio; placement windows for scales up to 2 × the glimpse ratio; glimpse-CNN
+  stem stride 2.
   Steps = epochs × ceil(0.8 · N / 32) with the paper's dataset sizes N (GenericShapes and
   ShapeNetScenes ≈ 40 000 scenes, MimicGen ≈ 180 000 frames, RGB-D-SD-v2 14 scenes × 5 augmentations).
   Meant for a GPU.
-* ``cpu`` — a scaled-down model for 2 CPU cores (15–30 minutes), chosen from measured step costs here:
-  32³ grids (8× fewer voxels than 64³: glimpse 8³, patch 8³), base 16 channels (≈ 4× fewer conv FLOPs),
-  K = 27 proposals (a cube, so the SSM ablations run with the same K) and M = 12 particles (GenericShapes has
-  3–7 objects plus the table), background CNN 16·(1, 1, 2, 4) (four levels take 32³ to 2³), hidden width
-  128, glimpse-CNN stem stride 2 (as in ``paper``: the full-resolution 3-channel first conv is the least
-  efficient layer on CPUs), batch 4, 3000 steps (≈ 0.28 s of CPU per step here, single-threaded), Adam lr
-  3e-4 (the run is ~100× shorter than the paper's, so it needs larger steps; 8e-5 barely moves in 3000
-  steps), a transparency warm-up of 300 steps (without it every particle was switched off within ~250 steps
-  here and the background explained the scene); for 3D-DLP-V the z_t posterior's KL starts only at the end
-  of the warm-up (``transparency_warmup_kl=False``: with it trained during the warm-up, seeds 1 and 2 ended
-  it with every transparency logit at −4.6 and every particle off for good; without, seeds 0–1 measured
-  FG-ARI 0.429 / 0.364 instead of 0.358 / 0.000). Three choices were measured on GenericShapes-RGB here
-  (docs/VOXEL_MODELS.md):
-
-  - N_keep 4000 / n_samp 2048, the paper's values, which at 32³ keep every occupied voxel of a scene
-    (≈ 3000). Scaled down to 2000, the top-N_keep-by-L* rule dropped every object darker than the grey
-    table: only 76 % of the test objects had a K-means proposal (99 % with 4000) and 30 % of the objects
-    ended up in the background.
-  - β_rec = 1/32 = 1/D: the reconstruction sum divided by the grid side, as the authors' code does (the
-    paper writes a plain sum). With the plain sum the KL terms are < 1 % of the loss, the prior is ignored and
-    every scale runs to ``max_scale``.
-  - ``max_scale`` 1.0 (box up to the whole grid side): the workspace is 0.82 × 0.62 × 0.20 m, so a 15 cm tall
-    object spans 1.5 of the 2 normalised units in z; at 0.5 tall objects had to be split.
-
-  β, the prior table and the remaining K-means parameters are the paper's.
+* ``cpu`` — a scaled-down model for 2 CPU cores (15–45 minutes of training): 32³ grids (glimpse 8³, patch
+  8³), base 16 channels, K = 27 proposals (a cube, so the SSM ablations share K) and M = 12 particles
+  (GenericShapes has 3–7 objects plus the table), background CNN 16·(1, 1, 2, 4) (four levels take 32³ to
+  2³), hidden width 128, glimpse-CNN stem stride 2 (as in ``paper``), batch 4, 3000 steps, Adam lr 3e-4 (the
+  run is ~100× shorter than the paper's, so it needs larger steps), and a transparency warm-up of 300 steps
+  (without one the background takes the scene before the particles learn). For 3D-DLP-V the z_t posterior's
+  KL starts only at the end of the warm-up (``transparency_warmup_kl=False``), because with it on during the
+  warm-up the transparency logits can all reach the floor and stay there. Kept from the paper on purpose:
+  N_keep 4000 / n_samp 2048 (at 32³ they keep every occupied voxel; fewer drops dark objects before
+  K-means), β, the prior table. Departures: β_rec = 1/D (the reconstruction sum divided by the grid side, as
+  the authors' code does; with the paper's plain sum the KL terms are ignored) and ``max_scale`` 1.0 (tall
+  objects span most of the normalised z range of a flat workspace). Robot frames (the ``mimicgen`` family)
+  also get :data:`_ROBOT_CPU`, the fields that let the particles take the cubes and the arm instead of
+  leaving the scene to the background. Every choice's measurement: docs/VOXEL_MODELS.md and
+  docs/results/2026-12-20-mimicgen-particles.md.
 * ``smoke`` — seconds: 16³, K = 8, M = 4, 4 base channels, 4 steps (tests and CI).
 """
 
@@ -40,16 +32,18 @@ import math
 from typing import Any
 
 from dlp3d.core.config import ConfigError
+from dlp3d.core.data.families import GENERIC_SHAPES, MIMICGEN, RGBD_SD_V2, SHAPENET_SCENES, dataset_family
 from dlp3d.core.models.voxel.config import DLP3DVoxelConfig
 
 __all__ = ["paper_model_config", "presets"]
 
-# paper: (M, beta_kl, beta_f, beta_obj, glimpse ratio, d_obj, d_bg, fg mults, bg mults, epochs, dataset size)
+# paper, per dataset family (dlp3d.core.data.families, declared by each dataset's registration):
+# (M, beta_kl, beta_f, beta_obj, glimpse ratio, d_obj, d_bg, fg mults, bg mults, epochs, dataset size)
 _PAPER_TABLE: dict[str, tuple[Any, ...]] = {
-    "mimicgen": (40, 0.02, 0.005, 0.02, 0.25, 4, 4, (2, 2, 4), (1, 1, 1, 2, 4), 16, 180_000),
-    "rgbd-sd-v2": (24, 0.2, 0.005, 0.02, 0.125, 4, 4, (1, 2, 4), (1, 1, 1, 2, 4), 15, 70),
-    "generic-shapes": (16, 0.2, 0.005, 0.02, 0.25, 4, 4, (1, 2, 4), (1, 1, 1, 2, 4), 18, 40_000),
-    "shapenet-scenes": (24, 0.02, 0.005, 0.02, 0.25, 5, 5, (1, 2, 4), (1, 1, 1, 2, 8), 200, 40_000),
+    MIMICGEN: (40, 0.02, 0.005, 0.02, 0.25, 4, 4, (2, 2, 4), (1, 1, 1, 2, 4), 16, 180_000),
+    RGBD_SD_V2: (24, 0.2, 0.005, 0.02, 0.125, 4, 4, (1, 2, 4), (1, 1, 1, 2, 4), 15, 70),
+    GENERIC_SHAPES: (16, 0.2, 0.005, 0.02, 0.25, 4, 4, (1, 2, 4), (1, 1, 1, 2, 4), 18, 40_000),
+    SHAPENET_SCENES: (24, 0.02, 0.005, 0.02, 0.25, 5, 5, (1, 2, 4), (1, 1, 1, 2, 8), 200, 40_000),
 }
 # prior table per glimpse ratio: (offset σ, scale σ)
 _PRIOR_TABLE = {0.25: (0.2, 0.3), 0.125: (0.1, 0.15)}
@@ -75,22 +69,9 @@ def _robot_cpu(variant: str) -> dict[str, Any]:
     }
 
 
-def _family(dataset: str) -> str:
-    d = dataset.lower()
-    if d.startswith("robosuite-objects"):
-        return "shapenet-scenes"  # real-mesh object scenes on the GenericShapes table, like ShapeNetScenes
-    if "mimicgen" in d or "robosuite" in d or d.startswith("mg-"):
-        return "mimicgen"
-    if "uw" in d or "rgbd-sd" in d or "rgb-d-sd" in d or "scenes-v2" in d:
-        return "rgbd-sd-v2"
-    if "shapenet" in d:
-        return "shapenet-scenes"
-    return "generic-shapes"
-
-
 def paper_model_config(dataset: str, variant: str) -> tuple[DLP3DVoxelConfig, int]:
     """The paper's model config for ``dataset`` and its number of training steps at batch 32."""
-    M, bkl, bf, bobj, gr, dobj, dbg, fg, bg, epochs, size = _PAPER_TABLE[_family(dataset)]
+    M, bkl, bf, bobj, gr, dobj, dbg, fg, bg, epochs, size = _PAPER_TABLE[dataset_family(dataset)]
     off_std, sc_std = _PRIOR_TABLE[gr]
     cfg = DLP3DVoxelConfig(
         variant=variant,
@@ -151,7 +132,7 @@ def presets(preset: str, dataset: str, variant: str):
             bg_mults=(1, 1, 2, 4),
             hidden_dim=128,
         )
-        if _family(dataset) == "mimicgen":
+        if dataset_family(dataset) == MIMICGEN:
             fields.update(_robot_cpu(variant))
         model = DLP3DVoxelConfig(**fields)
         train = TrainConfig(

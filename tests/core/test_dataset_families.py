@@ -3,7 +3,8 @@ no family is guessed from a dataset's name.
 
 ``RUN_KEYS`` are the run keys (``dlp3d.core.train.config.run_key``: what a run computes) of every
 registered dataset × model × preset, computed before the families were declared (when they were still
-chosen by matching substrings of the name): declaring them changed no registered dataset's config.
+chosen by matching substrings of the name; the robot datasets' cpu keys at `c302ae5`, after the preset went
+back to M = 12): declaring them changed no registered dataset's config.
 """
 
 import json
@@ -63,14 +64,14 @@ RUN_KEYS = {
         "vae": ("69fbe4930718", "f12cdbd2ef21", "df527f2fe7b3"),
     },
     "mimicgen": {
-        "3d-dlp-v": ("4513f8d3aae9", "cb3b6c724dd3", "243c716aa991"),
-        "3d-dlp-vc": ("6ec5c18b8e49", "445e33fa14e2", "4d7cbf47a946"),
+        "3d-dlp-v": ("4513f8d3aae9", "7523568926d6", "243c716aa991"),
+        "3d-dlp-vc": ("6ec5c18b8e49", "4ed66523e05a", "4d7cbf47a946"),
         "ae": ("80a1a3cea230", "8c57b5b8c92c", "4ab4eec225bb"),
         "vae": ("89c55baf389c", "a51fd5dd513e", "6eb91b3476b7"),
     },
     "mimicgen-occ": {
-        "3d-dlp-v": ("4b2aefa8f436", "a7e4b4d4af1f", "ce80d9f36375"),
-        "3d-dlp-vc": ("14f546d410e7", "8336c45ad9b5", "d49ce3476746"),
+        "3d-dlp-v": ("4b2aefa8f436", "5d163451382b", "ce80d9f36375"),
+        "3d-dlp-vc": ("14f546d410e7", "3aefd91a387c", "d49ce3476746"),
         "ae": ("714c74df320b", "9f2d354a83dd", "27ad2e74b286"),
         "vae": ("de049a56c33f", "285c06af6d4a", "c8ad116f581f"),
     },

@@ -27,6 +27,7 @@ COMMANDS = [
     ("leaderboard", "regenerate leaderboard/*.md and *.csv from result files"),
     ("view", "write a rerun recording (.rrd) and PNG figures of a decomposition"),
     ("edit", "latent editing: move/scale/remove a particle and write the before/after scene"),
+    ("pretrained", "pretrained checkpoints in the repository: list, evaluate on fresh scenes, pack from a run"),
 ]
 
 EPILOG = """examples:
@@ -35,6 +36,7 @@ EPILOG = """examples:
   dlp3d-eval recon --dataset all --preset smoke --seeds 3
   dlp3d-eval policy --suite mimicgen12 --tasks stack --preset cpu
   dlp3d-eval leaderboard
+  dlp3d-eval pretrained eval --all --scenes 16
 
 Run `dlp3d-eval <command> --help` for each command's flags."""
 

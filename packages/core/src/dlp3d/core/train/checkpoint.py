@@ -16,6 +16,11 @@ A checkpoint is written into ``checkpoints/.tmp-...`` and renamed into place onl
 so a process killed at any moment leaves either no new checkpoint or a complete one. Loading verifies the
 format version and every checksum first and raises :class:`dlp3d.core.io.CorruptFileError` naming the path
 and what to do; nothing is ever loaded from a file that fails verification.
+
+Every loader here (:func:`resolve_checkpoint`, :func:`verify_checkpoint`, :func:`load_checkpoint`, and so
+``load_trained`` and every ``--checkpoint`` flag) also accepts ``pretrained:<method>/<dataset>``: a checkpoint
+packaged in the repository (:mod:`dlp3d.core.pretrained`; its manifest's checksums are verified too). Such a
+folder holds no optimiser state: :attr:`CheckpointData.optim_tensors` is empty.
 """
 
 from __future__ import annotations
@@ -377,6 +382,10 @@ def _remedy(path: Path) -> str:
 
 
 def _read_verified(path: Path) -> tuple[dict[str, Any], dict[str, bytes]]:
+    from dlp3d.core.pretrained import is_pretrained_dir, read_pretrained
+
+    if is_pretrained_dir(path):
+        return read_pretrained(path)
     if not path.is_dir():
         raise FileNotFoundError(f"{path}: no such checkpoint directory")
     cfg_path = path / CONFIG_FILE
@@ -416,26 +425,40 @@ def _read_verified(path: Path) -> tuple[dict[str, Any], dict[str, bytes]]:
 
 
 def verify_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
-    """Checks format version and every checksum; returns config.json's content or raises CorruptFileError."""
-    meta, _ = _read_verified(Path(path))
+    """Checks format version and every checksum; returns config.json's content or raises CorruptFileError.
+    ``path``: a checkpoint directory or a ``pretrained:`` name."""
+    meta, _ = _read_verified(_as_dir(path))
     return meta
 
 
 def load_checkpoint(path: str | os.PathLike) -> CheckpointData:
-    """Reads a checkpoint directory after verifying it (tensors on CPU)."""
-    path = Path(path)
+    """Reads a checkpoint directory (or a ``pretrained:`` name) after verifying it (tensors on CPU)."""
+    path = _as_dir(path)
     meta, blobs = _read_verified(path)
     try:
         model_state = st_load(blobs[MODEL_FILE])
-        optim_tensors = st_load(blobs[OPTIM_FILE])
+        optim_tensors = st_load(blobs[OPTIM_FILE]) if OPTIM_FILE in blobs else {}
         trainer_state = json.loads(blobs[STATE_FILE].decode("utf-8"))
     except Exception as e:  # checksums matched but the content is unreadable: written by something else
         raise CorruptFileError(path, f"unreadable checkpoint content ({e})", _remedy(path)) from e
     return CheckpointData(path, int(meta["step"]), meta, trainer_state, model_state, optim_tensors)
 
 
+def _as_dir(path: str | os.PathLike) -> Path:
+    """``path`` as a directory: a ``pretrained:`` name becomes its verified folder."""
+    from dlp3d.core.pretrained import is_pretrained_name, resolve_pretrained
+
+    return resolve_pretrained(path) if is_pretrained_name(path) else Path(path)
+
+
 def resolve_checkpoint(path: str | os.PathLike) -> Path:
-    """A checkpoint directory from a checkpoint path, a ``checkpoints/`` folder or a run output folder."""
+    """A checkpoint directory from a checkpoint path, a ``checkpoints/`` folder, a run output folder or a
+    ``pretrained:<method>/<dataset>`` name (verified; unknown names raise
+    :class:`dlp3d.core.pretrained.UnknownPretrainedError` listing the known ones)."""
+    from dlp3d.core.pretrained import is_pretrained_name, resolve_pretrained
+
+    if is_pretrained_name(path):
+        return resolve_pretrained(str(path))
     p = Path(path)
     if (p / CONFIG_FILE).is_file() and _STEP_RE.match(p.name):
         return p

@@ -33,7 +33,7 @@ from typing import Any
 from .naming import paper_dataset as _paper_dataset
 from .naming import paper_method as _paper_method
 
-__all__ = ["Job", "JobOutcome", "run_job", "run_jobs", "import_plugins", "result_state", "supersede"]
+__all__ = ["Job", "JobOutcome", "score_dataset", "run_job", "run_jobs", "import_plugins", "result_state", "supersede"]
 
 
 @dataclass(frozen=True)
@@ -129,44 +129,58 @@ def checkpoint_dir(job: Job, cfg) -> Path:
     return keyed_run_dir(Path(job.out, "checkpoints", job.dataset, job.method), cfg)
 
 
-def _evaluate(model, cfg, job: Job, device) -> tuple[dict[str, list[float]], int, dict[str, Any]]:
+def score_dataset(
+    model, dataset, kind: str, device, *, batch_size: int, seed: int, progress: bool = True, desc: str = "eval"
+) -> tuple[dict[str, list[float]], Any]:
+    """Per-sample metrics of ``model.reconstruct`` over ``dataset`` in order (eval mode, no grad, the torch
+    RNG seeded with ``seed``), and the first ``(batch, output)`` for recordings. Robot scenes (a dataset with
+    ``robot_label``) leave the robot out of the object-only metrics."""
     import torch
     from torch.utils.data import DataLoader
     from torch.utils.data._utils.collate import default_collate
     from tqdm.auto import tqdm
 
-    from dlp3d.core.data.format import dataset_checksum
-    from dlp3d.core.data.registry import get_dataset_spec, load_dataset
     from dlp3d.core.train.trainer import _to_device
 
     from ..metrics import compute_metrics
 
-    spec = get_dataset_spec(job.dataset)
-    test = load_dataset(job.dataset, "test", root=cfg.data.root, **cfg.data.load_options())
-    if len(test) == 0:
-        raise ValueError(f"dataset {job.dataset!r}: the test split is empty")
-    bs = job.eval_batch_size or cfg.train.batch_size
-    loader = DataLoader(test, batch_size=bs, shuffle=False, collate_fn=default_collate)
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=default_collate)
     per: dict[str, list[float]] = {}
-    robot_label = getattr(test, "robot_label", None)  # robot scenes: left out of the object-only metrics
+    robot_label = getattr(dataset, "robot_label", None)  # robot scenes: left out of the object-only metrics
     model.eval()
-    torch.manual_seed(job.seed)
+    torch.manual_seed(seed)
     first_batch = None
     with torch.no_grad():
         for batch in tqdm(
-            loader,
-            desc=f"eval {job.label}",
-            unit="batch",
-            disable=not job.progress,
-            file=sys.stderr,
-            dynamic_ncols=True,
+            loader, desc=desc, unit="batch", disable=not progress, file=sys.stderr, dynamic_ncols=True
         ):
             batch = _to_device(batch, device)
             out = model.reconstruct(batch)
             if first_batch is None:
                 first_batch = (batch, out)
-            for k, v in compute_metrics(batch, out, spec.kind, robot_label).items():
+            for k, v in compute_metrics(batch, out, kind, robot_label).items():
                 per.setdefault(k, []).extend(v.tolist())
+    return per, first_batch
+
+
+def _evaluate(model, cfg, job: Job, device) -> tuple[dict[str, list[float]], int, dict[str, Any]]:
+    from dlp3d.core.data.format import dataset_checksum
+    from dlp3d.core.data.registry import get_dataset_spec, load_dataset
+
+    spec = get_dataset_spec(job.dataset)
+    test = load_dataset(job.dataset, "test", root=cfg.data.root, **cfg.data.load_options())
+    if len(test) == 0:
+        raise ValueError(f"dataset {job.dataset!r}: the test split is empty")
+    per, first_batch = score_dataset(
+        model,
+        test,
+        spec.kind,
+        device,
+        batch_size=job.eval_batch_size or cfg.train.batch_size,
+        seed=job.seed,
+        progress=job.progress,
+        desc=f"eval {job.label}",
+    )
     return per, len(test), {"spec": spec, "first": first_batch, "data_checksum": dataset_checksum(test)}
 
 

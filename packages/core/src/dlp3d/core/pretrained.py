@@ -87,7 +87,7 @@ def pretrained_root(root: str | os.PathLike | None = None) -> Path:
 
 def is_pretrained_name(spec: str | os.PathLike) -> bool:
     """True for ``"pretrained:<method>/<dataset>"`` (what a ``--checkpoint`` flag may be given)."""
-    return isinstance(spec, str) and spec.startswith(PREFIX)
+    return isinstance(spec, (str, os.PathLike)) and os.fspath(spec).startswith(PREFIX)
 
 
 def _strip(name: str) -> str:

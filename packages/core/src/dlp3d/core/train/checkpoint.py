@@ -448,7 +448,7 @@ def _as_dir(path: str | os.PathLike) -> Path:
     """``path`` as a directory: a ``pretrained:`` name becomes its verified folder."""
     from dlp3d.core.pretrained import is_pretrained_name, resolve_pretrained
 
-    return resolve_pretrained(path) if is_pretrained_name(path) else Path(path)
+    return resolve_pretrained(os.fspath(path)) if is_pretrained_name(path) else Path(path)
 
 
 def resolve_checkpoint(path: str | os.PathLike) -> Path:
@@ -458,7 +458,7 @@ def resolve_checkpoint(path: str | os.PathLike) -> Path:
     from dlp3d.core.pretrained import is_pretrained_name, resolve_pretrained
 
     if is_pretrained_name(path):
-        return resolve_pretrained(str(path))
+        return resolve_pretrained(os.fspath(path))
     p = Path(path)
     if (p / CONFIG_FILE).is_file() and _STEP_RE.match(p.name):
         return p

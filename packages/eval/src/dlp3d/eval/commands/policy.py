@@ -52,7 +52,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--preset", default="smoke", choices=["smoke", "cpu", "paper"], help="(default smoke)"
     )
     parser.add_argument("--out", default="runs/policy", help="output root (default runs/policy)")
-    parser.add_argument("--data-root", help="data root (default: $DLP3D_DATA or ./data)")
+    parser.add_argument(
+        "--data-root",
+        help="data root; the preset's demos and frames go to <root>/policy-<preset>/ (default: <out>/data "
+        "for --preset smoke, so a smoke run writes nothing outside --out; else $DLP3D_DATA or ./data)",
+    )
     parser.add_argument(
         "--record", action="store_true", help="rerun recording of executed frames + imagined plans"
     )

@@ -3,6 +3,7 @@
 For every (task, method) of a suite (methods: :data:`dlp3d.policy.methods.POLICY_METHODS`):
 
 1. **demonstrations and frames** (``mimicgen12``): ``<data_root>/policy-<preset>/mimicgen/<task>/demos.hdf5``
+   (``data_root``: the given one; for ``smoke`` by default ``<out>/data``, else $DLP3D_DATA or ./data)
    (scripted, :func:`dlp3d.policy.demos.collect_demos`) and ``frames/`` (fused voxel + RGB-D frames,
    :func:`dlp3d.policy.frames.extract.extract_frames`) — generated when missing (tasks that exist only in the
    ``mimicgen`` package need it installed, or its official HDF5 file passed with ``--demos``);
@@ -49,6 +50,7 @@ __all__ = [
     "run_policy_protocol",
     "REPRESENTATION_DATASET",
     "TEXT_ENCODER_NONE",
+    "protocol_data_root",
     "preset_data_root",
     "representation_run_config",
     "policy_dir_name",
@@ -155,6 +157,19 @@ def get_suite_preset(preset: str) -> PolicySuitePreset:
 
 def _log(msg: str) -> None:
     print(f"[policy] {msg}", flush=True)
+
+
+def protocol_data_root(preset: str, out: str | Path, data_root: str | Path | None) -> Path:
+    """The data root of a policy run: the given one, else — for ``smoke`` — ``<out>/data`` (like
+    ``dlp3d-eval recon``: a smoke run leaves nothing outside ``--out``, and its tiny demos never stand in for
+    a real run's), else ``$DLP3D_DATA`` or ``./data``. The preset's demos and frames then go into
+    :func:`preset_data_root` under it."""
+    from dlp3d.core.data.registry import data_root as _data_root
+
+    from .recon import default_data_root
+
+    given = None if data_root is None else str(data_root)
+    return _data_root(default_data_root(preset, str(out), given))
 
 
 def preset_data_root(data_root: Path, preset: str, sp: PolicySuitePreset | None = None) -> Path:
@@ -667,9 +682,8 @@ def run_policy_protocol(
     leaderboard: str | Path | None = None,
     progress: bool = True,
 ) -> int:
-    """Runs the protocol; returns an exit status (0 ok, 1 some (task, method) failed, 2 unusable input)."""
-    from dlp3d.core.data.registry import data_root as _data_root
-
+    """Runs the protocol; returns an exit status (0 ok, 1 some (task, method) failed, 2 unusable input).
+    ``data_root``: see :func:`protocol_data_root` (``smoke`` defaults to ``<out>/data``)."""
     if suite not in SUITES:
         raise ConfigError(f"unknown suite {suite!r}; choose one of {sorted(SUITES)}")
     table, all_tasks = SUITES[suite]
@@ -704,7 +718,7 @@ def run_policy_protocol(
     if n_threads > 0:
         torch.set_num_threads(n_threads)
     out = Path(out)
-    root = _data_root(data_root)
+    root = protocol_data_root(preset, out, data_root)
     status = 0
     for task in tasks:
         for method in methods:

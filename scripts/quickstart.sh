@@ -1,10 +1,38 @@
 #!/usr/bin/env bash
-# The main job on an embedded default: generates the local datasets and runs the seeded reconstruction
-# protocol at the quick `smoke` preset, then regenerates the leaderboard from the result files.
-# Override with e.g.  scripts/quickstart.sh --preset cpu --seeds 3
+# A newcomer's first run, about 5 minutes on a 2-core CPU machine:
+#   1. real results: every pretrained checkpoint in pretrained/ is evaluated on freshly generated scenes
+#      (new seeds, never its training scenes): result files, decomposition PNGs and rerun recordings under
+#      runs/quickstart/pretrained/, the measured FG-ARI / masked PSNR printed next to the committed
+#      leaderboard's (leaderboard/results/);
+#   2. a pipeline check: the seeded reconstruction protocol at the `smoke` preset (tiny models trained for
+#      seconds on tiny generated datasets; its numbers say the pipeline runs, they are not results).
+# Extra flags go to step 2, e.g.  scripts/quickstart.sh --preset cpu --seeds 3
+# QUICKSTART_SCENES (default 16) sets the number of fresh scenes per checkpoint in step 1.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$ROOT/scripts/bootstrap.sh"
 export MUJOCO_GL="${MUJOCO_GL:-egl}" PYOPENGL_PLATFORM="${PYOPENGL_PLATFORM:-egl}"
 cd "$ROOT"
-exec "$ROOT/.venv/bin/dlp3d-eval" recon --dataset all --preset smoke --out runs/quickstart "$@"
+EVAL="$ROOT/.venv/bin/dlp3d-eval"
+PRE=runs/quickstart/pretrained
+
+echo "==== 1/2  pretrained checkpoints on fresh scenes (real results) ===="
+"$EVAL" pretrained list
+have_pretrained=0
+if compgen -G "$ROOT/pretrained/*/*/manifest.json" >/dev/null; then
+  have_pretrained=1
+  "$EVAL" pretrained eval --all --scenes "${QUICKSTART_SCENES:-16}" --out "$PRE" --no-progress
+fi
+
+echo
+echo "==== 2/2  pipeline check: smoke protocol (seconds of training; NOT a result) ===="
+"$EVAL" recon --dataset all --preset smoke --out runs/quickstart "$@"
+
+echo
+echo "==== what to open ===="
+if [[ "$have_pretrained" == "1" && -f "$PRE/summary.txt" ]]; then
+  cat "$PRE/summary.txt"
+else
+  echo "no pretrained checkpoints in $ROOT/pretrained (dlp3d-eval pretrained pack adds one)"
+fi
+echo "pipeline check (smoke, not a result): runs/quickstart/leaderboard/README.md and runs/quickstart/recordings/"

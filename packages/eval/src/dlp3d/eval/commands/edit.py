@@ -12,7 +12,8 @@ HELP = "latent editing: move/scale/remove a particle and write the before/after 
 
 DESCRIPTION = """Encode one sample of a trained particle model's dataset, edit one particle, decode both.
 
-Writes to --out (default: <checkpoint>/edits/sample<N>_particle<I>_<edit>/):
+Writes to --out (default: <checkpoint>/edits/sample<N>_particle<I>_<edit>/; for a pretrained:<method>/<dataset>
+checkpoint runs/edits/<method>/<dataset>/sample<N>_particle<I>_<edit>/, never inside pretrained/):
   edit.npz      before/after reconstructions [C, D, H, W], per-particle masks [M, D, H, W], the particles
                 (z_p, z_s, z_t, z_f, z_bg) before and after, and the input x / occ
   before.ply    coloured points of the decoded scene before the edit (voxel models; world coordinates of
@@ -28,7 +29,12 @@ particles of the sample (index, position, scale, transparency) and pick one."""
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "--checkpoint", required=True, help="a training run folder or one of its checkpoints/step_* folders"
+        "--checkpoint",
+        required=True,
+        help="a training run folder, one of its checkpoints/step_* folders, or pretrained:<method>/<dataset>",
+    )
+    p.add_argument(
+        "--data-root", help="data root of the sample (default: the run config's, else $DLP3D_DATA or ./data)"
     )
     p.add_argument("--sample", type=int, default=0, help="sample index in the split (default 0)")
     p.add_argument("--split", default="test", help="dataset split (default: test)")
@@ -67,19 +73,33 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
 
-    from dlp3d.core.data.registry import load_dataset
+    from dlp3d.core.data.registry import DatasetUnavailableError, load_dataset
     from dlp3d.core.edit import move_particle, remove_particle, scale_particle
-    from dlp3d.core.io import atomic_write_bytes, atomic_write_json
+    from dlp3d.core.io import CorruptFileError, atomic_write_bytes, atomic_write_json
+    from dlp3d.core.pretrained import PREFIX, is_pretrained_name
     from dlp3d.core.train import load_trained
 
-    model, run_cfg = load_trained(args.checkpoint, device=args.device)
+    try:
+        model, run_cfg = load_trained(args.checkpoint, device=args.device)
+    except (FileNotFoundError, CorruptFileError) as e:
+        print(f"dlp3d-eval edit: {e}", file=sys.stderr)
+        return 1
     if not hasattr(model, "encode") or not hasattr(model, "decode"):
         print(
             f"dlp3d-eval edit: model {run_cfg.model_name!r} is not a particle model (no encode/decode)",
             file=sys.stderr,
         )
         return 2
-    ds = load_dataset(run_cfg.data.dataset, args.split, root=run_cfg.data.root, **run_cfg.data.load_options())
+    try:
+        ds = load_dataset(
+            run_cfg.data.dataset,
+            args.split,
+            root=args.data_root or run_cfg.data.root,
+            **run_cfg.data.load_options(),
+        )
+    except (DatasetUnavailableError, KeyError) as e:
+        print(f"dlp3d-eval edit: {e} (or pass --data-root)", file=sys.stderr)
+        return 1
     if not 0 <= args.sample < len(ds):
         print(
             f"dlp3d-eval edit: --sample {args.sample} out of range; "
@@ -124,11 +144,12 @@ def run(args: argparse.Namespace) -> int:
         return 2
     with torch.no_grad():
         d0, d1 = model.decode(p0), model.decode(p1)
-    out = (
-        Path(args.out)
-        if args.out
-        else Path(args.checkpoint) / "edits" / f"sample{args.sample}_particle{args.particle}_{what}"
+    base = (
+        Path("runs", "edits", str(args.checkpoint)[len(PREFIX) :])
+        if is_pretrained_name(args.checkpoint)
+        else Path(args.checkpoint) / "edits"
     )
+    out = Path(args.out) if args.out else base / f"sample{args.sample}_particle{args.particle}_{what}"
     out.mkdir(parents=True, exist_ok=True)
     arrays = {
         "x": _np(x[0]),

@@ -53,7 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     ev.add_argument(
         "--demos", type=int, default=1, help="robot datasets: new scripted demonstrations (default 1)"
     )
-    ev.add_argument("--out", default="runs/pretrained", help="output root (default runs/pretrained)")
+    ev.add_argument(
+        "--out", default="runs/pretrained", help="output root (default runs/pretrained); summary.txt goes there"
+    )
     ev.add_argument(
         "--leaderboard-results", help="committed result files to compare with (default <repo>/leaderboard/results)"
     )
@@ -168,7 +170,7 @@ def _eval(args) -> int:
         ref = committed_reference(verify_checkpoint(ckpt)["run_config"], args.leaderboard_results)
         rows.append((spec, r, ref))
     if rows:
-        _report(rows, rerun_command)
+        _report(rows, rerun_command, Path(args.out))
     return 1 if failed else 0
 
 
@@ -177,26 +179,34 @@ def _pm(ref, metric: str) -> str:
     return "—" if v is None else f"{v[0]:.3f} ± {v[1]:.3f} ({v[2]} seeds)"
 
 
-def _report(rows, rerun_command) -> None:
-    print("\nmeasured now on fresh scenes vs the committed leaderboard (leaderboard/results/, same preset):")
-    print(f"{'checkpoint':<40} {'scenes':>6}  {'FG-ARI':>7} {'leaderboard FG-ARI':<28} "
-          f"{'masked PSNR':>11} {'leaderboard masked PSNR':<28} match")
+def _report(rows, rerun_command, out: Path) -> None:
+    """Prints the comparison table and the files to open, and writes the same text to <out>/summary.txt."""
+    from dlp3d.core.io import atomic_write_text
+
+    lines = [
+        "measured now on fresh scenes (new seeds, never the training scenes) vs the committed leaderboard "
+        "(leaderboard/results/, same method, dataset and preset; mean ± std over its seeds):",
+        f"{'checkpoint':<40} {'scenes':>6}  {'FG-ARI':>7} {'leaderboard FG-ARI':<28} "
+        f"{'masked PSNR':>11} {'leaderboard masked PSNR':<28} leaderboard rows",
+    ]
     for spec, r, ref in rows:
-        print(
+        lines.append(
             f"{spec:<40} {r.num_samples:>6}  {_fmt(r.metrics.get('fg_ari')):>7} {_pm(ref, 'fg_ari'):<28} "
             f"{_fmt(r.metrics.get('masked_psnr')):>11} {_pm(ref, 'masked_psnr'):<28} {ref.match}"
         )
-    print("\nfiles:")
-    for spec, r, _ in rows:
-        print(f"  {spec}: result {r.result_file}  ({r.seconds:.0f} s)")
-        for f in r.files:
-            print(f"      {f}")
-    rrds = [f for _, r, _ in rows for f in r.files if f.suffix == ".rrd"]
+    lines += ["", "result files:"]
+    lines += [f"  {r.result_file}  ({r.seconds:.0f} s)" for _, r, _ in rows]
     pngs = [f for _, r, _ in rows for f in r.files if f.suffix == ".png"]
+    rrds = [f for _, r, _ in rows for f in r.files if f.suffix == ".rrd"]
     if pngs:
-        print("open the decomposition figures: " + " ".join(str(p) for p in pngs))
-    for f in rrds:
-        print(f"open the recording: {rerun_command(f)}")
+        lines += ["decomposition figures (input | reconstruction | particles), open them:"]
+        lines += [f"  {p}" for p in pngs]
+    if rrds:
+        lines += ["rerun recordings, open them with:"]
+        lines += [f"  {rerun_command(f)}" for f in rrds]
+    text = "\n".join(lines) + "\n"
+    atomic_write_text(out / "summary.txt", text)
+    print("\n" + text + f"(this summary: {out / 'summary.txt'})")
 
 
 def run(args: argparse.Namespace) -> int:

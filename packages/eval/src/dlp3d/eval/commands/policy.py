@@ -65,7 +65,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="METHOD=PATH",
-        help="use this trained representation checkpoint (run folder) for METHOD instead of training one",
+        help="use this trained representation checkpoint (run folder, step_* folder or "
+        "pretrained:<method>/<dataset>) for METHOD instead of training one",
     )
     parser.add_argument("--demos", help="demonstrations HDF5 to use (e.g. an official MimicGen file)")
     parser.add_argument(

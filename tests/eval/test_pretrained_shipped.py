@@ -26,7 +26,8 @@ RANGES = {
 }
 
 
-def test_the_repository_root_is_found():
+def test_the_repository_root_is_found(monkeypatch):
+    monkeypatch.delenv("DLP3D_PRETRAINED", raising=False)
     assert pretrained_root().name == "pretrained" and (pretrained_root().parent / "packages" / "core").is_dir()
 
 

@@ -34,6 +34,9 @@ def training_command(rec: dict[str, Any]) -> str:
     else:
         cmd = ["dlp3d-eval", "train", "--model", method, "--dataset", ds, "--preset", preset]
         sets = [*sets, f"train.seed={seed}"]
+    root = ((rec.get("config") or {}).get("data") or {}).get("root")
+    if root not in (None, "data") and preset != "smoke":  # smoke: <out>/data, implied by the command's --out
+        cmd += ["--data-root", str(root)]
     for s in sets:
         cmd += ["--set", s]
     return shlex.join(cmd)

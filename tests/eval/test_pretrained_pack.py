@@ -35,7 +35,9 @@ def smoke_run(tmp_path_factory):
     from dlp3d.eval.protocols.recon import plan_recon, run_protocol
 
     out = tmp_path_factory.mktemp("recon")
-    plan = plan_recon(["generic-shapes-rgb"], ["3d-dlp-vc"], 1, "smoke", str(out), record=False, progress=False)
+    plan = plan_recon(
+        ["generic-shapes-rgb"], ["3d-dlp-vc"], 1, "smoke", str(out), record=False, progress=False
+    )
     assert run_protocol(plan, out=str(out)) == 0
     result = next((out / "results").rglob("seed0.json"))
     run = next((out / "checkpoints" / "generic-shapes-rgb" / "3d-dlp-vc").iterdir())
@@ -57,7 +59,10 @@ def test_pack_writes_the_trainers_files_and_a_manifest_from_the_run(smoke_run, p
     src = resolve_checkpoint(run)
     assert path == root / NAME and list_pretrained() == [NAME]
     assert sorted(p.name for p in path.iterdir()) == [
-        "config.json", "manifest.json", "model.safetensors", "trainer_state.json",
+        "config.json",
+        "manifest.json",
+        "model.safetensors",
+        "trainer_state.json",
     ]
     for f in ("model.safetensors", "trainer_state.json", "config.json"):  # byte for byte
         assert (path / f).read_bytes() == (src / f).read_bytes()
@@ -68,7 +73,9 @@ def test_pack_writes_the_trainers_files_and_a_manifest_from_the_run(smoke_run, p
     assert m["git_revision"] == verify_checkpoint(src)["git_revision"]
     assert m["step"] == verify_checkpoint(src)["step"] and m["preset"] == "smoke"
     assert m["training_command"] == training_command(rec)
-    assert m["training_command"].startswith("dlp3d-eval recon --dataset generic-shapes-rgb --methods 3d-dlp-vc")
+    assert m["training_command"].startswith(
+        "dlp3d-eval recon --dataset generic-shapes-rgb --methods 3d-dlp-vc"
+    )
 
 
 def test_loading_by_name_gives_the_trained_weights(smoke_run, packed):

@@ -32,9 +32,13 @@ def test_same_config_matches_every_seed_of_it(committed):
     for r in picked:  # the same model and steps, any seed; the committed seeds of this config are all in
         assert r["config"]["model"] == cfg["model"] and r["dataset"] == "generic-shapes-rgb"
         assert r["config"]["train"]["steps"] == cfg["train"]["steps"] and r["protocol"] == "recon"
-    assert {r["seed"] for r in picked} == {r["seed"] for r in committed if r["config"]["model"] == cfg["model"]}
+    assert {r["seed"] for r in picked} == {
+        r["seed"] for r in committed if r["config"]["model"] == cfg["model"]
+    }
     mean, std, n = ref.metrics["fg_ari"]
-    assert n == len(picked) and mean == pytest.approx(np.mean([r["metrics"]["fg_ari"]["mean"] for r in picked]))
+    assert n == len(picked) and mean == pytest.approx(
+        np.mean([r["metrics"]["fg_ari"]["mean"] for r in picked])
+    )
 
 
 def test_another_model_config_falls_back_to_the_same_data_and_says_so(committed):

@@ -8,7 +8,13 @@ import math
 import pytest
 
 from dlp3d.core.data.registry import get_dataset_spec
-from dlp3d.core.pretrained import PREFIX, list_pretrained, pretrained_root, resolve_pretrained, verify_pretrained
+from dlp3d.core.pretrained import (
+    PREFIX,
+    list_pretrained,
+    pretrained_root,
+    resolve_pretrained,
+    verify_pretrained,
+)
 from dlp3d.core.train import load_trained
 from dlp3d.eval.protocols.fresh import evaluate_fresh
 from dlp3d.eval.protocols.runner import import_plugins
@@ -28,7 +34,9 @@ RANGES = {
 
 def test_the_repository_root_is_found(monkeypatch):
     monkeypatch.delenv("DLP3D_PRETRAINED", raising=False)
-    assert pretrained_root().name == "pretrained" and (pretrained_root().parent / "packages" / "core").is_dir()
+    assert (
+        pretrained_root().name == "pretrained" and (pretrained_root().parent / "packages" / "core").is_dir()
+    )
 
 
 @pytest.mark.parametrize("name", SHIPPED)

@@ -100,9 +100,7 @@ def list_pretrained(root: str | os.PathLike | None = None) -> list[str]:
     base = pretrained_root(root)
     if not base.is_dir():
         return []
-    return sorted(
-        p.parent.relative_to(base).as_posix() for p in base.glob(f"*/*/{MANIFEST}") if p.is_file()
-    )
+    return sorted(p.parent.relative_to(base).as_posix() for p in base.glob(f"*/*/{MANIFEST}") if p.is_file())
 
 
 def is_pretrained_dir(path: str | os.PathLike) -> bool:
@@ -140,7 +138,9 @@ def verify_pretrained(path: str | os.PathLike) -> dict[str, Any]:
         raise CorruptFileError(mpath, f'not a pretrained manifest (no "schema": "{SCHEMA}")', _remedy(p))
     if m.get("format_version") != FORMAT_VERSION:
         raise CorruptFileError(
-            mpath, f"manifest format_version {m.get('format_version')!r}, expected {FORMAT_VERSION}", _remedy(p)
+            mpath,
+            f"manifest format_version {m.get('format_version')!r}, expected {FORMAT_VERSION}",
+            _remedy(p),
         )
     if m.get("checksum") != _manifest_checksum(m):
         raise CorruptFileError(mpath, "checksum mismatch (the manifest was edited or damaged)", _remedy(p))
@@ -157,7 +157,9 @@ def verify_pretrained(path: str | os.PathLike) -> dict[str, Any]:
                 fpath, f"size mismatch: {len(data)} bytes, the manifest says {expect['bytes']}", _remedy(p)
             )
         if sha256_bytes(data) != expect["sha256"]:
-            raise CorruptFileError(fpath, "SHA-256 mismatch with the manifest (the file is corrupt)", _remedy(p))
+            raise CorruptFileError(
+                fpath, "SHA-256 mismatch with the manifest (the file is corrupt)", _remedy(p)
+            )
     meta = read_json(p / "config.json")
     if not isinstance(meta, dict) or meta.get("checksum") != _meta_checksum(meta):
         raise CorruptFileError(p / "config.json", "checkpoint config signature mismatch", _remedy(p))
@@ -177,8 +179,12 @@ def resolve_pretrained(name: str, root: str | os.PathLike | None = None) -> Path
     base = pretrained_root(root)
     known = list_pretrained(base)
     if short not in known:
-        listing = ", ".join(PREFIX + k for k in known) or "none (package one with `dlp3d-eval pretrained pack`)"
-        raise UnknownPretrainedError(f"unknown pretrained checkpoint {PREFIX}{short!s} under {base}; known: {listing}")
+        listing = (
+            ", ".join(PREFIX + k for k in known) or "none (package one with `dlp3d-eval pretrained pack`)"
+        )
+        raise UnknownPretrainedError(
+            f"unknown pretrained checkpoint {PREFIX}{short!s} under {base}; known: {listing}"
+        )
     path = base / short
     verify_pretrained(path)
     return path

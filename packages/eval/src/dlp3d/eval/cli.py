@@ -27,7 +27,10 @@ COMMANDS = [
     ("leaderboard", "regenerate leaderboard/*.md and *.csv from result files"),
     ("view", "write a rerun recording (.rrd) and PNG figures of a decomposition"),
     ("edit", "latent editing: move/scale/remove a particle and write the before/after scene"),
-    ("pretrained", "pretrained checkpoints in the repository: list, evaluate on fresh scenes, pack from a run"),
+    (
+        "pretrained",
+        "pretrained checkpoints in the repository: list, evaluate on fresh scenes, pack from a run",
+    ),
 ]
 
 EPILOG = """examples:

@@ -1,8 +1,8 @@
 """Packaging a finished run as a pretrained checkpoint: the provenance that goes into its manifest.
 
 Why: a packaged checkpoint must say how to reproduce it and what it scored, and those claims must come from
-the run itself. :func:`pack_run` reads the run's result file (verified: :func:`dlp3d.eval.results.read_result`),
-checks that it scored *this* checkpoint (same config up to execution fields and data folder, same step, same
+the run itself. :func:`pack_run` reads the run's result file (verified:
+:func:`dlp3d.eval.results.read_result`), checks that it scored *this* checkpoint (same config up to execution fields and data folder, same step, same
 data checksum), derives the command that reproduces the training from the result's protocol, preset, seed and
 overrides, and hands that to :func:`dlp3d.core.pretrained.pack_pretrained`, which copies the trainer's files
 and writes the checksummed manifest atomically.
@@ -22,15 +22,43 @@ def training_command(rec: dict[str, Any]) -> str:
     """The ``dlp3d-eval`` command that trains the checkpoint a result file scored (one seed)."""
     from .protocols.recon import dataset_overrides
 
-    proto, ds, method, preset, seed = rec["protocol"], rec["dataset"], rec["method"], rec["preset"], rec["seed"]
+    proto, ds, method, preset, seed = (
+        rec["protocol"],
+        rec["dataset"],
+        rec["method"],
+        rec["preset"],
+        rec["seed"],
+    )
     auto = set(dataset_overrides(ds, preset))  # the protocol adds these itself
     sets = [o for o in rec.get("overrides") or [] if o not in auto]
     if proto == "recon":
-        cmd = ["dlp3d-eval", "recon", "--dataset", ds, "--methods", method, "--preset", preset,
-               "--seeds", "1", "--seed-offset", str(seed)]
+        cmd = [
+            "dlp3d-eval",
+            "recon",
+            "--dataset",
+            ds,
+            "--methods",
+            method,
+            "--preset",
+            preset,
+            "--seeds",
+            "1",
+            "--seed-offset",
+            str(seed),
+        ]
     elif proto.startswith("ablate/"):
-        cmd = ["dlp3d-eval", "ablate", "--ablation", proto.split("/", 1)[1], "--preset", preset,
-               "--seeds", "1", "--seed-offset", str(seed)]
+        cmd = [
+            "dlp3d-eval",
+            "ablate",
+            "--ablation",
+            proto.split("/", 1)[1],
+            "--preset",
+            preset,
+            "--seeds",
+            "1",
+            "--seed-offset",
+            str(seed),
+        ]
     else:
         cmd = ["dlp3d-eval", "train", "--model", method, "--dataset", ds, "--preset", preset]
         sets = [*sets, f"train.seed={seed}"]

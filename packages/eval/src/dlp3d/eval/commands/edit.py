@@ -12,8 +12,9 @@ HELP = "latent editing: move/scale/remove a particle and write the before/after 
 
 DESCRIPTION = """Encode one sample of a trained particle model's dataset, edit one particle, decode both.
 
-Writes to --out (default: <checkpoint>/edits/sample<N>_particle<I>_<edit>/; for a pretrained:<method>/<dataset>
-checkpoint runs/edits/<method>/<dataset>/sample<N>_particle<I>_<edit>/, never inside pretrained/):
+Writes to --out (default: <checkpoint>/edits/sample<N>_particle<I>_<edit>/; for a
+pretrained:<method>/<dataset> checkpoint runs/edits/<method>/<dataset>/sample<N>_particle<I>_<edit>/, never
+inside pretrained/):
   edit.npz      before/after reconstructions [C, D, H, W], per-particle masks [M, D, H, W], the particles
                 (z_p, z_s, z_t, z_f, z_bg) before and after, and the input x / occ
   before.ply    coloured points of the decoded scene before the edit (voxel models; world coordinates of

@@ -1,4 +1,5 @@
-"""``dlp3d-eval pretrained``: the checkpoints shipped in the repository (list, evaluate on fresh scenes, pack)."""
+"""``dlp3d-eval pretrained``: the checkpoints shipped in the repository (list, evaluate on fresh scenes,
+pack)."""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ from pathlib import Path
 
 HELP = "pretrained checkpoints in the repository: list, evaluate on fresh scenes, pack from a run"
 
-DESCRIPTION = """Pretrained checkpoints shipped in pretrained/<method>/<dataset>/ (weights, the trainer's config,
-a manifest with SHA-256 checksums, the training command, git revision, data checksum and the metrics the
+DESCRIPTION = """Pretrained checkpoints shipped in pretrained/<method>/<dataset>/ (weights, the trainer's
+config, a manifest with SHA-256 checksums, the training command, git revision, data checksum and the metrics the
 checkpoint scored). Every --checkpoint flag of the suite accepts them by name, e.g.
   dlp3d-eval view --checkpoint pretrained:3d-dlp-vc/generic-shapes-rgb --out scene.rrd
 Loading verifies every checksum; a modified file or an unknown name is an error that says what to do.
@@ -30,7 +31,8 @@ examples:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--root", help="folder of the pretrained checkpoints (default: $DLP3D_PRETRAINED, else <repo>/pretrained)"
+        "--root",
+        help="folder of the pretrained checkpoints (default: $DLP3D_PRETRAINED, else <repo>/pretrained)",
     )
     sub = parser.add_subparsers(dest="action", metavar="<list|eval|pack>")
     sub.add_parser("list", help="list the pretrained checkpoints (verifying each)")
@@ -44,20 +46,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "<out>/recordings/<dataset>/<method>.rrd and <method>_decomposition.png, and prints the measured "
         "metrics next to the committed leaderboard's (leaderboard/results/) for the same configuration.",
     )
-    ev.add_argument("names", nargs="*", help="pretrained names (method/dataset, pretrained: optional) or paths")
+    ev.add_argument(
+        "names", nargs="*", help="pretrained names (method/dataset, pretrained: optional) or paths"
+    )
     ev.add_argument("--all", action="store_true", help="every pretrained checkpoint under the root")
     ev.add_argument("--scenes", type=int, default=16, help="fresh samples per checkpoint (default 16)")
     ev.add_argument(
-        "--data-seed", type=int, default=None, help="seed of the fresh scenes (default 10000; not a training seed)"
+        "--data-seed",
+        type=int,
+        default=None,
+        help="seed of the fresh scenes (default 10000; not a training seed)",
     )
     ev.add_argument(
         "--demos", type=int, default=1, help="robot datasets: new scripted demonstrations (default 1)"
     )
     ev.add_argument(
-        "--out", default="runs/pretrained", help="output root (default runs/pretrained); summary.txt goes there"
+        "--out",
+        default="runs/pretrained",
+        help="output root (default runs/pretrained); summary.txt goes there",
     )
     ev.add_argument(
-        "--leaderboard-results", help="committed result files to compare with (default <repo>/leaderboard/results)"
+        "--leaderboard-results",
+        help="committed result files to compare with (default <repo>/leaderboard/results)",
     )
     ev.add_argument("--no-record", action="store_true", help="no rerun recording / PNG figures")
     ev.add_argument("--device", default="cpu", help="torch device (default cpu)")
@@ -74,7 +84,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     pk.add_argument("--run", required=True, help="run folder or checkpoints/step_* folder")
     pk.add_argument("--result", required=True, help="the result JSON that scored this checkpoint")
     pk.add_argument("--name", required=True, help="<method>/<dataset>, e.g. 3d-dlp-vc/generic-shapes-rgb")
-    pk.add_argument("--command", dest="train_command", help="training command to record (default: derived from --result)")
+    pk.add_argument(
+        "--command", dest="train_command", help="training command to record (default: derived from --result)"
+    )
     pk.add_argument("--overwrite", action="store_true", help="replace an existing folder of that name")
 
 
@@ -107,7 +119,9 @@ def _list(args) -> int:
         size = sum(f["bytes"] for f in m["files"].values()) / 1e6
         metrics = (m.get("result") or {}).get("metrics", {})
         shown = "  ".join(f"{k}={_fmt(v.get('mean'))}" for k, v in sorted(metrics.items()))
-        print(f"{PREFIX}{n}  preset={m.get('preset')} seed={m.get('seed')} step={m['step']} {size:.1f} MB  ok")
+        print(
+            f"{PREFIX}{n}  preset={m.get('preset')} seed={m.get('seed')} step={m['step']} {size:.1f} MB  ok"
+        )
         print(f"    scored ({(m.get('result') or {}).get('split')}): {shown}")
         print(f"    trained by: {m.get('training_command')}  (git {str(m.get('git_revision'))[:12]})")
     return 1 if bad else 0
@@ -121,7 +135,12 @@ def _pack(args) -> int:
 
     try:
         path = pack_run(
-            args.run, args.result, args.name, command=args.train_command, root=args.root, overwrite=args.overwrite
+            args.run,
+            args.result,
+            args.name,
+            command=args.train_command,
+            root=args.root,
+            overwrite=args.overwrite,
         )
     except (FileNotFoundError, FileExistsError, CorruptFileError, ValueError) as e:
         return _err(str(e))
@@ -159,9 +178,15 @@ def _eval(args) -> int:
         try:
             ckpt = resolve_pretrained(spec, args.root) if is_pretrained_name(spec) else spec
             r = evaluate_fresh(
-                ckpt, args.out, label=spec, scenes=args.scenes,
+                ckpt,
+                args.out,
+                label=spec,
+                scenes=args.scenes,
                 data_seed=DEFAULT_DATA_SEED if args.data_seed is None else args.data_seed,
-                demos=args.demos, record=not args.no_record, device=args.device, progress=not args.no_progress,
+                demos=args.demos,
+                record=not args.no_record,
+                device=args.device,
+                progress=not args.no_progress,
             )
         except (UnknownPretrainedError, CorruptFileError, FileNotFoundError, ValueError) as e:
             failed += 1

@@ -1,7 +1,7 @@
 """The committed leaderboard's numbers for one trained configuration, to print next to a fresh measurement.
 
-Why: ``dlp3d-eval pretrained eval`` (and the quickstart) put what a checkpoint scores on new scenes beside what
-the committed result files (``leaderboard/results/``) say the same configuration scored, so a newcomer can see
+Why: ``dlp3d-eval pretrained eval`` (and the quickstart) put what a checkpoint scores on new scenes beside
+what the committed result files (``leaderboard/results/``) say the same configuration scored, so a newcomer can see
 the two agree. Only ``recon`` results of the same dataset, method and preset count; those trained with the
 same config as the checkpoint (seed, data folder and execution fields aside) are preferred, else every result
 those on the same data config (another model or training config), else every result of that preset;
@@ -56,7 +56,11 @@ def committed_reference(
     ref = Reference(root)
     if not root.is_dir():
         return ref
-    dataset, method, preset = run_config["data"]["dataset"], run_config["model_name"], run_config.get("preset")
+    dataset, method, preset = (
+        run_config["data"]["dataset"],
+        run_config["model_name"],
+        run_config.get("preset"),
+    )
     cands = [
         (p, r)
         for p, r in iter_results(root, strict=False)
@@ -83,5 +87,9 @@ def committed_reference(
             dtype=np.float64,
         )
         if vals.size:
-            ref.metrics[m] = (float(vals.mean()), float(vals.std(ddof=1)) if vals.size > 1 else 0.0, int(vals.size))
+            ref.metrics[m] = (
+                float(vals.mean()),
+                float(vals.std(ddof=1)) if vals.size > 1 else 0.0,
+                int(vals.size),
+            )
     return ref

@@ -52,7 +52,9 @@ def _robot_task(cfg) -> str | None:
     return str(cfg.data.options.get("task", "stack"))
 
 
-def generate_fresh(cfg, root: Path, scenes: int, data_seed: int, *, demos: int = 1, progress: bool = True) -> None:
+def generate_fresh(
+    cfg, root: Path, scenes: int, data_seed: int, *, demos: int = 1, progress: bool = True
+) -> None:
     """Generates the fresh data of run config ``cfg``'s dataset under ``root`` (idempotent).
 
     Synthetic datasets: ``scenes`` scenes with ``data_seed`` at the run's resolution (RGB-D: image size).
@@ -73,7 +75,12 @@ def generate_fresh(cfg, root: Path, scenes: int, data_seed: int, *, demos: int =
         _generate_robot(cfg, root, task, demos, data_seed, progress)
         return
     res = int(cfg.data.resolution)
-    opts: dict[str, Any] = {"count": int(scenes), "seed": int(data_seed), "resolution": res, "progress": progress}
+    opts: dict[str, Any] = {
+        "count": int(scenes),
+        "seed": int(data_seed),
+        "resolution": res,
+        "progress": progress,
+    }
     image_size = int(getattr(cfg.model, "image_size", 0) or 0)
     if spec.kind == "rgbd" and image_size:
         opts["image_size"] = image_size
@@ -85,13 +92,19 @@ def _generate_robot(cfg, root: Path, task: str, demos: int, data_seed: int, prog
     from dlp3d.policy.frames.refuse import crop_box, refuse_frames
 
     generate_mimicgen(
-        root, task=task, n=int(demos), seed=int(data_seed), resolutions=(int(cfg.data.resolution),),
+        root,
+        task=task,
+        n=int(demos),
+        seed=int(data_seed),
+        resolutions=(int(cfg.data.resolution),),
         progress=progress,
     )
     crop = cfg.data.options.get("crop")
     if crop:
         pmin, pmax = crop_box(task, crop)
-        refuse_frames(frames_dir(root, task), task_dir(root, task) / f"frames-{crop}", pmin, pmax, progress=progress)
+        refuse_frames(
+            frames_dir(root, task), task_dir(root, task) / f"frames-{crop}", pmin, pmax, progress=progress
+        )
 
 
 def load_fresh(cfg, root: Path, scenes: int):
@@ -118,7 +131,9 @@ def load_fresh(cfg, root: Path, scenes: int):
     sub = Subset(pool, sorted(set(idx)))
     sub.robot_label = getattr(parts[0], "robot_label", None)
     store = getattr(parts[0], "store", None)
-    sub.checksum = dataset_checksum(parts[0]) or (store.manifest.get("checksum") if store is not None else None)
+    sub.checksum = dataset_checksum(parts[0]) or (
+        store.manifest.get("checksum") if store is not None else None
+    )
     return sub
 
 
@@ -171,8 +186,14 @@ def evaluate_fresh(
         )
     t1 = time.time()
     per, first = score_dataset(
-        model, ds, spec.kind, device, batch_size=max(1, min(int(cfg.train.batch_size), 8)), seed=0,
-        progress=progress, desc=f"eval {cfg.data.dataset}/{cfg.model_name} (fresh)",
+        model,
+        ds,
+        spec.kind,
+        device,
+        batch_size=max(1, min(int(cfg.train.batch_size), 8)),
+        seed=0,
+        progress=progress,
+        desc=f"eval {cfg.data.dataset}/{cfg.model_name} (fresh)",
     )
     rec = make_result(
         protocol="pretrained",
@@ -194,16 +215,25 @@ def evaluate_fresh(
         checkpoint=label,
         train_git_revision=meta.get("git_revision"),
         wall_time_s={
-            "train": 0.0, "train_cumulative": None, "eval": round(time.time() - t1, 3),
+            "train": 0.0,
+            "train_cumulative": None,
+            "eval": round(time.time() - t1, 3),
             "total": round(time.time() - t0, 3),
         },
-        extra={"data_seed": int(data_seed), "data_root": str(root), "scenes": int(scenes), "step": meta["step"],
-               **({"demos": int(demos)} if _robot_task(cfg) else {})},
+        extra={
+            "data_seed": int(data_seed),
+            "data_root": str(root),
+            "scenes": int(scenes),
+            "step": meta["step"],
+            **({"demos": int(demos)} if _robot_task(cfg) else {}),
+        },
     )
     rec["hardware"] = hardware_info(str(device))
     rec["hardware"]["torch_threads"] = torch.get_num_threads()
     rfile = write_result(
-        result_path(out, "pretrained", cfg.data.dataset, cfg.model_name, "", int(cfg.train.seed), str(cfg.preset)),
+        result_path(
+            out, "pretrained", cfg.data.dataset, cfg.model_name, "", int(cfg.train.seed), str(cfg.preset)
+        ),
         rec,
     )
     files: list[Path] = []
@@ -211,8 +241,16 @@ def evaluate_fresh(
         files = _record(out, cfg, spec.kind, first, label)
     means = {k: v["mean"] for k, v in rec["metrics"].items()}
     return FreshResult(
-        label, cfg.model_name, cfg.data.dataset, str(cfg.preset), len(ds), means, rfile, root,
-        round(time.time() - t0, 1), files,
+        label,
+        cfg.model_name,
+        cfg.data.dataset,
+        str(cfg.preset),
+        len(ds),
+        means,
+        rfile,
+        root,
+        round(time.time() - t0, 1),
+        files,
     )
 
 
@@ -230,7 +268,9 @@ def _record(out: Path, cfg, kind: str, first, checkpoint: str) -> list[Path]:
         files = [Path(record_decomposition(rrd, batch, output, kind=kind, name=name))]
         files += [
             Path(p)
-            for p in save_figures(rrd.with_suffix(""), batch, output, kind=kind, sample=0, title=f"{checkpoint}: {name}")
+            for p in save_figures(
+                rrd.with_suffix(""), batch, output, kind=kind, sample=0, title=f"{checkpoint}: {name}"
+            )
         ]
         return files
     except Exception as e:  # noqa: BLE001 — a recording failure must not lose a finished result

@@ -33,7 +33,16 @@ from typing import Any
 from .naming import paper_dataset as _paper_dataset
 from .naming import paper_method as _paper_method
 
-__all__ = ["Job", "JobOutcome", "score_dataset", "run_job", "run_jobs", "import_plugins", "result_state", "supersede"]
+__all__ = [
+    "Job",
+    "JobOutcome",
+    "score_dataset",
+    "run_job",
+    "run_jobs",
+    "import_plugins",
+    "result_state",
+    "supersede",
+]
 
 
 @dataclass(frozen=True)
@@ -130,7 +139,15 @@ def checkpoint_dir(job: Job, cfg) -> Path:
 
 
 def score_dataset(
-    model, dataset, kind: str, device, *, batch_size: int, seed: int, progress: bool = True, desc: str = "eval"
+    model,
+    dataset,
+    kind: str,
+    device,
+    *,
+    batch_size: int,
+    seed: int,
+    progress: bool = True,
+    desc: str = "eval",
 ) -> tuple[dict[str, list[float]], Any]:
     """Per-sample metrics of ``model.reconstruct`` over ``dataset`` in order (eval mode, no grad, the torch
     RNG seeded with ``seed``), and the first ``(batch, output)`` for recordings. Robot scenes (a dataset with

@@ -2,10 +2,11 @@
 
 Why: a packaged checkpoint must say how to reproduce it and what it scored, and those claims must come from
 the run itself. :func:`pack_run` reads the run's result file (verified:
-:func:`dlp3d.eval.results.read_result`), checks that it scored *this* checkpoint (same config up to execution fields and data folder, same step, same
-data checksum), derives the command that reproduces the training from the result's protocol, preset, seed and
-overrides, and hands that to :func:`dlp3d.core.pretrained.pack_pretrained`, which copies the trainer's files
-and writes the checksummed manifest atomically.
+:func:`dlp3d.eval.results.read_result`), checks that it scored *this* checkpoint (same config up to
+execution fields and data folder, same step, same data checksum), derives the command that reproduces the
+training from the result's protocol, preset, seed and overrides, and hands that to
+:func:`dlp3d.core.pretrained.pack_pretrained`, which copies the trainer's files and writes the checksummed
+manifest atomically.
 """
 
 from __future__ import annotations

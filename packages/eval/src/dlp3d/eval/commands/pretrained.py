@@ -10,9 +10,9 @@ from pathlib import Path
 HELP = "pretrained checkpoints in the repository: list, evaluate on fresh scenes, pack from a run"
 
 DESCRIPTION = """Pretrained checkpoints shipped in pretrained/<method>/<dataset>/ (weights, the trainer's
-config, a manifest with SHA-256 checksums, the training command, git revision, data checksum and the metrics the
-checkpoint scored). Every --checkpoint flag of the suite accepts them by name, e.g.
-  dlp3d-eval view --checkpoint pretrained:3d-dlp-vc/generic-shapes-rgb --out scene.rrd
+config, a manifest with SHA-256 checksums, the training command, git revision, data checksum and the metrics
+the checkpoint scored). Every --checkpoint flag of the suite accepts them by name, e.g.
+  dlp3d-eval view --checkpoint pretrained:3d-dlp-vc/generic-shapes-rgb --data-root DIR --out scene.rrd
 Loading verifies every checksum; a modified file or an unknown name is an error that says what to do.
 
 subcommands:

@@ -1,9 +1,9 @@
 """The committed leaderboard's numbers for one trained configuration, to print next to a fresh measurement.
 
 Why: ``dlp3d-eval pretrained eval`` (and the quickstart) put what a checkpoint scores on new scenes beside
-what the committed result files (``leaderboard/results/``) say the same configuration scored, so a newcomer can see
-the two agree. Only ``recon`` results of the same dataset, method and preset count; those trained with the
-same config as the checkpoint (seed, data folder and execution fields aside) are preferred, else every result
+what the committed result files (``leaderboard/results/``) say the same configuration scored, so a newcomer
+can see the two agree. Only ``recon`` results of the same dataset, method and preset count; those trained
+with the same config as the checkpoint (seed, data folder and execution fields aside) are preferred, else
 those on the same data config (another model or training config), else every result of that preset;
 :attr:`Reference.match` says which.
 """

@@ -15,11 +15,12 @@ export MUJOCO_GL="${MUJOCO_GL:-egl}" PYOPENGL_PLATFORM="${PYOPENGL_PLATFORM:-egl
 cd "$ROOT"
 EVAL="$ROOT/.venv/bin/dlp3d-eval"
 PRE=runs/quickstart/pretrained
+PT_ROOT="${DLP3D_PRETRAINED:-$ROOT/pretrained}"  # where the checkpoints are (dlp3d-eval reads the same variable)
 
 echo "==== 1/2  pretrained checkpoints on fresh scenes (real results) ===="
 "$EVAL" pretrained list
 have_pretrained=0
-if compgen -G "$ROOT/pretrained/*/*/manifest.json" >/dev/null; then
+if compgen -G "$PT_ROOT/*/*/manifest.json" >/dev/null; then
   have_pretrained=1
   "$EVAL" pretrained eval --all --scenes "${QUICKSTART_SCENES:-16}" --out "$PRE" --no-progress
 fi
@@ -33,6 +34,6 @@ echo "==== what to open ===="
 if [[ "$have_pretrained" == "1" && -f "$PRE/summary.txt" ]]; then
   cat "$PRE/summary.txt"
 else
-  echo "no pretrained checkpoints in $ROOT/pretrained (dlp3d-eval pretrained pack adds one)"
+  echo "no pretrained checkpoints in $PT_ROOT (dlp3d-eval pretrained pack adds one)"
 fi
 echo "pipeline check (smoke, not a result): runs/quickstart/leaderboard/README.md and runs/quickstart/recordings/"

@@ -20,20 +20,27 @@ PT_ROOT="${DLP3D_PRETRAINED:-$ROOT/pretrained}"  # where the checkpoints are (dl
 echo "==== 1/2  pretrained checkpoints on fresh scenes (real results) ===="
 "$EVAL" pretrained list
 have_pretrained=0
+status=0
 if compgen -G "$PT_ROOT/*/*/manifest.json" >/dev/null; then
   have_pretrained=1
-  "$EVAL" pretrained eval --all --scenes "${QUICKSTART_SCENES:-16}" --out "$PRE" --no-progress
+  # a failure here is reported at the end; the pipeline check still runs
+  "$EVAL" pretrained eval --all --scenes "${QUICKSTART_SCENES:-16}" --out "$PRE" --no-progress || status=$?
 fi
 
 echo
 echo "==== 2/2  pipeline check: smoke protocol (seconds of training; NOT a result) ===="
-"$EVAL" recon --dataset all --preset smoke --out runs/quickstart "$@"
+"$EVAL" recon --dataset all --preset smoke --out runs/quickstart "$@" || status=$?
 
 echo
 echo "==== what to open ===="
+echo "pipeline check (smoke, not a result): runs/quickstart/leaderboard/README.md and runs/quickstart/recordings/"
+echo
 if [[ "$have_pretrained" == "1" && -f "$PRE/summary.txt" ]]; then
-  cat "$PRE/summary.txt"
+  cat "$PRE/summary.txt"  # the real results: the table, the files to open, the rerun commands
 else
   echo "no pretrained checkpoints in $PT_ROOT (dlp3d-eval pretrained pack adds one)"
 fi
-echo "pipeline check (smoke, not a result): runs/quickstart/leaderboard/README.md and runs/quickstart/recordings/"
+if [[ "$status" != "0" ]]; then
+  echo "quickstart: a step failed (exit status $status); see the messages above"
+fi
+exit "$status"

@@ -7,9 +7,9 @@ as the training data otherwise: the run config's resolution, crop and task), sco
 protocol's metrics (:func:`~dlp3d.eval.protocols.runner.score_dataset`) and writes a result file
 (``protocol: "pretrained"``, ``split: "fresh"``), the decomposition PNG and a rerun recording.
 
-Fresh data lives under ``<out>/data/seed<data_seed>-n<scenes>/`` (reused when there). Every sample of it is
-unseen, so all its splits are pooled and ``scenes`` samples are taken evenly spaced (robot data: frames of
-``demos`` new scripted demonstrations). A generated dataset whose manifest checksum equals the training
+Fresh data lives under ``<out>/data/seed<data_seed>-n<scenes>-r<resolution>[-d<demos>]/`` (reused when
+there). Every sample of it is unseen, so all its splits are pooled and ``scenes`` samples are taken evenly
+spaced (robot data: frames of ``demos`` new scripted demonstrations). A generated dataset whose manifest checksum equals the training
 data's is refused: it would not be fresh.
 """
 
@@ -174,7 +174,8 @@ def evaluate_fresh(
     model, cfg = load_trained(step_dir, device=device)
     spec = get_dataset_spec(cfg.data.dataset)
     out = Path(out)
-    tag = f"seed{int(data_seed)}-n{int(scenes)}" + ("" if _robot_task(cfg) is None else f"-d{int(demos)}")
+    tag = f"seed{int(data_seed)}-n{int(scenes)}-r{int(cfg.data.resolution)}"
+    tag += "" if _robot_task(cfg) is None else f"-d{int(demos)}"
     root = out / "data" / tag
     generate_fresh(cfg, root, scenes, data_seed, demos=demos, progress=progress)
     ds = load_fresh(cfg, root, scenes)

@@ -9,8 +9,8 @@ protocol's metrics (:func:`~dlp3d.eval.protocols.runner.score_dataset`) and writ
 
 Fresh data lives under ``<out>/data/seed<data_seed>-n<scenes>-r<resolution>[-d<demos>]/`` (reused when
 there). Every sample of it is unseen, so all its splits are pooled and ``scenes`` samples are taken evenly
-spaced (robot data: frames of ``demos`` new scripted demonstrations). A generated dataset whose manifest checksum equals the training
-data's is refused: it would not be fresh.
+spaced (robot data: frames of ``demos`` new scripted demonstrations). A generated dataset whose manifest
+checksum equals the training data's is refused: it would not be fresh.
 """
 
 from __future__ import annotations

@@ -163,6 +163,10 @@ def test_cli_pack_list_eval_and_view_by_name(smoke_run, tmp_path, monkeypatch, c
     assert all(math.isfinite(v["mean"]) for v in rec["metrics"].values() if v["mean"] is not None)
     assert (ev / "recordings" / "generic-shapes-rgb" / "3d-dlp-vc.rrd").stat().st_size > 0
     assert (ev / "recordings" / "generic-shapes-rgb" / "3d-dlp-vc_decomposition.png").stat().st_size > 0
+    # a seed that could regenerate training scenes is refused (exit status 1, nothing evaluated)
+    assert main(["pretrained", "eval", NAME, "--data-seed", "0", "--out", str(tmp_path / "s0")]) == 1
+    assert "may regenerate training scenes" in capsys.readouterr().err
+    assert not (tmp_path / "s0" / "results").exists()
     rrd = tmp_path / "view.rrd"
     assert main(["view", "--checkpoint", f"pretrained:{NAME}", "--out", str(rrd)]) == 0
     assert rrd.stat().st_size > 0

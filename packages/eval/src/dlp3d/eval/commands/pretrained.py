@@ -55,7 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--data-seed",
         type=int,
         default=None,
-        help="seed of the fresh scenes (default 10000; not a training seed)",
+        help="seed of the fresh scenes (default 10000; below 1000 is refused: training data uses seed 0)",
     )
     ev.add_argument(
         "--demos", type=int, default=1, help="robot datasets: new scripted demonstrations (default 1)"

@@ -21,10 +21,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["DEFAULT_DATA_SEED", "FreshResult", "generate_fresh", "load_fresh", "evaluate_fresh"]
+__all__ = [
+    "DEFAULT_DATA_SEED",
+    "MIN_DATA_SEED",
+    "FreshResult",
+    "generate_fresh",
+    "load_fresh",
+    "evaluate_fresh",
+]
 
 #: far from the seeds the local generators use by default (0 for scenes, 0.. for scripted demos)
 DEFAULT_DATA_SEED = 10_000
+#: smaller seeds are refused: training data is generated with seed 0 (synthetic scenes use the random stream
+#: (seed, i), so seed 0 *is* the training scenes) and scripted demos use episode seeds 0 .. attempts - 1
+MIN_DATA_SEED = 1_000
 
 
 @dataclass
@@ -166,6 +176,12 @@ def evaluate_fresh(
 
     if scenes < 1:
         raise ValueError(f"scenes: expected a whole number >= 1, got {scenes}")
+    if data_seed < MIN_DATA_SEED:
+        raise ValueError(
+            f"data seed {data_seed}: seeds below {MIN_DATA_SEED} may regenerate training scenes (the local "
+            f"generators' training data uses seed 0, scripted demos episode seeds 0, 1, ...); use e.g. "
+            f"{DEFAULT_DATA_SEED}"
+        )
     t0 = time.time()
     label = str(label or checkpoint)
     import_plugins(())

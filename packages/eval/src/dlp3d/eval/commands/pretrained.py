@@ -220,7 +220,7 @@ def _report(rows, rerun_command, out: Path) -> None:
             f"{_fmt(r.metrics.get('masked_psnr')):>11} {_pm(ref, 'masked_psnr'):<28} {ref.match}"
         )
     lines += ["", "result files:"]
-    lines += [f"  {r.result_file}  ({r.seconds:.0f} s)" for _, r, _ in rows]
+    lines += [f"  {r.result_file}  ({r.seconds:.0f} s; fresh data: {r.data_root})" for _, r, _ in rows]
     pngs = [f for _, r, _ in rows for f in r.files if f.suffix == ".png"]
     rrds = [f for _, r, _ in rows for f in r.files if f.suffix == ".rrd"]
     if pngs:

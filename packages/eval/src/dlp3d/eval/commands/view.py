@@ -25,7 +25,9 @@ examples:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--checkpoint", required=True, help="checkpoint directory or run folder (newest valid)"
+        "--checkpoint",
+        required=True,
+        help="checkpoint directory, run folder (newest valid) or pretrained:<method>/<dataset>",
     )
     parser.add_argument("--sample", type=int, default=0, help="sample index in the split (default 0)")
     parser.add_argument(
@@ -76,7 +78,15 @@ def run(args: argparse.Namespace) -> int:
             cfg.data.dataset, args.split, root=args.data_root or cfg.data.root, **cfg.data.load_options()
         )
     except (DatasetUnavailableError, KeyError) as e:
-        print(f"dlp3d-eval view: {e}", file=sys.stderr)
+        from dlp3d.core.pretrained import is_pretrained_name
+
+        hint = (
+            f"; or make fresh scenes with `dlp3d-eval pretrained eval {args.checkpoint}` and pass "
+            "--data-root <the fresh data folder it prints>"
+            if is_pretrained_name(args.checkpoint)
+            else ""
+        )
+        print(f"dlp3d-eval view: {e}{hint}", file=sys.stderr)
         return 1
     if not 0 <= args.sample < len(ds):
         print(

@@ -24,6 +24,7 @@ COMMANDS = [
         "named ablation protocols (prior, chroma, glimpse, particles, occupancy loss, RGB-D encoding)",
     ),
     ("policy", "imitation-learning protocol: representation + EC-Diffuser/EquiDiff, seeded rollouts"),
+    ("probe", "token probe: how well a frozen representation's tokens locate the task's objects"),
     ("leaderboard", "regenerate leaderboard/*.md and *.csv from result files"),
     ("view", "write a rerun recording (.rrd) and PNG figures of a decomposition"),
     ("edit", "latent editing: move/scale/remove a particle and write the before/after scene"),

@@ -137,10 +137,13 @@ class RolloutRecorder:
         self.rec.flush()
 
 
-def _capture(env, resolution: int, images: bool):
+def _capture(env, resolution: int, images: bool, workspace=None):
     """Live observation of a robosuite env (both cameras, fused and voxelised when ``resolution > 0``) or of
     an env exposing ``capture_frame(resolution)`` (RLBench). Returns ``(grid [4, N, N, N] | None,
-    proprio [10], {camera: rgb [H, W, 3]}, recorder context)``."""
+    proprio [10], {camera: rgb [H, W, 3]}, recorder context)``.
+
+    ``workspace``: the box to fuse into (a :class:`dlp3d.policy.workspace.Workspace`, the representation's);
+    default the task's box."""
     if hasattr(env, "capture_frame"):
         from .rlbench import SCENE_BOUNDS
 
@@ -152,11 +155,14 @@ def _capture(env, resolution: int, images: bool):
     from .envs import capture_cameras, proprio
 
     spec = env.dlp3d_task
-    ctx: dict[str, Any] = {"pmin": np.asarray(spec.pmin), "pmax": np.asarray(spec.pmax)}
+    box = spec if workspace is None else workspace
+    if workspace is not None and workspace.task != spec.name:
+        raise ValueError(f"live capture: workspace of task {workspace.task!r} in a {spec.name!r} env")
+    ctx: dict[str, Any] = {"pmin": np.asarray(box.pmin), "pmax": np.asarray(box.pmax)}
     if resolution > 0:
         from .frames.fuse import frame_from_env
 
-        fr = frame_from_env(env, resolutions=(resolution,), with_labels=False)
+        fr = frame_from_env(env, resolutions=(resolution,), with_labels=False, pmin=ctx["pmin"], pmax=ctx["pmax"])
         grid = fr.grids[resolution].grid  # RGBO [4, N, N, N]
         ctx["grid"] = grid
         imgs = {n: c.rgb for n, c in fr.cameras.items()}
@@ -178,7 +184,7 @@ class ParticleAgent:
 
     def observe(self, env) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
         res = self.rep.resolution if self.rep.method == "3d-dlp" else 0
-        grid, prop, images, ctx = _capture(env, res, self.rep.method != "3d-dlp")
+        grid, prop, images, ctx = _capture(env, res, self.rep.method != "3d-dlp", self.rep.workspace)
         if self.rep.method == "3d-dlp":
             x = torch.from_numpy(grid[None, :3].copy())
             occ = torch.from_numpy(grid[None, 3:4].copy())

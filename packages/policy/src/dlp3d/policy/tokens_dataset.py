@@ -42,6 +42,7 @@ from dlp3d.core.particles import Particles
 
 from .frames.images import rgb_to_model_input
 from .methods import POLICY_METHODS, method_names
+from .workspace import Workspace, box_of_run_config
 
 __all__ = [
     "METHODS",
@@ -52,6 +53,7 @@ __all__ = [
     "build_token_episodes",
     "voxel_episodes",
     "TOKENS_FORMAT",
+    "check_store_box",
 ]
 
 #: the particle-token methods (:data:`dlp3d.policy.methods.POLICY_METHODS` with ``tokens == "particles"``)
@@ -98,6 +100,9 @@ class Representation:
         resolution: voxel grid side (3d-dlp). image_size: the model's image side (2d methods).
         cameras: the frame store's / env's camera names, in order.
         checkpoint: path of the model's checkpoint (recorded in caches and results).
+        workspace: (3d-dlp) the box the model was trained on (:mod:`dlp3d.policy.workspace`; read from the
+            checkpoint's run config by :meth:`load`): the token frames and the live rollout frames are fused
+            onto it. ``None``: the task's box (a model built in memory).
     """
 
     method: str
@@ -106,6 +111,7 @@ class Representation:
     image_size: int = 0
     cameras: tuple[str, ...] = ("agentview", "sideview")
     checkpoint: str = ""
+    workspace: Workspace | None = None
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -127,13 +133,28 @@ class Representation:
         device: str | None = None,
     ) -> Representation:
         """The frozen representation of a trained run folder or ``step_*`` checkpoint; the image side of the
-        2d methods comes from the run's config. ``device``: default CUDA when available, else CPU."""
+        2d methods comes from the run's config, and for 3d-dlp the workspace box
+        (:func:`dlp3d.policy.workspace.box_of_run_config`, a clear error where the config has none) and the
+        grid side (``resolution=0``: the one it was trained on; an error when another one is asked for).
+        ``device``: default CUDA when available, else CPU."""
         from dlp3d.core.train import load_trained
 
         if device is None:
             device = "cuda" if torch.cuda.is_available() else "cpu"
         model, run_cfg = load_trained(checkpoint, device=device)
         image_size = int(getattr(run_cfg.model, "image_size", 0) or 0)
+        workspace = None
+        if method == "3d-dlp":
+            workspace = box_of_run_config(run_cfg, where=f"representation {checkpoint}")
+            trained = int(getattr(run_cfg.data, "resolution", 0) or 0)
+            if not resolution:
+                resolution = trained
+            elif trained and trained != int(resolution):
+                raise ValueError(
+                    f"representation {checkpoint}: trained on {trained}^3 grids, asked to encode "
+                    f"{resolution}^3 ones; use the suite preset's resolution it was trained at "
+                    f"(--set suite.resolution={trained})"
+                )
         return cls(
             method,
             model,
@@ -141,6 +162,7 @@ class Representation:
             image_size=image_size,
             cameras=tuple(cameras),
             checkpoint=str(checkpoint),
+            workspace=workspace,
         )
 
     @property
@@ -211,14 +233,28 @@ class Representation:
         }
 
 
+def check_store_box(rep: Representation, store) -> None:
+    """A clear error when a 3d-dlp representation would encode frames fused onto another box than the one
+    it was trained on (its positions would be normalised to the wrong box)."""
+    ws = rep.workspace
+    if rep.method != "3d-dlp" or ws is None or ws.same_box(store.pmin, store.pmax):
+        return
+    raise ValueError(
+        f"representation {rep.checkpoint} was trained on the {ws.describe()}, but the frames in {store.root} "
+        f"are fused onto {store.pmin.tolist()} .. {store.pmax.tolist()}: re-fuse them onto its box "
+        f"(`dlp3d-eval data refuse`) or use a representation trained on theirs"
+    )
+
+
 def _store_key(store) -> str:
     return sha256_bytes(json.dumps(store.manifest, sort_keys=True, default=str).encode())[:16]
 
 
-def _cache_paths(cache_dir: Path, rep: Representation, store) -> tuple[Path, Path]:
-    key = sha256_bytes(
-        json.dumps({"rep": rep.fingerprint(), "store": _store_key(store)}, sort_keys=True).encode()
-    )[:20]
+def _cache_paths(cache_dir: Path, rep: Representation, store, stride: int = 1) -> tuple[Path, Path]:
+    ident: dict[str, Any] = {"rep": rep.fingerprint(), "store": _store_key(store)}
+    if stride != 1:
+        ident["stride"] = stride
+    key = sha256_bytes(json.dumps(ident, sort_keys=True).encode())[:20]
     base = cache_dir / f"tokens-{rep.method}-{key}"
     return base.with_suffix(".safetensors"), base.with_suffix(".json")
 
@@ -248,9 +284,13 @@ def build_token_episodes(
     batch_size: int = 16,
     cache_dir: str | os.PathLike | None = None,
     progress: bool = True,
+    stride: int = 1,
 ) -> list[dict[str, torch.Tensor]]:
     """Encodes every frame of ``demos`` (default: all) of ``store`` -> one dict per demo with
-    ``particles [T, M, F]``, ``bg [T, G]``, ``proprio [T, 10]``, ``action [T, A]`` (float32)."""
+    ``particles [T, M, F]``, ``bg [T, G]``, ``proprio [T, 10]``, ``action [T, A]`` (float32).
+
+    ``stride``: every k-th frame only (frames ``0, k, 2k, ...``; for measurements such as the token probe,
+    not for policy training, whose windows need consecutive frames); part of the cache key when not 1."""
     demos = list(store.demos if demos is None else demos)
     if not demos:
         raise ValueError("build_token_episodes: no demos")
@@ -258,21 +298,25 @@ def build_token_episodes(
         raise ValueError(
             f"build_token_episodes: store cameras {store.cameras} != representation's {rep.cameras}"
         )
+    check_store_box(rep, store)
+    if int(stride) < 1:
+        raise ValueError(f"build_token_episodes: stride must be a positive integer, got {stride}")
+    stride = int(stride)
     paths = None
     if cache_dir is not None:
-        paths = _cache_paths(Path(cache_dir), rep, store)
+        paths = _cache_paths(Path(cache_dir), rep, store, stride)
         hit = _load_cache(*paths)
         if hit is not None and len(hit) == len(demos):
             return hit
     episodes = []
-    total = sum(store.num_frames(d) for d in demos)
+    total = sum(len(range(0, store.num_frames(d), stride)) for d in demos)
     bar = tqdm(total=total, desc=f"tokens {rep.method}", disable=not progress, dynamic_ncols=True)
     for demo in demos:
         tr = store.trajectory(demo)
-        n = int(tr["frames"])
+        keep = list(range(0, int(tr["frames"]), stride))
         toks, bgs = [], []
-        for a in range(0, n, batch_size):
-            idx = range(a, min(n, a + batch_size))
+        for a in range(0, len(keep), batch_size):
+            idx = keep[a : a + batch_size]
             if rep.method == "3d-dlp":
                 frames = [store.voxels(demo, t, rep.resolution) for t in idx]
                 x = torch.from_numpy(np.stack([f["rgb"] for f in frames]))
@@ -288,8 +332,8 @@ def build_token_episodes(
             {
                 "particles": torch.cat(toks),
                 "bg": torch.cat(bgs),
-                "proprio": torch.as_tensor(tr["proprio"], dtype=torch.float32),
-                "action": torch.as_tensor(tr["actions"], dtype=torch.float32),
+                "proprio": torch.as_tensor(tr["proprio"][keep], dtype=torch.float32),
+                "action": torch.as_tensor(tr["actions"][keep], dtype=torch.float32),
             }
         )
     bar.close()

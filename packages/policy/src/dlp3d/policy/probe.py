@@ -173,7 +173,9 @@ def fit_probe(
     x = np.concatenate([np.asarray(t, dtype=np.float64) for t in tokens])
     y = np.concatenate([np.asarray(p, dtype=np.float64) for p in poses])
     if x.shape[0] != y.shape[0] or x.shape[0] == 0:
-        raise ValueError(f"fit_probe: {x.shape[0]} token frames vs {y.shape[0]} pose frames (need equal, > 0)")
+        raise ValueError(
+            f"fit_probe: {x.shape[0]} token frames vs {y.shape[0]} pose frames (need equal, > 0)"
+        )
     centre = y[..., :3].reshape(-1, 3).mean(0)
     scale = np.maximum(y[..., :3].reshape(-1, 3).std(0), 1e-3)
     y = y.copy()
@@ -283,7 +285,7 @@ def check_probe(report: dict, max_error: float, what: str = "") -> None:
         f"{err:.4f} m RMSE on held-out demos (worst object; per object "
         f"{', '.join(f'{v:.4f}' for v in report['position_rmse_m'])} m; nearest active particle "
         f"{', '.join(f'{v:.4f}' for v in report['nearest_particle_m']['mean'])} m), above the "
-        f"{max_error:g} m threshold (about half a cube width: a grasp that misses by more fails). No rollouts "
-        "run. Improve the representation, or override with --set suite.probe_max_error=<metres> "
+        f"{max_error:g} m threshold (about half a cube width: a grasp that misses by more fails). No "
+        "rollouts run. Improve the representation, or override with --set suite.probe_max_error=<metres> "
         "(0 disables the check)"
     )

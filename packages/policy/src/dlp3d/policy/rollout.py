@@ -3,7 +3,8 @@
 Protocol (the paper's MimicGen protocol, :class:`RolloutConfig`):
 
 - every step of perception is live: both static cameras (``agentview``, ``sideview``) are rendered at the
-  simulator's current state, fused, cropped to the task's workspace box and voxelised (3D-DLP, EquiDiff), or
+  simulator's current state, fused, cropped to the representation's workspace box (the box it was trained
+  on, :mod:`dlp3d.policy.workspace`; EquiDiff: the task's box) and voxelised (3D-DLP, EquiDiff), or
   used as images (2D-DLP single/multi-view); the frozen representation encodes them in eval mode;
 - the policy plans a window and the first ``n_exe_steps`` actions are executed, then it replans;
 - an episode ends at the environment's own success check (``env._check_success()``) or after ``max_steps``
@@ -162,7 +163,9 @@ def _capture(env, resolution: int, images: bool, workspace=None):
     if resolution > 0:
         from .frames.fuse import frame_from_env
 
-        fr = frame_from_env(env, resolutions=(resolution,), with_labels=False, pmin=ctx["pmin"], pmax=ctx["pmax"])
+        fr = frame_from_env(
+            env, resolutions=(resolution,), with_labels=False, pmin=ctx["pmin"], pmax=ctx["pmax"]
+        )
         grid = fr.grids[resolution].grid  # RGBO [4, N, N, N]
         ctx["grid"] = grid
         imgs = {n: c.rgb for n, c in fr.cameras.items()}

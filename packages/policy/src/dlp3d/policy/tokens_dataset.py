@@ -60,7 +60,8 @@ __all__ = [
 METHODS = method_names("particles")
 #: registry name of the frozen representation each particle method uses
 REPRESENTATION_MODEL = {n: POLICY_METHODS[n].representation for n in METHODS}
-TOKENS_FORMAT = 1
+#: 2: every frame encoded alone (:meth:`Representation.encode`); format-1 caches (batched) are not read
+TOKENS_FORMAT = 2
 
 
 def particle_tokens(p: Particles, view_ids: torch.Tensor | None = None, n_views: int = 0) -> torch.Tensor:
@@ -189,7 +190,17 @@ class Representation:
     @torch.no_grad()
     def encode(self, x: torch.Tensor, occ: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Model input -> ``(tokens [B, M, F], bg [B, G])``. 3d-dlp: ``x [B, 3, D, H, W]`` (+ ``occ``);
-        2d: ``x [B, V', 3, S, S]`` from :meth:`images_to_input`."""
+        2d: ``x [B, V', 3, S, S]`` from :meth:`images_to_input`.
+
+        Each frame is encoded on its own, as a batch of one — exactly as the live rollout encodes its one
+        frame per step — so a frame's tokens never depend on the frames batched with it: 3D-DLP-VC's
+        eval-mode k-means prior draws its samples from one seeded generator for the whole batch, and a frame
+        at position 3 of a batch of 16 gets other proposals (other particles) than the same frame alone."""
+        if x.shape[0] > 1:
+            parts = [
+                self.encode(x[i : i + 1], None if occ is None else occ[i : i + 1]) for i in range(len(x))
+            ]
+            return torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
         dev = next(self.model.parameters()).device
         if self.method == "3d-dlp":
             p = self.model.encode(x.to(dev), None if occ is None else occ.to(dev))
@@ -251,7 +262,7 @@ def _store_key(store) -> str:
 
 
 def _cache_paths(cache_dir: Path, rep: Representation, store, stride: int = 1) -> tuple[Path, Path]:
-    ident: dict[str, Any] = {"rep": rep.fingerprint(), "store": _store_key(store)}
+    ident: dict[str, Any] = {"rep": rep.fingerprint(), "store": _store_key(store), "format": TOKENS_FORMAT}
     if stride != 1:
         ident["stride"] = stride
     key = sha256_bytes(json.dumps(ident, sort_keys=True).encode())[:20]

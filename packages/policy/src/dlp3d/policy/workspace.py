@@ -24,7 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Workspace", "task_workspace", "box_of_run_config", "VOXEL_FRAME_DATASETS", "frames_subdir"]
+__all__ = [
+    "Workspace",
+    "task_workspace",
+    "box_of_run_config",
+    "workspace_of_checkpoint",
+    "VOXEL_FRAME_DATASETS",
+    "frames_subdir",
+]
 
 #: the registered datasets of fused robot voxel frames (dlp3d.policy.data)
 VOXEL_FRAME_DATASETS = ("mimicgen", "mimicgen-occ")
@@ -145,3 +152,19 @@ def _check_frames_box(ws: Workspace, frames: Path, where: str) -> None:
             f"{where}: its config names {ws.describe()} but its frames {frames} are fused onto "
             f"{st.pmin.tolist()} .. {st.pmax.tolist()}"
         )
+
+
+def workspace_of_checkpoint(path) -> Workspace:
+    """:func:`box_of_run_config` of the run config a representation checkpoint (a ``step_*`` directory or a
+    run folder) was trained with, read from its ``config.json`` (the weights are not loaded)."""
+    from dlp3d.core.io import read_json
+    from dlp3d.core.train.checkpoint import CONFIG_FILE, resolve_checkpoint
+    from dlp3d.core.train.config import RunConfig
+
+    step = resolve_checkpoint(path)
+    meta = read_json(step / CONFIG_FILE)
+    if "run_config" not in meta:
+        raise ValueError(
+            f"{step}: its {CONFIG_FILE} records no run config (not a dlp3d training checkpoint?)"
+        )
+    return box_of_run_config(RunConfig.from_dict(meta["run_config"]), where=f"representation {path}")

@@ -27,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--frames",
         required=True,
-        help="frame extraction directory (fused onto the representation's box); its demos file gives the states",
+        help="frame extraction directory (on the representation's box); its demos file gives the states",
     )
     parser.add_argument("--demos", help="demonstrations HDF5 (default: the one the frames' manifest names)")
     parser.add_argument("--heldout", default="val,test", help="held-out splits, comma separated (val,test)")
@@ -49,7 +49,10 @@ def run(args: argparse.Namespace) -> int:
 
     method, sep, path = args.representation.partition("=")
     if not sep:
-        print(f"dlp3d-eval probe: --representation {args.representation!r}: expected METHOD=PATH", file=sys.stderr)
+        print(
+            f"dlp3d-eval probe: --representation {args.representation!r}: expected METHOD=PATH",
+            file=sys.stderr,
+        )
         return 2
     n_threads = int(os.environ.get("DLP3D_THREADS", "0") or 0)
     if n_threads > 0:
@@ -63,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
     toks = {
         d: e["particles"].numpy()
         for d, e in zip(
-            train + held, build_token_episodes(rep, store, demos=train + held, progress=prog, stride=args.stride)
+            train + held,
+            build_token_episodes(rep, store, demos=train + held, progress=prog, stride=args.stride),
         )
     }
     poses, ks = true_object_poses(demos, train + held)

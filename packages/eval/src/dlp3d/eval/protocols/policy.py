@@ -9,9 +9,18 @@ For every (task, method) of a suite (methods: :data:`dlp3d.policy.methods.POLICY
 2. **representation** (particle methods): a checkpoint given with ``--representation METHOD=PATH``, else
    trained with the suite trainer on the registered frames dataset (:data:`REPRESENTATION_DATASET`) at the
    preset, in ``<out>/checkpoints/<task>/<model>/<config hash>/`` (reused by hash, resumed if interrupted);
+   **One workspace box** per voxel-particle method (:func:`policy_workspace`, :mod:`dlp3d.policy.workspace`):
+   a given representation's box is read from its checkpoint's run config; one trained here uses the
+   preset's crop of the reconstruction protocol (``cpu``: stack's ``tight`` 0.3 m box) — its frames are the
+   task's frames re-fused onto that box (``frames-<crop>``), and the token trajectories and every live
+   rollout frame are fused onto the same box (a mismatch is an error);
 3. **token trajectories** of every demo with the frozen representation (cached); the ``oracle`` method reads
    its tokens from the demos' stored simulator states instead (:mod:`dlp3d.policy.oracle`: no frames, no
    representation, no cameras in its rollouts);
+   **token probe** (3d-dlp, oracle; :mod:`dlp3d.policy.probe`): how well the true object positions and
+   yaws can be read out of the tokens of held-out demos, recorded in every result file (``probe``) and in
+   ``<out>/probes/``; above ``suite.probe_max_error`` (0.02 m: half a cube width) nothing is trained and no
+   rollout is run;
 4. **policy**: EC-Diffuser (particle and state tokens) or EquiDiff (``equidiff``) at the preset with the
    ``--set policy.model.X / policy.train.X`` overrides, in ``<out>/checkpoints/<task>/policy-<method>/<config
    hashes>-<data identity>/`` (reused / resumed); with ``policy.train.heldout_demos`` the action fit on the
@@ -59,6 +68,7 @@ __all__ = [
     "split_overrides",
     "policy_configs",
     "POLICY_OVERRIDE_PREFIXES",
+    "policy_workspace",
 ]
 
 SUITES = {
@@ -127,6 +137,13 @@ class PolicySuitePreset(Config):
         "labels are the clean actions); 0: noise-free demonstrations",
         compat=0.0,
     )
+    probe_max_error: float = doc(
+        0.02,
+        "token probe gate (dlp3d.policy.probe): no policy is trained and no rollout run when the objects' "
+        "positions read out of the tokens of held-out demos are off by more than this (metres, worst "
+        "object's RMSE; 0: measured and recorded, never refused)",
+        compat=0.02,
+    )
 
 
 def get_suite_preset(preset: str) -> PolicySuitePreset:
@@ -144,8 +161,10 @@ def get_suite_preset(preset: str) -> PolicySuitePreset:
       coarse (steps of 20 points) — ``paper`` keeps 50. docs/POLICY.md has the measured results.
     - ``paper``: the paper's counts (200 demos, 64³, 50 rollouts per seed).
     """
-    if preset == "smoke":
-        return PolicySuitePreset(n_demos=3, resolution=16, image_size=64, n_rollouts=1, max_steps=16)
+    if preset == "smoke":  # the probe of 3 demos' tokens is recorded, not a gate
+        return PolicySuitePreset(
+            n_demos=3, resolution=16, image_size=64, n_rollouts=1, max_steps=16, probe_max_error=0.0
+        )
     if preset == "cpu":
         return PolicySuitePreset(n_demos=20, resolution=32, image_size=128, n_rollouts=5, max_steps=500)
     if preset == "paper":
@@ -186,9 +205,16 @@ def _ensure_demos(task: str, sp: PolicySuitePreset, root: Path, demos: str | Non
     return src
 
 
-def _ensure_frames(task: str, sp: PolicySuitePreset, root: Path, demos: str | None, progress: bool):
+def _ensure_frames(
+    task: str, sp: PolicySuitePreset, root: Path, demos: str | None, progress: bool, workspace=None
+):
+    """The task's frames (extracted on the task's box when missing); with a ``workspace``
+    (:class:`dlp3d.policy.workspace.Workspace`) of a named crop, those frames re-fused onto it (no
+    rendering) into ``<task>/frames-<crop>``, the directory the ``mimicgen`` datasets' ``crop`` reads."""
     from dlp3d.policy.frames.extract import extract_frames
+    from dlp3d.policy.frames.refuse import refuse_frames
     from dlp3d.policy.frames.store import FrameStore
+    from dlp3d.policy.workspace import frames_subdir
 
     src = _ensure_demos(task, sp, root, demos, progress)
     out = root / "mimicgen" / task / "frames"
@@ -203,7 +229,57 @@ def _ensure_frames(task: str, sp: PolicySuitePreset, root: Path, demos: str | No
             with_labels=False,
             progress=progress,
         )
-    return FrameStore(out)
+    if workspace is None or workspace.crop is None:
+        return FrameStore(out)
+    crop = root / "mimicgen" / task / frames_subdir(workspace)
+    if not (crop / "manifest.json").exists() or not FrameStore(crop).manifest.get("complete", False):
+        _log(f"{task}: re-fusing the frames onto the {workspace.describe()} -> {crop}")
+        refuse_frames(out, crop, workspace.pmin, workspace.pmax, progress=progress)
+    return FrameStore(crop)
+
+
+def _crop_override(overrides: list[str]) -> str | None:
+    """The crop named by a ``data.options.crop=...`` representation override (the last one), else None."""
+    found = None
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        if sep and key.strip() == "data.options.crop":
+            found = value.strip() or None
+    return found
+
+
+def policy_workspace(
+    method: str, task: str, preset: str, given: str | None = None, overrides: list[str] | None = None
+):
+    """The workspace box (:class:`dlp3d.policy.workspace.Workspace`) a voxel-particle method's
+    representation, its training tokens and its live rollout frames all use; ``None`` for the other methods
+    (image tokens, EquiDiff's voxels and the oracle's states keep the task's box).
+
+    A representation given with ``--representation`` (``given``): the box its checkpoint's run config was
+    trained on (an error where it has none). One trained here: the crop of a ``data.options.crop=...``
+    override, else the preset's crop for the representation's dataset (the reconstruction protocol's
+    :data:`dlp3d.eval.protocols.recon.CROP_DEFAULTS`, so both protocols train on the same frames) when that
+    crop has a box for the task, else the task's box."""
+    from dlp3d.policy.frames.refuse import CROPS
+    from dlp3d.policy.tokens_dataset import REPRESENTATION_MODEL
+    from dlp3d.policy.workspace import task_workspace, workspace_of_checkpoint
+
+    from .recon import CROP_DEFAULTS
+
+    m = get_method(method)
+    if m.tokens != "particles" or m.camera:
+        return None
+    if given is not None:
+        ws = workspace_of_checkpoint(given)
+        if ws.task != task:
+            raise ConfigError(f"--representation {method}={given}: trained on task {ws.task!r}, not {task!r}")
+        return ws
+    crop = _crop_override(list(overrides or []))
+    if crop is None:
+        crop = CROP_DEFAULTS.get(preset, {}).get(REPRESENTATION_DATASET[REPRESENTATION_MODEL[method]])
+        if crop is not None and task not in CROPS.get(crop, {}):
+            crop = None
+    return task_workspace(task, crop)
 
 
 def representation_run_config(
@@ -214,8 +290,10 @@ def representation_run_config(
     frames_root: Path,
     data_root: Path,
     overrides: list[str],
+    crop: str | None = None,
 ):
-    """The run config the protocol trains ``method``'s representation with (on the task's frames).
+    """The run config the protocol trains ``method``'s representation with (on the task's frames;
+    ``frames_root``: those fused onto the named ``crop`` when one is given, :func:`policy_workspace`).
 
     2D methods: the captured images (``sp.image_size``) are resized to the model's ``image_size`` by the
     dataset, with the function the token datasets and the live rollouts use
@@ -228,6 +306,10 @@ def representation_run_config(
     camera = get_method(method).camera
     if not camera:
         opts.append(f"data.resolution={sp.resolution}")
+        if (
+            crop is not None
+        ):  # recorded, so the checkpoint's config names the box (the frames are fused on it)
+            opts.append(f"data.options.crop={crop}")
     else:  # single view: the agentview images; multi-view: one shared model on both cameras' images
         opts.append(f"data.options.camera={camera}")
     cfg = get_run_config(model_name, REPRESENTATION_DATASET[model_name], preset, opts + list(overrides))
@@ -247,9 +329,12 @@ def _representation(
     overrides: list[str],
     data_root: Path,
     progress: bool,
+    workspace=None,
 ):
+    """``(frozen representation, checkpoint path)``: the given one, or one trained on ``store`` (the frames
+    on ``workspace``'s box); its box must be the store's (the tokens' frames) — the rollout fuses onto it."""
     from dlp3d.core.train import train
-    from dlp3d.policy.tokens_dataset import REPRESENTATION_MODEL, Representation
+    from dlp3d.policy.tokens_dataset import REPRESENTATION_MODEL, Representation, check_store_box
 
     from .runner import keyed_run_dir
 
@@ -257,11 +342,15 @@ def _representation(
     if method in given:
         ckpt = Path(given[method])
     else:
-        cfg = representation_run_config(method, task, preset, sp, store.root, data_root, overrides)
+        crop = workspace.crop if workspace is not None else None
+        cfg = representation_run_config(method, task, preset, sp, store.root, data_root, overrides, crop)
         ckpt = keyed_run_dir(out / "checkpoints" / task / model_name, cfg)
         _log(f"{task}/{method}: representation {model_name} -> {ckpt}")
         train(cfg, ckpt, resume=True, progress=progress)
     rep = Representation.load(method, ckpt, resolution=sp.resolution, cameras=tuple(store.cameras))
+    if workspace is not None and (rep.workspace is None or rep.workspace.to_dict() != workspace.to_dict()):
+        raise ValueError(f"{ckpt}: trained on {rep.workspace}, the protocol resolved {workspace.describe()}")
+    check_store_box(rep, store)
     return rep, str(ckpt)
 
 
@@ -365,6 +454,40 @@ def _split_heldout(eps: list, n: int, what: str) -> tuple[list, list]:
     return eps[:-n], eps[-n:]
 
 
+def _token_probe(
+    task: str, method: str, preset: str, eps: list, demos: Path, names: list[str], ws, sp, tcfg, out: Path
+) -> dict[str, Any] | None:
+    """The token probe (:mod:`dlp3d.policy.probe`) of ``eps`` (one token trajectory per demo of ``names``,
+    in order) against the demos' true object poses, fitted on all but the held-out demos (the policy's
+    ``heldout_demos`` when set, else the last tenth, at least one) and evaluated on those. Written to
+    ``<out>/probes/<preset>/<task>/<method>.json`` and returned; raises
+    :class:`dlp3d.policy.probe.ProbeRefusedError` above ``sp.probe_max_error``. ``None`` (no probe) with
+    fewer than two demos."""
+    from dlp3d.core.io import atomic_write_json
+    from dlp3d.policy.probe import check_probe, run_probe, true_object_poses
+
+    if len(eps) < 2:
+        _log(f"{task}/{method}: token probe skipped ({len(eps)} demo: nothing to hold out)")
+        return None
+    n_held = tcfg.heldout_demos if tcfg.heldout_demos > 0 else max(1, len(eps) // 10)
+    n_held = min(n_held, len(eps) - 1)
+    poses, ks = true_object_poses(demos, list(names))
+    toks = [e["particles"].numpy() for e in eps]
+    kind = "oracle" if ws is None else method
+    report = run_probe(toks[:-n_held], poses[:-n_held], toks[-n_held:], poses[-n_held:], ks, kind, ws)
+    report.update(threshold_m=float(sp.probe_max_error), heldout=list(names[-n_held:]))
+    atomic_write_json(out / "probes" / preset / task / f"{method}.json", report)
+    _log(
+        f"{task}/{method}: token probe on {n_held} held-out demos: position RMSE "
+        f"{', '.join(f'{v:.4f}' for v in report['position_rmse_m'])} m (mean-position reference "
+        f"{', '.join(f'{v:.4f}' for v in report['mean_position_rmse_m'])} m), nearest active particle "
+        f"{', '.join(f'{v:.4f}' for v in report['nearest_particle_m']['mean'])} m, yaw "
+        f"{', '.join(f'{v:.1f}' for v in report['yaw_error_deg'])} deg"
+    )
+    check_probe(report, float(sp.probe_max_error), f"{task}/{method}")
+    return report
+
+
 def run_task_method(
     task: str,
     method: str,
@@ -403,9 +526,10 @@ def run_task_method(
     files = {s: result_path(out, "policy", task, method, "", s, preset) for s in sp.seeds}
     done = []
     given_rep = (representation or {}).get(method)
+    ws = policy_workspace(method, task, preset, given_rep, ov["representation"])
     for s, f in files.items():
         if f.exists():
-            why = policy_result_drift(read_result(f), preset, task, method, sp, given_rep, mcfg, tcfg)
+            why = policy_result_drift(read_result(f), preset, task, method, sp, given_rep, mcfg, tcfg, ws)
             if not why:
                 done.append(s)
                 continue
@@ -420,11 +544,12 @@ def run_task_method(
     device = "cuda" if torch.cuda.is_available() else "cpu"
     data_root = preset_data_root(data_root, preset, sp)
     meta: dict[str, Any] = {"task": task, "method": method, "preset": preset}
+    probe: dict[str, Any] | None = None
     fit = fit_heldout = None
     heldout_curve: list[dict[str, float]] = []
     rep_ckpt = None
     if m.uses_cameras:
-        store = _ensure_frames(task, sp, data_root, demos, progress)
+        store = _ensure_frames(task, sp, data_root, demos, progress, ws)
         meta["frames"] = str(store.root)
     else:
         src = _ensure_demos(task, sp, data_root, demos, progress)
@@ -461,14 +586,32 @@ def run_task_method(
                 ov["representation"],
                 data_root,
                 progress,
+                ws,
             )
             eps = build_token_episodes(rep, store, cache_dir=out / "cache" / "tokens", progress=progress)
             meta.update(representation=rep_ckpt, text_encoder=TEXT_ENCODER_NONE)
+            if ws is not None:
+                probe = _token_probe(
+                    task,
+                    method,
+                    preset,
+                    eps,
+                    Path(store.manifest["source"]["file"]),
+                    store.demos,
+                    ws,
+                    sp,
+                    tcfg,
+                    out,
+                )
         else:  # simulator-state tokens from the demos' stored states
+            from dlp3d.policy.demos.hdf5 import DemoFile
             from dlp3d.policy.oracle import state_episodes
 
             eps = state_episodes(src, sp.n_demos, progress=progress)
             meta.update(text_encoder=TEXT_ENCODER_NONE)
+            with DemoFile(src) as df:
+                names = list(df.names)[: sp.n_demos]
+            probe = _token_probe(task, method, preset, eps, src, names, None, sp, tcfg, out)
         mcfg = mcfg.replace(
             particle_dim=int(eps[0]["particles"].shape[-1]),
             bg_dim=int(eps[0]["bg"].shape[-1]) if "bg" in eps[0] else 0,
@@ -532,6 +675,9 @@ def run_task_method(
             extra.update(action_fit_heldout=fit_heldout, action_fit_heldout_history=heldout_curve)
         if not m.uses_cameras:
             extra["demos"] = meta["demos"]
+        if ws is not None:
+            extra["workspace"] = ws.to_dict()
+        fields = {"probe": probe} if probe is not None else {}
         rec = make_result(
             **_result_meta(task, method, r.seed, preset, table),
             per_sample=per,
@@ -545,6 +691,7 @@ def run_task_method(
             train_git_revision=train_rev,
             wall_time_s={"train": t_train, "eval": r.seconds, "total": t_train + r.seconds},
             extra=extra,
+            **fields,
         )
         written.append(write_result(files[r.seed], rec))
         n_ok, n = sum(r.successes), len(r.successes)
@@ -602,13 +749,15 @@ def policy_config_drift(
     if not was.get("policy"):  # not recorded (or a test's stub): compare the rest
         was.pop("policy", None)
         now.pop("policy")
-    ignore = EXECUTION_FIELDS | DATA_WIDTH_FIELDS | _DERIVED_MODEL_FIELDS
+    ignore = EXECUTION_FIELDS | DATA_WIDTH_FIELDS | _DERIVED_MODEL_FIELDS | _GATE_FIELDS
     changed = config_diff(json.loads(json.dumps(was)), json.loads(json.dumps(now)), ignore, compat)
     return [f"{k}={json.dumps(v)}" for k, (v, _) in changed.items()]
 
 
 #: EquiDiff model fields the protocol sets from the task's data (the workspace box)
 _DERIVED_MODEL_FIELDS = frozenset({"policy.rotation_center_xy"})
+#: suite-preset fields that decide whether rollouts run, not what they measure
+_GATE_FIELDS = frozenset({"suite_preset.probe_max_error"})
 
 
 def policy_result_drift(
@@ -620,15 +769,24 @@ def policy_result_drift(
     given_rep: str | None,
     model=None,
     train=None,
+    workspace=None,
 ) -> list[str]:
     """Why an existing policy result is not this run's (empty: it is): another model or training config or
     suite preset (:func:`policy_config_drift`, compared with this run's configs: a run with a custom
-    ``suite_preset`` or ``--set`` overrides compares with those), or another representation checkpoint than
-    the one given with ``--representation``."""
+    ``suite_preset`` or ``--set`` overrides compares with those), another representation checkpoint than
+    the one given with ``--representation``, or (``workspace``: this run's, :func:`policy_workspace`)
+    another workspace box than the result's (recorded in ``extra.workspace``; none recorded: the task's)."""
     why = list(policy_config_drift(rec, preset, task, sp, model, train) or [])
     was_rep = (rec.get("extra") or {}).get("representation_checkpoint")
     if given_rep is not None and get_method(method).tokens == "particles" and was_rep != str(given_rep):
         why.append(f"representation {was_rep}")
+    if workspace is not None:  # a result written before the box was recorded used the task's box
+        from dlp3d.policy.workspace import Workspace, task_workspace
+
+        was = (rec.get("extra") or {}).get("workspace")
+        was_ws = task_workspace(task) if not was else Workspace(task, tuple(was["pmin"]), tuple(was["pmax"]))
+        if not workspace.same_box(was_ws.pmin, was_ws.pmax):
+            why.append(f"workspace {list(was_ws.pmin)} .. {list(was_ws.pmax)}")
     return why
 
 
@@ -669,6 +827,7 @@ def run_policy_protocol(
 ) -> int:
     """Runs the protocol; returns an exit status (0 ok, 1 some (task, method) failed, 2 unusable input)."""
     from dlp3d.core.data.registry import data_root as _data_root
+    from dlp3d.policy.probe import ProbeRefusedError
 
     if suite not in SUITES:
         raise ConfigError(f"unknown suite {suite!r}; choose one of {sorted(SUITES)}")
@@ -722,6 +881,9 @@ def run_policy_protocol(
                     demos=demos,
                     progress=progress,
                 )
+            except ProbeRefusedError as e:  # a measured refusal, not a crash: no traceback
+                _log(f"{task}/{method}: REFUSED ({e})")
+                status = 1
             except Exception as e:  # report and go on with the next (task, method)
                 import traceback
 

@@ -8,9 +8,10 @@ protocol measures, on frames of demos held out of everything the probe is fitted
     mapped from normalised coordinates to the world with the representation's workspace box
     (:mod:`dlp3d.policy.workspace`); no learning, so it says whether some particle sits on the object;
 (b) a **learned permutation-invariant probe** (:class:`AttentionProbe`: one learned query per object attends
-    over the frame's tokens, a small head reads position and ``(cos k psi, sin k psi)`` out of the pooled
-    value) fitted on the training demos' tokens: held-out position RMSE (metres) and yaw error (degrees of
-    ``psi`` after the object's ``k``-fold symmetry, ``k = 4`` for the cubes) per object, beside the RMSE of
+    over the frame's tokens, and a linear read-out of the attended tokens gives position and
+    ``(cos k psi, sin k psi)``) fitted on the training demos' tokens: held-out position RMSE (metres) and
+    yaw error (degrees of ``psi`` after the object's ``k``-fold symmetry, ``k = 4`` for the cubes) per
+    object, beside the RMSE of
     predicting each object's mean training position (``mean_position_rmse_m``: what tokens that carry
     nothing would give). It says whether the
     tokens *carry* the pose in a form a set model can use — what EC-Diffuser's transformer has to do.
@@ -129,23 +130,27 @@ def nearest_particle_error(positions: np.ndarray, active: np.ndarray, true_xyz: 
 
 class AttentionProbe(nn.Module):
     """``tokens [B, N, F]`` -> ``poses [B, M, 5]`` (standardised position (3), cos, sin): one learned query
-    per object, single-head attention over the tokens (no positional index: invariant to their order)."""
+    per object, single-head attention over the tokens (no positional index: invariant to their order).
+
+    Which tokens an object reads is nonlinear (keys from a small MLP); what it reads is linear in them (the
+    output is one linear map, shared by all objects, of the attention-weighted tokens), so a pose stored
+    linearly in a token — a particle's ``z_p`` on the object — is read out at placements the training demos
+    never had, instead of being memorised by a nonlinear head; sharing the map lets every object's frames
+    (a moving cube's many poses) determine it."""
 
     def __init__(self, n_features: int, n_objects: int, width: int = 64):
         super().__init__()
-        self.embed = nn.Sequential(nn.Linear(n_features, width), nn.GELU(), nn.Linear(width, width))
+        self.key = nn.Sequential(nn.Linear(n_features, width), nn.GELU(), nn.Linear(width, width))
         self.query = nn.Parameter(torch.randn(n_objects, width) / math.sqrt(width))
-        self.key = nn.Linear(width, width)
-        self.value = nn.Linear(width, width)
-        self.head = nn.Sequential(nn.Linear(width, width), nn.GELU(), nn.Linear(width, 5))
+        self.read = nn.Linear(n_features, 5)  # one linear read-out of a token, shared by the objects
         self.register_buffer("mean", torch.zeros(n_features))
         self.register_buffer("std", torch.ones(n_features))
 
     def forward(self, tokens: torch.Tensor) -> torch.Tensor:
-        h = self.embed((tokens - self.mean) / self.std)  # [B, N, W]
-        att = torch.einsum("mw,bnw->bmn", self.query, self.key(h)) / math.sqrt(h.shape[-1])
-        pooled = torch.einsum("bmn,bnw->bmw", att.softmax(-1), self.value(h))  # [B, M, W]
-        return self.head(pooled)
+        t = (tokens - self.mean) / self.std  # [B, N, F]
+        k = self.key(t)  # [B, N, W]
+        att = torch.einsum("mw,bnw->bmn", self.query, k).div(math.sqrt(k.shape[-1])).softmax(-1)
+        return torch.einsum("bmn,bnc->bmc", att, self.read(t))  # [B, M, 5]
 
 
 @dataclass

@@ -213,3 +213,37 @@ def test_policy_table_shows_stage_progress_columns(tmp_path):
     assert "| reach_grasp stage max ↑ (ours) |" in md
     row = next(line for line in md.splitlines() if line.startswith("| stack | 3D-DLP |"))
     assert "0.400 ± 0.141" in row and "0.0 ± 0.0" in row.replace("0.00", "0.0")
+
+
+def test_policy_table_shows_the_token_probe_only_where_results_have_one(tmp_path):
+    def rec(seed, method, probe):
+        r = make_result(
+            protocol="policy",
+            table="policy_mimicgen12",
+            dataset="stack",
+            paper_dataset="stack",
+            method=method,
+            paper_method={"3d-dlp": "3D-DLP", "2d-dlp": "2D-DLP single-view"}[method],
+            setting="",
+            seed=seed,
+            preset="smoke",
+            per_sample={"success_rate_pct": [0.0], "episode_steps": [500]},
+            higher_is_better={"episode_steps": False},
+            config={},
+            **({"probe": {"max_position_rmse_m": probe}} if probe is not None else {}),
+        )
+        write_result(result_path(tmp_path / "runs", "policy", "stack", method, "", seed, "smoke"), r)
+
+    rec(42, "2d-dlp", None)
+    build_leaderboard(tmp_path / "runs", tmp_path / "lb")
+    before = (tmp_path / "lb" / "policy_mimicgen12.md").read_bytes()
+    assert b"token probe" not in before  # no probe anywhere: the table as before
+    rec(42, "3d-dlp", 0.011)
+    rec(123, "3d-dlp", 0.013)
+    build_leaderboard(tmp_path / "runs", tmp_path / "lb")
+    md = (tmp_path / "lb" / "policy_mimicgen12.md").read_text()
+    assert "| token probe position RMSE m ↓ (ours) |" in md
+    row = next(line for line in md.splitlines() if line.startswith("| stack | 3D-DLP | stack / smoke"))
+    assert "| 0.012 ± 0.001 |" in row  # mean ± std of the seeds' 0.011, 0.013
+    row2 = next(line for line in md.splitlines() if line.startswith("| stack | 2D-DLP single-view | stack"))
+    assert row2.count("—") >= 1

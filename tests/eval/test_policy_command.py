@@ -138,6 +138,8 @@ def test_policy_protocol_end_to_end_smoke_resumes_and_supersedes(tmp_path):
         rec["per_sample"]
     )
     assert rec["train_git_revision"] == rec["git_revision"]  # trained and evaluated by this process
+    assert rec["extra"]["workspace"]["crop"] is None  # smoke: the task's box
+    assert rec["probe"]["workspace"] == rec["extra"]["workspace"] and rec["probe"]["n_heldout_demos"] == 1
     before = {p: p.read_bytes() for p in files}
     assert run_policy_protocol("mimicgen12", ["stack"], ["3d-dlp"], "smoke", **kw) == 0
     assert {p: p.read_bytes() for p in files} == before  # all seeds done: nothing rerun
@@ -223,6 +225,71 @@ def test_oracle_end_to_end_smoke_with_heldout_fit(tmp_path):
         15,
         30,
     ]
+    probe = rec["probe"]  # the oracle's tokens are the poses: the probe is exact on them
+    assert max(probe["nearest_particle_m"]["mean"]) < 1e-6 and probe["n_heldout_demos"] == 1
+    assert probe["threshold_m"] == 0.0  # smoke: recorded, not a gate
+    assert (tmp_path / "out" / "probes" / "smoke" / "stack" / "oracle.json").exists()
     before = {p: p.read_bytes() for p in files}
     assert run_policy_protocol("mimicgen12", ["stack"], ["oracle"], "smoke", **kw) == 0
     assert {p: p.read_bytes() for p in files} == before  # same overrides: every seed done
+
+
+def test_a_probe_above_the_threshold_refuses_the_rollouts(tmp_path, capsys):
+    """With a threshold no read-out can meet, nothing is trained and no rollout runs; the message names the
+    measured error, the threshold and the override."""
+    pytest.importorskip("robosuite")
+    sets = ["suite.probe_max_error=1e-9"]
+    kw = dict(out=tmp_path / "out", data_root=tmp_path / "data", progress=False, overrides=sets)
+    assert run_policy_protocol("mimicgen12", ["stack"], ["oracle"], "smoke", **kw) == 1
+    out = capsys.readouterr().out
+    assert "stack/oracle: REFUSED" in out and "above the 1e-09 m threshold" in out
+    assert "--set suite.probe_max_error=" in out
+    assert not (tmp_path / "out" / "results").exists()
+    assert not (tmp_path / "out" / "checkpoints").exists()  # no policy trained
+    rep = __import__("json").loads(
+        (tmp_path / "out" / "probes" / "smoke" / "stack" / "oracle.json").read_text()
+    )
+    assert f"{rep['max_position_rmse_m']:.4f} m RMSE" in out
+
+
+def test_one_workspace_box_per_representation():
+    """cpu: a 3d-dlp representation trained here uses the reconstruction protocol's tight crop (its run
+    config records it); smoke / paper, other tasks and the other methods keep the task's box and their
+    run configs (and folder hashes) as before; a result without a recorded box used the task's."""
+    from pathlib import Path
+
+    from dlp3d.eval.protocols.policy import (
+        policy_result_drift,
+        policy_workspace,
+        representation_run_config,
+    )
+    from dlp3d.policy.frames.refuse import crop_box
+
+    ws = policy_workspace("3d-dlp", "stack", "cpu")
+    assert ws.crop == "tight" and ws.same_box(*crop_box("stack", "tight"))
+    assert policy_workspace("3d-dlp", "stack", "smoke").crop is None
+    assert policy_workspace("3d-dlp", "stack", "paper").crop is None
+    assert policy_workspace("3d-dlp", "square", "cpu").crop is None  # no tight box for it
+    assert policy_workspace("3d-dlp", "stack", "cpu", overrides=["data.options.crop=tight"]).crop == "tight"
+    for m in ("2d-dlp", "2d-dlp-mv", "oracle", "equidiff"):
+        assert policy_workspace(m, "stack", "cpu") is None
+    sp = get_suite_preset("cpu")
+    args = ("3d-dlp", "stack", "cpu", sp, Path("/f"), Path("/d"), [])
+    full, tight = representation_run_config(*args), representation_run_config(*args, crop="tight")
+    assert "crop" not in full.data.options and tight.data.options["crop"] == "tight"
+    assert full.hash() != tight.hash()
+    from dlp3d.policy.ec_diffuser import get_policy_preset
+
+    _, train = get_policy_preset("cpu", "stack")
+    cfg = {"train": train.to_dict(), "suite_preset": sp.to_dict(), "policy": {}}
+    rec = {"method": "3d-dlp", "config": cfg, "extra": {}}
+    assert policy_result_drift(rec, "cpu", "stack", "3d-dlp", sp, None, workspace=ws) == [
+        "workspace [-0.3, -0.3, 0.79] .. [0.3, 0.3, 1.39]"
+    ]
+    task_box = policy_workspace("3d-dlp", "stack", "smoke")
+    assert policy_result_drift(rec, "cpu", "stack", "3d-dlp", sp, None, workspace=task_box) == []
+    rec["extra"]["workspace"] = ws.to_dict()
+    assert policy_result_drift(rec, "cpu", "stack", "3d-dlp", sp, None, workspace=ws) == []
+    # the probe's gate decides whether rollouts run, not what they measure: not a drift
+    rec["config"]["suite_preset"] = sp.replace(probe_max_error=0.05).to_dict()
+    assert policy_result_drift(rec, "cpu", "stack", "3d-dlp", sp, None, workspace=ws) == []

@@ -53,7 +53,23 @@ METRIC_LABEL = {
     "depth_mae_m": "depth MAE m ↓",
     "success_rate_pct": "success % ↑",
     "episode_steps": "episode steps ↓",
+    "probe_position_rmse_m": "token probe position RMSE m ↓",
 }
+#: a policy result's token probe (its ``probe`` block, ``dlp3d.policy.probe``) as a column: the worst
+#: object's held-out position RMSE of the learned read-out (results without a probe have no such column)
+PROBE_METRIC = "probe_position_rmse_m"
+
+
+def _metrics(r: dict[str, Any]) -> dict[str, Any]:
+    """The record's metrics, plus :data:`PROBE_METRIC` from its ``probe`` block when it has one."""
+    probe = r.get("probe")
+    if not isinstance(probe, dict) or probe.get("max_position_rmse_m") is None:
+        return r["metrics"]
+    return {**r["metrics"], PROBE_METRIC: {"mean": float(probe["max_position_rmse_m"])}}
+
+
+def _higher_is_better(r: dict[str, Any], metric: str) -> bool:
+    return False if metric == PROBE_METRIC else r.get("higher_is_better", {}).get(metric, True)
 
 
 def _label(metric: str) -> str:
@@ -168,10 +184,10 @@ def aggregate(results: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:
     out: dict[tuple, dict[str, Any]] = {}
     for key, by_seed in groups.items():
         recs = [by_seed[s] for s in sorted(by_seed)]
-        names = sorted({m for r in recs for m in r["metrics"]})
+        names = sorted({m for r in recs for m in _metrics(r)})
         metrics = {}
         for m in names:
-            vals = [r["metrics"][m]["mean"] for r in recs if m in r["metrics"]]
+            vals = [_metrics(r)[m]["mean"] for r in recs if m in _metrics(r)]
             vals = np.asarray([v for v in vals if v is not None], dtype=np.float64)
             if vals.size == 0:
                 metrics[m] = (None, None, 0)
@@ -184,9 +200,7 @@ def aggregate(results: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:
             "hardware": sorted({_hw(r.get("hardware", {})) for r in recs}),
             "dates": sorted({r.get("date", "?") for r in recs}),
             "git": sorted({_short_rev(r.get("train_git_revision") or r.get("git_revision")) for r in recs}),
-            "higher_is_better": {
-                m: r.get("higher_is_better", {}).get(m, True) for r in recs for m in r["metrics"]
-            },
+            "higher_is_better": {m: _higher_is_better(r, m) for r in recs for m in _metrics(r)},
         }
     return out
 

@@ -234,6 +234,41 @@ def test_oracle_end_to_end_smoke_with_heldout_fit(tmp_path):
     assert {p: p.read_bytes() for p in files} == before  # same overrides: every seed done
 
 
+def test_record_on_done_seeds_records_new_rollouts_without_retraining(tmp_path):
+    """--record after every seed is done: the finished policy is loaded (no training step), every seed's
+    episodes rerun and recorded; the result files are untouched and the rerun matches them."""
+    pytest.importorskip("robosuite")
+    pytest.importorskip("rerun")
+    import json
+
+    from dlp3d.eval.results import iter_results
+
+    kw = dict(out=tmp_path / "out", data_root=tmp_path / "data", progress=False)
+    assert run_policy_protocol("mimicgen12", ["stack"], ["oracle"], "smoke", **kw) == 0
+    files = sorted(p for p, _ in iter_results(tmp_path / "out" / "results"))
+    before = {p: p.read_bytes() for p in files}
+    ckpts = sorted((tmp_path / "out" / "checkpoints").rglob("step_*"))
+    assert run_policy_protocol("mimicgen12", ["stack"], ["oracle"], "smoke", record=True, **kw) == 0
+    assert {p: p.read_bytes() for p in files} == before
+    assert sorted((tmp_path / "out" / "checkpoints").rglob("step_*")) == ckpts  # nothing trained
+    rec_dir = tmp_path / "out" / "recordings" / "policy" / "smoke" / "stack"
+    assert (rec_dir / "oracle.rrd").stat().st_size > 0
+    summary = json.loads((rec_dir / "oracle.json").read_text())
+    assert sorted(summary["seeds"]) == ["123", "42", "456"]
+    assert all(v["matches_result_file"] for v in summary["seeds"].values())
+    # 16 smoke steps never stack: a failure strip of the 64-pixel agentview at each of the episode's plans
+    # (at most 6), no success strip
+    import math
+
+    from PIL import Image
+
+    from dlp3d.policy.ec_diffuser import get_policy_preset
+
+    assert [p.split("/")[-1] for p in summary["strips"]] == ["strip_failure_seed42_ep0.png"]
+    plans = math.ceil(16 / get_policy_preset("smoke", "stack")[0].n_exe_steps)
+    assert Image.open(summary["strips"][0]).size == (64 * min(6, plans), 64)
+
+
 def test_a_probe_above_the_threshold_refuses_the_rollouts(tmp_path, capsys):
     """With a threshold no read-out can meet, nothing is trained and no rollout runs; the message names the
     measured error, the threshold and the override."""

@@ -69,7 +69,9 @@ def episode_seed(seed: int, i: int) -> int:
 class RolloutRecorder:
     """A rerun recording of executed frames (fused voxels, camera images) and imagined plans."""
 
-    def __init__(self, path: str | Path, application_id: str = "dlp3d-rollout"):
+    def __init__(self, path: str | Path, application_id: str = "dlp3d-rollout", keep_frames: bool = False):
+        """``keep_frames``: also keep each episode's first-camera image at every replan in memory
+        (``frames[(seed, episode)]``, for :meth:`write_strips`)."""
         import rerun as rr
 
         self.rr = rr
@@ -78,6 +80,9 @@ class RolloutRecorder:
         self.rec = rr.RecordingStream(application_id)
         self.rec.save(str(self.path))
         self.plan_index = 0
+        self.keep_frames = keep_frames
+        self.frames: dict[tuple[int, int], list[np.ndarray]] = {}
+        self.seed = 0
 
     @staticmethod
     def _grid_points(grid: np.ndarray, occ: np.ndarray, pmin: np.ndarray, pmax: np.ndarray, thr: float = 0.5):
@@ -93,12 +98,34 @@ class RolloutRecorder:
         rr, rec = self.rr, self.rec
         rec.set_time("env_step", sequence=env_step)
         rec.set_time("episode", sequence=episode)
+        rec.set_time("seed", sequence=self.seed)
         grid = obs_ctx.get("grid")
         if grid is not None:
             xyz, rgb = self._grid_points(grid[:3], grid[3], obs_ctx["pmin"], obs_ctx["pmax"])
             rec.log("executed/voxels", rr.Points3D(xyz, colors=rgb, radii=0.004))
-        for name, img in obs_ctx.get("images", {}).items():
-            rec.log(f"executed/camera/{name}", rr.Image(img))
+        images = obs_ctx.get("images", {})
+        for name, img in images.items():  # JPEG: a recording of many episodes stays a few MB
+            rec.log(f"executed/camera/{name}", rr.Image(img).compress(jpeg_quality=80))
+        if self.keep_frames and images:
+            self.frames.setdefault((self.seed, episode), []).append(next(iter(images.values())))
+
+    def write_strips(self, out_dir: str | Path, runs: Sequence[SeedResult], n: int = 6) -> list[Path]:
+        """PNG strips of ``n`` evenly spaced kept frames (first camera) of the first successful and the
+        first failed episode of ``runs`` (those that exist): ``strip_success_seed<S>_ep<I>.png`` /
+        ``strip_failure_...``. Returns the files written."""
+        from PIL import Image
+
+        out: list[Path] = []
+        for want, label in ((True, "success"), (False, "failure")):
+            hit = next(((r.seed, i) for r in runs for i, ok in enumerate(r.successes) if ok == want), None)
+            if hit is None or not self.frames.get(hit):
+                continue
+            fr = self.frames[hit]
+            pick = [fr[int(round(j))] for j in np.linspace(0, len(fr) - 1, min(n, len(fr)))]
+            path = Path(out_dir) / f"strip_{label}_seed{hit[0]}_ep{hit[1]}.png"
+            Image.fromarray(np.concatenate(pick, axis=1)).save(path, optimize=True)
+            out.append(path)
+        return out
 
     def log_plan(
         self,
@@ -210,16 +237,25 @@ class StateAgent:
     """EC-Diffuser on simulator-state tokens (the ``oracle`` method, :mod:`dlp3d.policy.oracle`): no cameras,
     the same token function as the training data's replay of the demos' stored states."""
 
-    def __init__(self, policy: ECDiffuserPolicy):
+    def __init__(self, policy: ECDiffuserPolicy, images: bool = False):
+        """``images``: also render the cameras into the context at every replan (for a recording; the
+        policy never sees them; the env must render)."""
         self.policy = policy.eval()
         self.n_exe = policy.cfg.n_exe_steps
         self.rep = None
+        self.images = images
 
     def observe(self, env) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
         from .oracle import state_observation
 
         spec = env.dlp3d_task
-        return state_observation(env), {"pmin": np.asarray(spec.pmin), "pmax": np.asarray(spec.pmax)}
+        obs = state_observation(env)
+        ctx: dict[str, Any] = {"pmin": np.asarray(spec.pmin), "pmax": np.asarray(spec.pmax)}
+        if self.images:
+            from .envs import capture_cameras
+
+            ctx["images"] = {n: c.rgb for n, c in capture_cameras(env).items()}
+        return obs, ctx
 
     def act(self, obs: dict[str, torch.Tensor], generator: torch.Generator):
         dev = next(self.policy.parameters()).device
@@ -328,13 +364,14 @@ def evaluate_seeds(
     progress: bool = True,
     on_seed_done: Callable[[SeedResult], None] | None = None,
     skip_seeds: Sequence[int] = (),
+    record_all: bool = False,
 ) -> list[SeedResult]:
     """Runs ``cfg.n_rollouts`` episodes for every seed of ``cfg.seeds`` in ``env`` (re-seeded and soft-reset
     per episode; the caller owns and closes it).
 
     ``on_seed_done`` is called after each seed (the protocol writes that seed's result file there, so a killed
     run resumes at the next seed); seeds in ``skip_seeds`` are not run. The recorder (if any) records the
-    first episode of the first seed run.
+    first episode of the first seed run, or every episode with ``record_all``.
     """
     tune_malloc()  # each step's live encode reuses freed host blocks (measured 58–64 vs 88–101 ms per encode)
     results = []
@@ -345,12 +382,14 @@ def evaluate_seeds(
         res = SeedResult(s, [], [], 0.0)
         bar = tqdm(range(cfg.n_rollouts), desc=f"rollouts seed {s}", disable=not progress, dynamic_ncols=True)
         for i in bar:
+            if recorder is not None:
+                recorder.seed = s
             ep = run_episode(
                 env,
                 agent,
                 episode_seed(s, i),
                 cfg.max_steps,
-                recorder if (i == 0 and not results) else None,
+                recorder if (record_all or (i == 0 and not results)) else None,
                 episode=i,
             )
             res.successes.append(ep["success"])

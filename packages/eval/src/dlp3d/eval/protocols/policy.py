@@ -537,9 +537,12 @@ def run_task_method(
 
             moved = supersede(f)
             _log(f"{task}/{method} seed {s}: result made with {', '.join(why)}; kept as {moved.name}, rerun")
-    if len(done) == len(files):
+    rerecord = len(done) == len(files) and record
+    if len(done) == len(files) and not record:
         _log(f"{task}/{method}: all seeds done")
         return list(files.values())
+    if rerecord:  # the finished policy is loaded (0 training steps left), its rollouts rerun and recorded
+        _log(f"{task}/{method}: all seeds done; --record: recording new rollouts of the finished policy")
     t0 = time.time()
     device = "cuda" if torch.cuda.is_available() else "cpu"
     data_root = preset_data_root(data_root, preset, sp)
@@ -646,14 +649,21 @@ def run_task_method(
                 f"{task}/{method}: on {len(held_eps)} held-out demos: ratio {fit_heldout['ratio']:.3f}, "
                 f"gripper sign agreement {fit_heldout['gripper_sign_agreement']:.2f}"
             )
-        agent = ParticleAgent(rep, pol) if m.tokens == "particles" else StateAgent(pol)
+        agent = ParticleAgent(rep, pol) if m.tokens == "particles" else StateAgent(pol, images=record)
     t_train = time.time() - t0
     rcfg = RolloutConfig(
         seeds=list(sp.seeds), n_rollouts=sp.n_rollouts, max_steps=sp.max_steps, image_size=sp.image_size
     )
     rec_path = out / "recordings" / "policy" / preset / task / f"{method}.rrd"
-    recorder = RolloutRecorder(rec_path) if record else None
-    env = make_env(task, seed=0, image_size=sp.image_size, render_cameras=m.uses_cameras)
+    recorder = RolloutRecorder(rec_path, keep_frames=rerecord) if record else None
+    # a recording shows the cameras (rendering does not change the simulation: same episodes)
+    env = make_env(task, seed=0, image_size=sp.image_size, render_cameras=m.uses_cameras or record)
+    if rerecord:
+        try:
+            return _rerecord(env, agent, rcfg, recorder, files, rec_path, progress)
+        finally:
+            env.close()
+            recorder.close()
     written: list[Path] = [files[s] for s in done]
     cfg_dict = {"suite_preset": sp.to_dict(), "policy": mcfg.to_dict(), "train": tcfg.to_dict()}
     train_rev = checkpoint_revision(res.checkpoint)
@@ -706,6 +716,35 @@ def run_task_method(
         if recorder is not None:
             recorder.close()
     return written
+
+
+def _rerecord(env, agent, rcfg, recorder, files: dict, rec_path: Path, progress: bool) -> list[Path]:
+    """Reruns every seed's episodes (the result files' episode seeds) of a finished policy, recording each
+    one, and writes ``<recording>.json`` beside the recording: per seed the episodes' success and steps, and
+    whether they match the seed's result file (they should: the rollouts are seeded). No result file is
+    written or changed. Returns the result files."""
+    from dlp3d.core.io import atomic_write_json
+    from dlp3d.eval.results import read_result
+    from dlp3d.policy.rollout import evaluate_seeds
+
+    t0 = time.time()
+    runs = evaluate_seeds(env, agent, rcfg, recorder=recorder, progress=progress, record_all=True)
+    summary: dict[str, Any] = {"recording": rec_path.name, "seeds": {}, "seconds": round(time.time() - t0, 1)}
+    for r in runs:
+        per = read_result(files[r.seed])["per_sample"]
+        was = [v >= 50.0 for v in per["success_rate_pct"]]
+        summary["seeds"][str(r.seed)] = {
+            "success": [bool(v) for v in r.successes],
+            "steps": [int(v) for v in r.steps],
+            "matches_result_file": was == [bool(v) for v in r.successes]
+            and [int(v) for v in per["episode_steps"]] == [int(v) for v in r.steps],
+        }
+        _log(f"seed {r.seed}: recorded {len(r.successes)} episodes, success {r.rate_pct:.1f}%")
+    atomic_write_json(rec_path.with_suffix(".json"), summary)
+    if recorder.frames:
+        summary["strips"] = [str(p) for p in recorder.write_strips(rec_path.parent, runs)]
+        atomic_write_json(rec_path.with_suffix(".json"), summary)
+    return list(files.values())
 
 
 def policy_config_drift(

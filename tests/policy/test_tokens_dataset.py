@@ -99,5 +99,5 @@ def test_representation_load_reads_the_trained_run(store, tmp_path):
     ref, _ = load_trained(res.checkpoint, device="cpu")
     for (k, a), (_, b) in zip(rep.model.state_dict().items(), ref.state_dict().items(), strict=True):
         assert torch.equal(a, b), k
-    with pytest.raises(ValueError, match="resolution"):
-        Representation.load("3d-dlp", tmp_path / "rep", device="cpu")  # 3d-dlp needs the grid side
+    with pytest.raises(ValueError, match="'mimicgen-rgbd', not on robot voxel frames"):
+        Representation.load("3d-dlp", tmp_path / "rep", device="cpu")  # 3d-dlp needs a voxel box

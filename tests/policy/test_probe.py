@@ -86,13 +86,14 @@ def test_probe_is_exact_on_oracle_tokens_and_large_on_random_ones(demos):
     rep = run_probe(toks[:2], poses[:2], toks[2:], poses[2:], ks, "oracle", None, cfg)
     assert max(rep["nearest_particle_m"]["mean"]) < 1e-6  # the tokens are the positions
     assert rep["max_position_rmse_m"] < 0.5 * PROBE_MAX_ERROR_M  # the learned read-out finds them too
-    assert max(rep["yaw_error_deg"]) < 5.0
+    assert max(rep["yaw_error_deg"]) < 5.0 and max(rep["position_rmse_first_m"]) < 0.5 * PROBE_MAX_ERROR_M
     check_probe(rep, PROBE_MAX_ERROR_M)  # passes the gate
     # tokens that carry nothing: the read-out is no better than the mean training position
     g = np.random.default_rng(0)
     rnd = [g.normal(size=t.shape).astype(np.float32) for t in toks]
     bad = run_probe(rnd[:2], poses[:2], rnd[2:], poses[2:], ks, "oracle", None, cfg)
     assert bad["max_position_rmse_m"] > PROBE_MAX_ERROR_M
+    assert max(bad["position_rmse_first_m"]) > PROBE_MAX_ERROR_M
     assert bad["max_position_rmse_m"] > 0.5 * max(bad["mean_position_rmse_m"])
     assert bad["max_position_rmse_m"] > 10 * rep["max_position_rmse_m"]
     with pytest.raises(ProbeRefusedError) as e:

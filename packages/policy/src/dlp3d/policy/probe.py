@@ -11,7 +11,8 @@ protocol measures, on frames of demos held out of everything the probe is fitted
     over the frame's tokens, and a linear read-out of the attended tokens gives position and
     ``(cos k psi, sin k psi)``) fitted on the training demos' tokens: held-out position RMSE (metres) and
     yaw error (degrees of ``psi`` after the object's ``k``-fold symmetry, ``k = 4`` for the cubes) per
-    object, beside the RMSE of
+    object (and the position RMSE on each demo's first tenth of frames, before the arm moves: a read-out
+    can otherwise find an object from the arm the demonstrator steered towards it), beside the RMSE of
     predicting each object's mean training position (``mean_position_rmse_m``: what tokens that carry
     nothing would give). It says whether the
     tokens *carry* the pose in a form a set model can use — what EC-Diffuser's transformer has to do.
@@ -217,12 +218,24 @@ def yaw_error_deg(pred_cs: np.ndarray, true_cs: np.ndarray, ks: Sequence[int]) -
 def evaluate_probe(
     probe: FittedProbe, tokens: Sequence[np.ndarray], poses: Sequence[np.ndarray], ks: Sequence[int]
 ) -> dict[str, list[float]]:
-    """Held-out ``position_rmse_m`` and ``yaw_error_deg`` (mean) per object."""
-    pred = np.concatenate([probe.predict(t) for t in tokens])
+    """Held-out ``position_rmse_m`` and ``yaw_error_deg`` (mean) per object over all frames, and
+    ``position_rmse_first_m`` over each demo's first tenth of frames (at least one): before the arm has moved
+    towards an object, so its position must come from the object's own tokens, not from the arm's pose the
+    demonstrator chose for it — what a policy needs to start the reach."""
+    preds = [probe.predict(t) for t in tokens]
+    pred = np.concatenate(preds)
     true = np.concatenate([np.asarray(p, dtype=np.float64) for p in poses])
     rmse = np.sqrt(((pred[..., :3] - true[..., :3]) ** 2).sum(-1).mean(0))
     yaw = yaw_error_deg(pred[..., 3:5], true[..., 3:5], ks).mean(0)
-    return {"position_rmse_m": rmse.tolist(), "yaw_error_deg": yaw.tolist()}
+    n0 = [max(1, len(p) // 10) for p in preds]
+    e0 = np.concatenate(
+        [((q[:n, :, :3] - np.asarray(p)[:n, :, :3]) ** 2).sum(-1) for q, p, n in zip(preds, poses, n0)]
+    )
+    return {
+        "position_rmse_m": rmse.tolist(),
+        "yaw_error_deg": yaw.tolist(),
+        "position_rmse_first_m": np.sqrt(e0.mean(0)).tolist(),
+    }
 
 
 def run_probe(
@@ -265,6 +278,7 @@ def run_probe(
         },
         "frames_without_active_token": n_empty,
         "position_rmse_m": learned["position_rmse_m"],
+        "position_rmse_first_m": learned["position_rmse_first_m"],
         "yaw_error_deg": learned["yaw_error_deg"],
         "max_position_rmse_m": float(max(learned["position_rmse_m"])),
         "mean_position_rmse_m": const.tolist(),

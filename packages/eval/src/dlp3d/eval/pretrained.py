@@ -32,34 +32,11 @@ def training_command(rec: dict[str, Any]) -> str:
     )
     auto = set(dataset_overrides(ds, preset))  # the protocol adds these itself
     sets = [o for o in rec.get("overrides") or [] if o not in auto]
+    one_seed = ["--preset", preset, "--seeds", "1", "--seed-offset", str(seed)]
     if proto == "recon":
-        cmd = [
-            "dlp3d-eval",
-            "recon",
-            "--dataset",
-            ds,
-            "--methods",
-            method,
-            "--preset",
-            preset,
-            "--seeds",
-            "1",
-            "--seed-offset",
-            str(seed),
-        ]
+        cmd = ["dlp3d-eval", "recon", "--dataset", ds, "--methods", method, *one_seed]
     elif proto.startswith("ablate/"):
-        cmd = [
-            "dlp3d-eval",
-            "ablate",
-            "--ablation",
-            proto.split("/", 1)[1],
-            "--preset",
-            preset,
-            "--seeds",
-            "1",
-            "--seed-offset",
-            str(seed),
-        ]
+        cmd = ["dlp3d-eval", "ablate", "--ablation", proto.split("/", 1)[1], *one_seed]
     else:
         cmd = ["dlp3d-eval", "train", "--model", method, "--dataset", ds, "--preset", preset]
         sets = [*sets, f"train.seed={seed}"]

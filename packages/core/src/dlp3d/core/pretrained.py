@@ -122,14 +122,18 @@ def _remedy(path: Path) -> str:
 
 
 def verify_pretrained(path: str | os.PathLike) -> dict[str, Any]:
-    """Checks a pretrained folder; returns its manifest or raises :class:`CorruptFileError`.
+    """Checks a pretrained folder; returns its manifest or raises :class:`CorruptFileError`."""
+    return _verified(Path(path))[0]
+
+
+def _verified(p: Path) -> tuple[dict[str, Any], dict[str, bytes]]:
+    """``(manifest, {file: bytes})`` of a pretrained folder, each file read once.
 
     Checked: the manifest's schema, version and own checksum; each listed file's size and SHA-256;
     ``config.json``'s signature (as the trainer checks it); and that the weights and trainer state are the
     bytes the trainer listed in ``config.json``."""
-    from dlp3d.core.train.checkpoint import _meta_checksum
+    from dlp3d.core.train.checkpoint import _meta_checksum, verify_listed_files
 
-    p = Path(path)
     mpath = p / MANIFEST
     if not mpath.is_file():
         raise CorruptFileError(mpath, "missing (not a pretrained checkpoint folder)", _remedy(p))
@@ -145,22 +149,8 @@ def verify_pretrained(path: str | os.PathLike) -> dict[str, Any]:
     if m.get("checksum") != _manifest_checksum(m):
         raise CorruptFileError(mpath, "checksum mismatch (the manifest was edited or damaged)", _remedy(p))
     files = m.get("files") or {}
-    for fname in PACKED_FILES:
-        fpath, expect = p / fname, files.get(fname)
-        if expect is None:
-            raise CorruptFileError(mpath, f"lists no checksum for {fname}", _remedy(p))
-        if not fpath.is_file():
-            raise CorruptFileError(fpath, "missing from the pretrained checkpoint", _remedy(p))
-        data = fpath.read_bytes()
-        if len(data) != expect["bytes"]:
-            raise CorruptFileError(
-                fpath, f"size mismatch: {len(data)} bytes, the manifest says {expect['bytes']}", _remedy(p)
-            )
-        if sha256_bytes(data) != expect["sha256"]:
-            raise CorruptFileError(
-                fpath, "SHA-256 mismatch with the manifest (the file is corrupt)", _remedy(p)
-            )
-    meta = read_json(p / "config.json")
+    blobs = verify_listed_files(p, files, PACKED_FILES, mpath, "pretrained checkpoint", _remedy(p))
+    meta = _json_blob(blobs["config.json"], p / "config.json")
     if not isinstance(meta, dict) or meta.get("checksum") != _meta_checksum(meta):
         raise CorruptFileError(p / "config.json", "checkpoint config signature mismatch", _remedy(p))
     for fname in ("model.safetensors", "trainer_state.json"):
@@ -168,11 +158,13 @@ def verify_pretrained(path: str | os.PathLike) -> dict[str, Any]:
             raise CorruptFileError(
                 p / fname, "not the file the trainer wrote (config.json lists another SHA-256)", _remedy(p)
             )
-    return m
+    return m, blobs
 
 
-def resolve_pretrained(name: str, root: str | os.PathLike | None = None) -> Path:
-    """The verified folder of ``pretrained:<method>/<dataset>`` (the prefix is optional).
+def resolve_pretrained(name: str, root: str | os.PathLike | None = None, *, verify: bool = True) -> Path:
+    """The verified folder of ``pretrained:<method>/<dataset>`` (the prefix is optional); ``verify=False``
+    for a caller that verifies the folder itself right after (the checkpoint loader), so its files are read
+    and hashed once.
 
     Raises :class:`UnknownPretrainedError` (listing the known names) or :class:`CorruptFileError`."""
     short = _strip(str(name))
@@ -186,16 +178,24 @@ def resolve_pretrained(name: str, root: str | os.PathLike | None = None) -> Path
             f"unknown pretrained checkpoint {PREFIX}{short!s} under {base}; known: {listing}"
         )
     path = base / short
-    verify_pretrained(path)
+    if verify:
+        verify_pretrained(path)
     return path
 
 
 def read_pretrained(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, bytes]]:
     """``(config.json content, {file: bytes})`` of a verified pretrained folder, for the checkpoint loader."""
     p = Path(path)
-    verify_pretrained(p)
-    blobs = {f: (p / f).read_bytes() for f in PACKED_FILES if f != "config.json"}
-    return read_json(p / "config.json"), blobs
+    _, blobs = _verified(p)
+    return _json_blob(blobs.pop("config.json"), p / "config.json"), blobs
+
+
+def _json_blob(data: bytes, path: Path) -> Any:
+    """JSON from bytes already read and checksummed, as :func:`~dlp3d.core.io.read_json` reports errors."""
+    try:
+        return json.loads(data.decode("utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CorruptFileError(path, f"not valid JSON ({e})") from e
 
 
 def pack_pretrained(

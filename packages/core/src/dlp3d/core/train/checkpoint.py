@@ -381,6 +381,40 @@ def _remedy(path: Path) -> str:
     )
 
 
+def verify_listed_files(
+    folder: Path,
+    listing: dict[str, Any],
+    names: tuple[str, ...] | list[str],
+    listed_in: Path,
+    what: str,
+    remedy: str,
+) -> dict[str, bytes]:
+    """Reads each of ``names`` from ``folder`` once and checks it against ``listing`` (``{name: {"bytes",
+    "sha256"}}``, written by ``listed_in``); returns ``{name: bytes}`` or raises :class:`CorruptFileError`
+    naming the file. ``what`` names the folder in messages ("checkpoint", "pretrained checkpoint")."""
+    blobs = {}
+    for fname in names:
+        fpath = folder / fname
+        expect = listing.get(fname)
+        if expect is None:
+            raise CorruptFileError(listed_in, f"lists no checksum for {fname}", remedy)
+        if not fpath.is_file():
+            raise CorruptFileError(fpath, f"missing from the {what}", remedy)
+        data = fpath.read_bytes()
+        if len(data) != expect["bytes"]:
+            raise CorruptFileError(
+                fpath,
+                f"truncated or padded: {len(data)} bytes, {listed_in.name} says {expect['bytes']}",
+                remedy,
+            )
+        if sha256_bytes(data) != expect["sha256"]:
+            raise CorruptFileError(
+                fpath, f"SHA-256 mismatch with {listed_in.name} (the file is corrupt)", remedy
+            )
+        blobs[fname] = data
+    return blobs
+
+
 def _read_verified(path: Path) -> tuple[dict[str, Any], dict[str, bytes]]:
     from dlp3d.core.pretrained import is_pretrained_dir, read_pretrained
 
@@ -405,22 +439,7 @@ def _read_verified(path: Path) -> tuple[dict[str, Any], dict[str, bytes]]:
         raise CorruptFileError(
             cfg_path, "checksum mismatch (the file was modified or damaged)", _remedy(path)
         )
-    blobs = {}
-    for fname in _DATA_FILES:
-        fpath = path / fname
-        expect = meta.get("files", {}).get(fname)
-        if expect is None:
-            raise CorruptFileError(cfg_path, f"lists no checksum for {fname}", _remedy(path))
-        if not fpath.is_file():
-            raise CorruptFileError(fpath, "missing from the checkpoint", _remedy(path))
-        data = fpath.read_bytes()
-        if len(data) != expect["bytes"]:
-            raise CorruptFileError(
-                fpath, f"truncated or padded: {len(data)} bytes, expected {expect['bytes']}", _remedy(path)
-            )
-        if sha256_bytes(data) != expect["sha256"]:
-            raise CorruptFileError(fpath, "SHA-256 mismatch (the file is corrupt)", _remedy(path))
-        blobs[fname] = data
+    blobs = verify_listed_files(path, meta.get("files", {}), _DATA_FILES, cfg_path, "checkpoint", _remedy(path))
     return meta, blobs
 
 
@@ -445,10 +464,11 @@ def load_checkpoint(path: str | os.PathLike) -> CheckpointData:
 
 
 def _as_dir(path: str | os.PathLike) -> Path:
-    """``path`` as a directory: a ``pretrained:`` name becomes its verified folder."""
+    """``path`` as a directory: a ``pretrained:`` name becomes its folder (verified by the caller, which
+    reads it: :func:`_read_verified`)."""
     from dlp3d.core.pretrained import is_pretrained_name, resolve_pretrained
 
-    return resolve_pretrained(os.fspath(path)) if is_pretrained_name(path) else Path(path)
+    return resolve_pretrained(os.fspath(path), verify=False) if is_pretrained_name(path) else Path(path)
 
 
 def resolve_checkpoint(path: str | os.PathLike) -> Path:

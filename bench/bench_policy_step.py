@@ -1,0 +1,150 @@
+"""EC-Diffuser training step (the cost that decides how long a policy can be trained on a CPU budget).
+
+    python bench/bench_policy_step.py [--particles 2,12,24] [--batch 16,64] [--preset cpu] [--bf16]
+                                      [--threads 1] [--reps 5] [--quick]
+
+One step is what ``dlp3d.policy.ec_diffuser.training`` does per iteration: draw a batch of windows, the
+diffusion loss (forward), backward, gradient clipping, AdamW and the EMA update. Tokens as for 3D-DLP-VC
+particles of width F = 12 (the oracle's M = 2 tokens are width 6; the width barely changes the cost), proprio
+10, background z_bg 4, actions 7, horizon 16 (the stack task), no language. The sequence is
+``H · (2 + [G > 0] + M)`` tokens: 240 at M = 12, so attention and the per-token MLPs both grow with M.
+
+Reported per configuration: seconds per step (median, wall and process CPU), FLOPs per step counted by
+``FlopCounterMode`` (matmuls and attention, forward and backward; element-wise ops not counted), the
+achieved FLOP/s (from process CPU time, which on this shared machine is what the work costs), and that as a fraction of a fp32 matmul microbenchmark run in the same process at the
+model's own width (``[B·S, d] @ [d, 4d]``, the MLP's first layer): the target is >= 60 % (issue 21).
+``--bf16`` adds the same step under bf16 autocast; on a CPU without native bf16 (no AMX / AVX-512-BF16) it is
+emulated and much slower, which this prints rather than hides.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import common  # noqa: F401  (sys.path)
+import torch
+from common import (
+    add_timing_args,
+    count_flops,
+    machine,
+    print_machine,
+    ratio,
+    record,
+    set_threads,
+    timeit,
+    timing_choice,
+)
+
+from dlp3d.policy.ec_diffuser.configuration_ec_diffuser import get_policy_preset
+from dlp3d.policy.ec_diffuser.modeling_ec_diffuser import ECDiffuserPolicy
+from dlp3d.policy.ec_diffuser.windows import WindowSampler
+
+F_PARTICLE, PROPRIO, BG, ACTION = 12, 10, 4, 7
+
+
+def episodes(m: int, n_eps: int = 8, length: int = 120) -> list[dict[str, torch.Tensor]]:
+    """Synthetic token episodes (the step's cost does not depend on the values)."""
+    g = torch.Generator().manual_seed(0)
+    return [
+        {
+            "action": torch.randn(length, ACTION, generator=g),
+            "particles": torch.randn(length, m, F_PARTICLE, generator=g),
+            "proprio": torch.randn(length, PROPRIO, generator=g),
+            "bg": torch.randn(length, BG, generator=g),
+        }
+        for _ in range(n_eps)
+    ]
+
+
+def make_step(preset: str, task: str, m: int, batch: int, bf16: bool):
+    """(step callable, policy, sequence length) of one training iteration at this configuration."""
+    cfg, tcfg = get_policy_preset(preset, task)
+    cfg = cfg.replace(particle_dim=F_PARTICLE, bg_dim=BG, proprio_dim=PROPRIO, action_dim=ACTION)
+    torch.manual_seed(0)
+    policy = ECDiffuserPolicy(cfg).train()
+    windows = WindowSampler(episodes(m), cfg.horizon)
+    policy.normalizer.fit(windows.episodes())
+    policy.update_ema(0.0)
+    opt = torch.optim.AdamW(policy.denoiser.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+    state = {"step": 0}
+
+    def step() -> None:
+        g = torch.Generator().manual_seed(state["step"])
+        state["step"] += 1
+        idx = torch.randint(0, len(windows), (batch,), generator=g)
+        b = windows.batch(idx, generator=g)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            loss = policy.compute_loss(b, generator=g)["loss"]
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if tcfg.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(policy.denoiser.parameters(), tcfg.grad_clip)
+        opt.step()
+        policy.update_ema(tcfg.ema_decay)
+
+    seq = cfg.horizon * (2 + (1 if BG else 0) + m)
+    return step, policy, seq
+
+
+def matmul_rate(rows: int, d: int, reps: int) -> float:
+    """Sustained fp32 FLOP/s of ``[rows, d] @ [d, 4d]`` (the MLP's first layer at the model's width)."""
+    a, w = torch.randn(rows, d), torch.randn(d, 4 * d)
+    t = timeit(lambda: a @ w, max(reps, 5) * 4)
+    return 2.0 * rows * d * 4 * d / t.cpu
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", default="cpu", help="policy preset (model width / depth)")
+    ap.add_argument("--task", default="stack")
+    ap.add_argument("--particles", default="2,12,24", help="M values, comma separated")
+    ap.add_argument("--batch", default="16,64", help="batch sizes, comma separated")
+    ap.add_argument("--bf16", action="store_true", help="also time the step under bf16 autocast")
+    add_timing_args(ap, "1 thread, 3 repetitions, M = 12, batch 16", threads="1")
+    a = ap.parse_args(argv)
+    print_machine()
+    native_bf16 = machine()["amx_bf16"] or machine()["avx512_bf16"]
+    threads, reps = timing_choice(a)
+    ms = [12] if a.quick else [int(s) for s in a.particles.split(",")]
+    bs = [16] if a.quick else [int(s) for s in a.batch.split(",")]
+    recs = []
+    for thr in threads:
+        set_threads(thr)
+        for m in ms:
+            for b in bs:
+                step, policy, seq = make_step(a.preset, a.task, m, b, bf16=False)
+                flops = count_flops(step)
+                t = timeit(step, reps)
+                d = policy.cfg.hidden_dim
+                peak = matmul_rate(b * seq, d, reps)
+                rate = flops / t.cpu
+                rec = {
+                    "preset": a.preset,
+                    "particles": m,
+                    "batch": b,
+                    "threads": thr,
+                    "seq": seq,
+                    "flops": flops,
+                    "flops_per_s": rate,
+                    "matmul_flops_per_s": peak,
+                    "fraction": rate / peak,
+                    "timing": t,
+                }
+                line = (
+                    f"step {a.preset} M {m:>2} batch {b:>2} {thr}t (S {seq}): {t.fmt('ms')}; "
+                    f"{flops / 1e9:.2f} GFLOP/step, {rate / 1e9:.1f} GFLOP/s = "
+                    f"{rate / peak:.0%} of matmul ({peak / 1e9:.1f} GFLOP/s)"
+                )
+                if a.bf16:
+                    step16, _, _ = make_step(a.preset, a.task, m, b, bf16=True)
+                    t16 = timeit(step16, reps)
+                    rec["timing_bf16"] = t16
+                    line += f"; bf16 autocast {t16.fmt('ms')} ({ratio(t.cpu, t16.cpu)} of fp32"
+                    line += ", native bf16)" if native_bf16 else ", emulated: no AMX / AVX-512-BF16)"
+                recs.append(record("policy_step", **rec))
+                print(line, flush=True)
+    return recs
+
+
+if __name__ == "__main__":
+    main()

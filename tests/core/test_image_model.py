@@ -276,3 +276,50 @@ def test_selection_is_most_certain_first_and_explores_only_with_a_temperature():
     assert torch.equal(a, model.encode(x).z_p)
     with pytest.raises(Exception, match="selection_temperature"):
         _cfg(selection_temperature=-1.0).validate()
+
+
+@pytest.mark.parametrize("cls, model_cls", [(DLP3DDConfig, DLP3DD), (DLP2DConfig, DLP2D)])
+def test_transparency_warmup_keeps_particles_on_then_hands_off(cls, model_cls):
+    """For ``transparency_warmup`` training passes z_t = 1 in the decoder (and with
+    ``transparency_warmup_kl=false`` the z_t KL is left out of the total); the pass counter is part of the
+    state, so a reloaded model continues the warm-up; eval mode and a config without the option are
+    unaffected (same state-dict keys as before the option existed)."""
+    torch.manual_seed(0)
+    model = model_cls(_cfg(cls, transparency_warmup=2, transparency_warmup_kl=False)).train()
+    batch = _batch()
+    for step in range(3):
+        out = model(batch)
+        loss = model.loss(batch, out)
+        if step < 2:
+            assert torch.equal(out["z_t"], torch.ones_like(out["z_t"]))
+            assert loss["kl_transparency"] > 0  # logged, but not in the total:
+            assert torch.isclose(
+                loss["kl"],
+                loss["kl_kp"]
+                + loss["kl_offset"]
+                + loss["kl_scale"]
+                + loss["kl_depth"]
+                + model.cfg.beta_f * sum(v for k, v in loss.items() if k.startswith(("kl_f_", "kl_bg_"))),
+            )
+        else:
+            assert (out["z_t"] < 1).all()
+    assert int(model.train_steps) == 3
+    again = model_cls(model.cfg)
+    again.load_state_dict(model.state_dict())
+    assert int(again.train_steps) == 3
+    assert not (model.eval()(batch)["z_t"] == 1).all()
+    plain = model_cls(_cfg(cls))
+    assert "train_steps" not in plain.state_dict()
+    assert _cfg(cls).hash() == _cfg(cls, transparency_warmup=0, transparency_warmup_kl=True).hash()
+
+
+def test_alpha_bias_init_starts_glimpses_nearly_transparent():
+    torch.manual_seed(0)
+    model = DLP3DD(_cfg(alpha_bias_init=0.05)).eval()
+    alpha = model(_batch())["patches"][:, :, 0]
+    assert alpha.mean() < 0.12  # sigmoid(logit(0.05) + the conv's small weighted input)
+    default = DLP3DD(_cfg()).eval()(_batch())["patches"][:, :, 0]
+    assert 0.3 < default.mean() < 0.7
+    assert _cfg().hash() == _cfg(alpha_bias_init=None).hash() != _cfg(alpha_bias_init=0.05).hash()
+    with pytest.raises(Exception, match="alpha_bias_init"):
+        _cfg(alpha_bias_init=1.5).validate()

@@ -61,6 +61,27 @@ class ImageDLPConfig(Config):
     bg_mask_threshold: float = doc(
         0.2, "particles with z_t above this are masked out of the background input"
     )
+    transparency_warmup: int = doc(
+        0,
+        "training forward passes during which every particle is kept on (z_t = 1 in the decoder), so the "
+        "glimpse decoders learn shape and colour before the transparency gate can switch particles off (the "
+        "voxel models' field of the same name); 0 disables",
+        compat=0,
+    )
+    transparency_warmup_kl: bool = doc(
+        True,
+        "train the z_t posterior toward its Beta prior during the transparency warm-up; false starts the "
+        "z_t KL at the hand-off, so z_t leaves the warm-up near its initial value and the reconstruction "
+        "decides (the voxel models' field of the same name)",
+        compat=True,
+    )
+    alpha_bias_init: float | None = doc(
+        None,
+        "the glimpse decoder's alpha-logit bias starts at logit(this), so untrained glimpses are nearly "
+        "transparent instead of painting grey at alpha 0.5 over the background (the voxel models' field of "
+        "the same name); None = PyTorch's default init",
+        compat=None,
+    )
     # priors (paper appendix, prior table; glimpse_ratio 0.25 column)
     offset_prior_std: float = doc(
         0.2, "σ of the position-offset prior N(0, σ²) (0.1 for glimpse ratio 0.125)"
@@ -150,6 +171,10 @@ class ImageDLPConfig(Config):
         ):
             if not getattr(self, f) > 0:
                 raise ConfigError(f"{name}.{f}: must be > 0, got {getattr(self, f)}")
+        if self.transparency_warmup < 0:
+            raise ConfigError(f"{name}.transparency_warmup: must be >= 0, got {self.transparency_warmup}")
+        if self.alpha_bias_init is not None and not 0.0 < self.alpha_bias_init < 1.0:
+            raise ConfigError(f"{name}.alpha_bias_init: must be in (0, 1) or None, got {self.alpha_bias_init}")
         if min(self.transparency_prior) <= 0:
             raise ConfigError(f"{name}.transparency_prior: Beta concentrations must be > 0")
         for f in (

@@ -86,6 +86,9 @@ def image_dlp_losses(
     terms["kl_depth"] = (z_t * kl_depth).sum(1).mean()
     pa, pb = cfg.transparency_prior
     terms["kl_transparency"] = kl_beta(out["t_a"], out["t_b"], pa, pb).sum(1).mean()
+    kl_t = terms["kl_transparency"]
+    if not cfg.transparency_warmup_kl and out.get("in_warmup") is not None:
+        kl_t = torch.where(out["in_warmup"], torch.zeros_like(kl_t), kl_t)  # logged unmasked
     feat_kl = []
     for name, (mu, logvar) in out["feature_posteriors"].items():
         t = (z_t * kl_gaussian(mu, logvar, 0.0, cfg.feature_prior_std)).sum(1).mean()
@@ -103,7 +106,7 @@ def image_dlp_losses(
         + terms["kl_offset"]
         + terms["kl_scale"]
         + terms["kl_depth"]
-        + terms["kl_transparency"]
+        + kl_t
         + cfg.beta_f * torch.stack(feat_kl).sum()
     )
     terms["kl"] = kl_total

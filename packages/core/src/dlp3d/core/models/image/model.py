@@ -23,6 +23,7 @@ seeded by the trainer); in ``eval()`` mode the posterior means are used (Beta me
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -113,6 +114,14 @@ class ImageDLP(nn.Module):
         self.bg_dec = nn.ModuleDict(
             {b.name: BackgroundDecoder(cfg.d_bg, s, bg_w, h, b.colours) for b in branches}
         )
+        if cfg.alpha_bias_init is not None:
+            a0 = math.log(cfg.alpha_bias_init / (1.0 - cfg.alpha_bias_init))
+            for b in branches:
+                if b.has_alpha:
+                    with torch.no_grad():
+                        self.glimpse_dec[b.name].net.net[-1].bias[0] = a0
+        if cfg.transparency_warmup > 0:  # a persistent pass counter, so a resumed run continues the warm-up
+            self.register_buffer("train_steps", torch.zeros((), dtype=torch.long))
 
     # ------------------------------------------------------------------ input
     def _input(self, x: torch.Tensor, name: str = "x") -> torch.Tensor:
@@ -179,6 +188,10 @@ class ImageDLP(nn.Module):
             z_t = torch.distributions.Beta(att["t_a"], att["t_b"]).rsample()
         else:
             z_t = att["t_a"] / (att["t_a"] + att["t_b"])
+        in_warmup = None
+        if self.training and cfg.transparency_warmup > 0:  # warm-up: every particle on (no host sync)
+            in_warmup = self.train_steps < cfg.transparency_warmup
+            z_t = torch.where(in_warmup, torch.ones_like(z_t), z_t)
 
         # appearance glimpses at the posterior position/scale, one shared sampling call for all branches
         app = extract_glimpses(x, z_p, z_s, g)  # [B, M, C, g, g]
@@ -222,6 +235,7 @@ class ImageDLP(nn.Module):
             "z_s": z_s,
             "z_s_logit": z_s_logit,
             "z_t": z_t,
+            "in_warmup": in_warmup,
             "z_c": z_c,
             "z_f": z_f,
             "z_bg": z_bg,
@@ -273,6 +287,8 @@ class ImageDLP(nn.Module):
         x = self._input(batch["x"])
         enc = self._encode(x)
         dec = self._decode(enc["z_p"], enc["z_s"], enc["z_t"], enc["z_c"], enc["z_f"], enc["z_bg"])
+        if self.training and self.cfg.transparency_warmup > 0:
+            self.train_steps += 1
         return {**enc, **dec}
 
     def loss(self, batch: dict, out: dict) -> dict[str, torch.Tensor]:

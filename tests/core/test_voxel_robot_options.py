@@ -207,3 +207,52 @@ def test_cpu_preset_for_robot_frames_applies_the_robot_fields_over_the_defaults(
     assert rgb.static_background and rgb.occupied_weight == 20.0 and rgb.alpha_bias_init == 0.3
     assert occ.num_particles == 12 and occ.static_background and occ.occupied_weight != 20.0
     assert shapes.num_particles == 12 and not shapes.static_background
+
+
+def _slab_and_cube(R=16):
+    """A grey 'table' slab (z layers 0-1, every x, y) and a small red cube above one corner: ``x [1, 3, R³]``
+    and ``occ [1, 1, R³]`` (layout [B, C, D, H, W] with D = z)."""
+    x = torch.zeros(1, 3, R, R, R)
+    x[:, :, 0:2] = 0.5
+    x[:, 0, 3:6, 2:5, 2:5] = 1.0
+    occ = (x.sum(1, keepdim=True) > 0).float()
+    return x, occ
+
+
+def test_residual_prior_moves_proposals_off_what_the_background_explains():
+    from dlp3d.core.models.voxel.priors import kmeans_prior_rgb
+
+    x, occ = _slab_and_cube()
+    cube = torch.zeros(16, 16, 16, dtype=torch.bool)
+    cube[3:6, 2:5, 2:5] = True
+
+    def on_cube(p):  # proposals whose nearest voxel centre is a cube voxel
+        idx = ((p.kp[0] + 1) / 2 * 16 - 0.5).round().long().clamp(0, 15)  # (x, y, z) -> (W, H, D)
+        return int(cube[idx[:, 2], idx[:, 1], idx[:, 0]].sum())
+
+    g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    plain = kmeans_prior_rgb(x, occ, 8, generator=g())
+    # a residual that is 0 on the slab (the background paints it) and 1 on the cube
+    res = torch.zeros(1, 1, 16, 16, 16)
+    res[:, :, 3:6, 2:5, 2:5] = 1.0
+    weighted = kmeans_prior_rgb(x, occ, 8, generator=g(), voxel_weight=res + 1e-3)
+    assert on_cube(plain) <= 2 and on_cube(weighted) >= 5  # unweighted, the slab's 512 voxels outweigh the cube's 27
+    # the model computes the residual against its learned static background: one that paints the slab grey
+    cfg = tiny(static_background=True, prior_residual_floor=1e-3, num_proposals=8, num_particles=4)
+    m = DLP3DVoxel(cfg, (16, 16, 16)).eval()
+    with torch.no_grad():
+        m.bg_dec.out_conv.weight.zero_()
+        m.bg_dec.out_conv.bias.zero_()  # sigmoid(0) = 0.5: grey everywhere
+    r = m.background_residual(x)
+    assert torch.allclose(r[:, :, 0:2], torch.zeros_like(r[:, :, 0:2]))
+    assert torch.allclose(r[:, :, 3:6, 2:5, 2:5], torch.full((1, 1, 3, 3, 3), 0.75))  # (1-.5)²+2·(0-.5)²
+    assert on_cube(m.prior(x, occ)) >= 5
+    with pytest.raises(ConfigError, match="prior_residual_floor"):
+        tiny(prior_residual_floor=1e-3).validate()  # needs the static background
+    assert config_hash_of(tiny()) == config_hash_of(tiny(prior_residual_floor=None))
+
+
+def config_hash_of(cfg):
+    from dlp3d.core.config import config_hash
+
+    return config_hash(cfg)

@@ -128,6 +128,15 @@ class DLP3DVoxelConfig(Config):
         "(the table and walls), so nothing that moves (arm, cubes) can be explained by the background",
         compat=False,
     )
+    prior_residual_floor: float | None = doc(
+        None,
+        "rgb with static_background: the K-means prior weights each voxel by its L* times (floor + the squared "
+        "colour residual between the input and the learned static background), so proposals go where the "
+        "background does not already explain the scene (the moving arm and cubes) instead of onto the table, "
+        "which otherwise holds half the selected particles; the floor keeps every lit voxel a candidate "
+        "while the background is untrained. None = the paper's L* weights",
+        compat=None,
+    )
     bg_warmup: int = doc(
         0,
         "foreground first: training forward passes during which the background paints nothing (its colour "
@@ -232,6 +241,15 @@ class DLP3DVoxelConfig(Config):
             err("beta_kl_bg", "must be >= 0 (or None = beta_f)")
         if self.bg_out_init_std is not None and not self.bg_out_init_std > 0:
             err("bg_out_init_std", "must be > 0 (or None = the default init)")
+        if self.prior_residual_floor is not None:
+            if not self.prior_residual_floor > 0:
+                err("prior_residual_floor", "must be > 0 (or None = the paper's L* weights)")
+            if not (self.static_background and self.variant == "rgb" and self.prior == "kmeans"):
+                err(
+                    "prior_residual_floor",
+                    "needs variant='rgb', prior='kmeans' and static_background=true (the residual is taken "
+                    "against the one learned background volume)",
+                )
         if self.num_particles > self.num_proposals:
             raise ConfigError(
                 f"DLP3DVoxelConfig.num_particles: M={self.num_particles} must be <= "

@@ -137,8 +137,18 @@ class DLP3DVoxel(nn.Module):
             generator=gen,
         )
         if cfg.variant == "rgb":
+            if cfg.prior_residual_floor is not None:
+                kw["voxel_weight"] = self.background_residual(x) + cfg.prior_residual_floor
             return kmeans_prior_rgb(x, occ, cfg.num_proposals, **kw)
         return kmeans_prior_occ(x, cfg.num_proposals, **kw)
+
+    @torch.no_grad()
+    def background_residual(self, x: torch.Tensor) -> torch.Tensor:
+        """``[B, 1, D, H, W]``: Σ_c (x − c_bg)², the squared colour residual of ``x [B, 3, D, H, W]`` against
+        the static background's learned colour volume (z_bg ≡ 0), without gradients."""
+        z0 = x.new_zeros(1, self.cfg.d_bg)
+        bg = torch.sigmoid(self.bg_dec(z0).float())
+        return (x.float() - bg).pow(2).sum(1, keepdim=True)
 
     def _place_scale(self, z_s: torch.Tensor) -> torch.Tensor:
         """Half-extent used for glimpses and placement: sigmoid(z_s) clamped to [1e-3, max_scale]."""

@@ -337,8 +337,12 @@ def kmeans_prior_rgb(
     min_weight: float = 1e-3,
     fallback_var: float = 1.0,
     generator: torch.Generator | None = None,
+    voxel_weight: torch.Tensor | None = None,
 ) -> Proposals:
     """Appearance-aware K-means prior of RGB voxels ``x [B, 3, D, H, W]``.
+
+    ``voxel_weight [B, 1, D, H, W]`` ≥ 0 (optional) multiplies each kept voxel's L* weight (sampling, means
+    and covariances); the kept set itself is still the top-N_keep by L*.
 
     ``occ [B, 1, D, H, W]`` (the O of RGBO) restricts the candidates to occupied voxels; without it every
     voxel
@@ -356,6 +360,9 @@ def kmeans_prior_rgb(
         valid = score > -0.5  # padding rows are inert: zero weight, excluded from the whitening statistics
         pos = voxel_positions(idx.clamp(max=N - 1), (D, H, W))
         w = lab[..., 0].clamp_min(0.0) * valid
+        if voxel_weight is not None:
+            vw = voxel_weight.float().reshape(B, N)
+            w = w * torch.gather(vw, 1, idx.clamp(max=N - 1)).clamp_min(0.0)
         feats = torch.cat([lab, pos], dim=-1)
         return kmeans_proposals(
             pos,

@@ -9,7 +9,6 @@ own files (``dlp3d-eval data ply`` / ``rgbd``) are found from their manifests un
 
 from __future__ import annotations
 
-import importlib
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -57,7 +56,6 @@ class DatasetSpec:
 
 
 _DATASETS: dict[str, DatasetSpec] = {}
-_PROVIDERS = ("dlp3d.core.data.zoo", "dlp3d.policy.data")
 
 
 def data_root(root: str | os.PathLike | None = None) -> Path:
@@ -70,12 +68,10 @@ def register_dataset(spec: DatasetSpec) -> None:
 
 
 def _ensure_registered() -> None:
-    for mod in _PROVIDERS:
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError as e:
-            if e.name is None or not mod.startswith(e.name):
-                raise
+    """Loads every installed ``dlp3d.datasets`` entry point (core's datasets and the packages above it)."""
+    from dlp3d.core.plugins import load_plugins
+
+    load_plugins("dlp3d.datasets")
 
 
 _IMPORTED: dict[str, DatasetSpec] = {}
@@ -113,7 +109,12 @@ def get_dataset_spec(name: str, root: str | os.PathLike | None = None) -> Datase
         _discover_imported(root)
         if name in _IMPORTED:
             return _IMPORTED[name]
-        raise KeyError(f"unknown dataset {name!r}; available: {', '.join(list_datasets(imported=True))}")
+        from dlp3d.core.plugins import missing_plugins_hint
+
+        raise KeyError(
+            f"unknown dataset {name!r}; available: {', '.join(list_datasets(imported=True)) or 'none'}"
+            + missing_plugins_hint("dlp3d.datasets")
+        )
     return _DATASETS[name]
 
 

@@ -1,6 +1,7 @@
 """Registry of reconstruction models, by the names the CLI and protocols use.
 
-A model package registers each model once at import time::
+A model package registers each model once at import time, and declares the registering module as an entry
+point of the group ``dlp3d.models`` (:mod:`dlp3d.core.plugins`), which this registry loads on first use::
 
     register_model("3d-dlp-vc", DLP3DVCConfig, build_fn, presets_fn, kinds=("voxels",))
 
@@ -47,22 +48,22 @@ def register_model(
 
 
 def _ensure_all_registered() -> None:
-    # Importing the packages registers their models. Baselines are optional for core users.
-    import importlib
+    """Loads every installed ``dlp3d.models`` entry point (core's own models and the packages above it)."""
+    from dlp3d.core.plugins import load_plugins
 
-    for mod in ("dlp3d.core.models.zoo", "dlp3d.baselines"):
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError as e:
-            if e.name is None or not mod.startswith(e.name):
-                raise
+    load_plugins("dlp3d.models")
 
 
 def get_model_entry(name: str) -> ModelEntry:
     if name not in _MODELS:
         _ensure_all_registered()
     if name not in _MODELS:
-        raise UnknownModelError(f"unknown model {name!r}; available: {', '.join(list_models())}")
+        from dlp3d.core.plugins import missing_plugins_hint
+
+        raise UnknownModelError(
+            f"unknown model {name!r}; available: {', '.join(list_models()) or 'none'}"
+            + missing_plugins_hint("dlp3d.models")
+        )
     return _MODELS[name]
 
 

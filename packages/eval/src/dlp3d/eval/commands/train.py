@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import sys
 
@@ -22,13 +21,11 @@ batch size are global)."""
 
 
 def _register_all() -> None:
-    """Imports the packages that register models/datasets into the core registries (all optional)."""
-    for mod in ("dlp3d.baselines", "dlp3d.policy"):
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError as e:
-            if e.name is None or not mod.startswith(e.name):
-                raise
+    """Loads the installed packages' model and dataset registrations (entry points, :mod:`dlp3d.core.plugins`)."""
+    from dlp3d.core.plugins import GROUPS, load_plugins
+
+    for group in GROUPS:
+        load_plugins(group)
 
 
 def _listing() -> str:

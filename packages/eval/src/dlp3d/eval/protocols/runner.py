@@ -101,13 +101,14 @@ class JobOutcome:
 
 
 def import_plugins(plugins: tuple[str, ...] | list[str]) -> None:
-    """Imports the model/dataset packages (and any user plugin modules) so their registrations exist."""
-    for mod in ("dlp3d.baselines", "dlp3d.policy", "dlp3d.policy.data", *plugins):
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError as e:
-            if mod in plugins or e.name is None or not mod.startswith(e.name):
-                raise
+    """Loads the installed packages' registrations (entry points, :mod:`dlp3d.core.plugins`) and imports any
+    user plugin modules named on the command line."""
+    from dlp3d.core.plugins import GROUPS, load_plugins
+
+    for group in GROUPS:
+        load_plugins(group)
+    for mod in plugins:
+        importlib.import_module(mod)
 
 
 def run_config_for(job: Job):

@@ -11,8 +11,9 @@ particles of width F = 12 (the oracle's M = 2 tokens are width 6; the width bare
 
 Reported per configuration: seconds per step (median, wall and process CPU), FLOPs per step counted by
 ``FlopCounterMode`` (matmuls and attention, forward and backward; element-wise ops not counted), the
-achieved FLOP/s (from process CPU time, which on this shared machine is what the work costs), and that as a fraction of a fp32 matmul microbenchmark run in the same process at the
-model's own width (``[B·S, d] @ [d, 4d]``, the MLP's first layer): the target is >= 60 % (issue 21).
+achieved FLOP/s (from process CPU time, which on this shared machine is what the work costs), and that as a
+fraction of a fp32 matmul microbenchmark run in the same process at the model's own width (``[B·S, d] @ [d,
+4d]``, the MLP's first layer): the target is >= 60 % (issue 21).
 ``--bf16`` adds the same step under bf16 autocast; on a CPU without native bf16 (no AMX / AVX-512-BF16) it is
 emulated and much slower, which this prints rather than hides.
 """

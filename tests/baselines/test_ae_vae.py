@@ -118,6 +118,7 @@ def test_vae_kl_and_beta():
     assert torch.allclose(terms["loss"], terms["rec"] + 0.5 * kl, rtol=1e-5)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("modality", MODALITIES)
 @pytest.mark.parametrize("cls,cfg_cls", [(AEModel, AEConfig), (VAEModel, VAEConfig)])
 def test_overfit_loss_decreases(modality, cls, cfg_cls):

@@ -51,6 +51,7 @@ def test_shapes_and_terms():
     assert torch.equal(model.reconstruct(batch).recon, r.recon)  # deterministic evaluation
 
 
+@pytest.mark.slow
 def test_dvae_token_round_trip():
     torch.manual_seed(0)
     model = make().eval()
@@ -120,6 +121,7 @@ def test_slot_permutation_invariance():
     assert not torch.allclose(a.entity_masks, b.entity_masks, atol=1e-3)
 
 
+@pytest.mark.slow
 def test_overfit_loss_decreases():
     torch.manual_seed(0)
     model = make()

@@ -109,6 +109,7 @@ def test_registered_with_presets():
         ("slate", "test-bl-rgbd"),
     ],
 )
+@pytest.mark.slow
 def test_train_checkpoint_resume_reconstruct(tmp_path, model, dataset):
     cfg = get_run_config(model, dataset, "smoke", ["train.threads=1", "train.device=cpu", "train.steps=4"])
     res = train(cfg, tmp_path, progress=False)

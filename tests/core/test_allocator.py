@@ -4,6 +4,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 CODE = "from dlp3d.core.allocator import tune_malloc; a = tune_malloc(); b = tune_malloc(); print(a, b)"
 
 
@@ -20,6 +22,7 @@ def test_tune_malloc_idempotent_and_opt_out():
     assert _run({"DLP3D_MALLOC": "default"}) == "False False"
 
 
+@pytest.mark.slow
 def test_large_allocations_still_work_after_tuning():
     code = (
         "import torch; from dlp3d.core.allocator import tune_malloc; tune_malloc()\n"

@@ -18,6 +18,8 @@ from dlp3d.core.data.families import DEFAULT_FAMILY, FAMILIES, dataset_family
 from dlp3d.core.data.registry import DatasetSpec, get_dataset_spec
 from dlp3d.core.presets import get_run_config
 
+pytestmark = pytest.mark.slow  # expensive module fixtures (envs, demos, trained models, subprocesses)
+
 FAMILY = {
     "2d-generic-shapes": "generic-shapes",
     "generic-shapes-occ": "generic-shapes",
@@ -123,6 +125,8 @@ from dlp3d.core.data.registry import get_dataset_spec, list_registered
 from dlp3d.core.models.registry import get_model_entry, list_models
 from dlp3d.core.presets import get_run_config, list_presets
 from dlp3d.core.train.config import run_key
+
+pytestmark = pytest.mark.slow  # expensive module fixtures (envs, demos, trained models, subprocesses)
 
 families, keys = {}, {}
 for d in list_registered():

@@ -32,6 +32,7 @@ def test_registered_and_unavailable_with_instructions(tmp_path):
     assert ro.generate is not None and "ShapeNet" not in ro.summary.replace("not ShapeNet", "")
 
 
+@pytest.mark.slow
 def test_uw_converts_on_first_load(tmp_path):
     sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
     from test_external_uw import _write_uw

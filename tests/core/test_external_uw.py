@@ -75,6 +75,7 @@ def src(tmp_path_factory):
     return _write_uw(tmp_path_factory.mktemp("uw") / "rgbd-scenes-v2")
 
 
+@pytest.mark.slow
 def test_label_file_and_scene_reading(src):
     cloud = uw.read_uw_scene(src / "pc" / "01.ply", src / "pc" / "01.label")
     assert cloud.labels is not None and set(np.unique(cloud.labels)) == {TABLE, WALL, MUG, BOWL}
@@ -123,6 +124,7 @@ def test_ransac_plane_exact():
     assert np.allclose(np.cross(u, v), n_true) and abs(u @ v) < 1e-12
 
 
+@pytest.mark.slow
 def test_augmentations_collision_free_and_deterministic(src, tmp_path):
     cfg = uw.UWScenesConfig(resolutions=[16])
     out = uw.generate_rgbd_scenes_v2(tmp_path / "ds", src, cfg, progress=False)
@@ -164,6 +166,7 @@ def test_augmentations_collision_free_and_deterministic(src, tmp_path):
     assert s8.meta["bounds"] == s16.meta["bounds"] and s8.meta["n_objects"] == 3
 
 
+@pytest.mark.slow
 def test_malformed_inputs(src, tmp_path):
     bad = tmp_path / "bad"
     (bad / "pc").mkdir(parents=True)

@@ -157,6 +157,7 @@ def test_loss_terms_and_depth_validity_mask():
     assert torch.allclose(a, b) and a < t["rec_depth"]
 
 
+@pytest.mark.slow
 def test_a_few_optimiser_steps_reduce_the_loss():
     torch.manual_seed(0)
     model = DLP3DD(_cfg())

@@ -17,6 +17,7 @@ def rgbd_root(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model_name", ["3d-dlp-d", "2d-dlp"])
 def test_smoke_training_run_through_the_trainer(rgbd_root, tmp_path, model_name):
     overrides = [f"data.root={rgbd_root}", "train.steps=3", "train.seed=1"]

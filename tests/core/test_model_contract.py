@@ -38,9 +38,14 @@ def _batch(form: str, b: int = 2) -> dict:
     return {"x": x, "valid": torch.ones(b, 1, S, S, dtype=torch.bool), "index": torch.arange(b)}
 
 
+def _registered() -> list[str]:
+    """The suite's and plugins' models (not the ``test-*`` fixtures other test modules register)."""
+    return [n for n in list_models() if not n.startswith("test-")]
+
+
 def _cases():
     out = []
-    for name in list_models():
+    for name in _registered():
         kinds = get_model_entry(name).kinds
         for form, (_, kind, _, _) in FORMS.items():
             if kind in kinds:
@@ -58,7 +63,7 @@ def _build(name: str, form: str, seed: int = 0):
 
 def test_every_model_is_covered():
     names = {n for n, _ in _cases()}
-    assert names == set(list_models()) and {"3d-dlp-vc", "3d-dlp-v", "3d-dlp-d", "ae"} <= names
+    assert names == set(_registered()) and {"3d-dlp-vc", "3d-dlp-v", "3d-dlp-d", "ae"} <= names
 
 
 @pytest.mark.parametrize("name, form", _cases())

@@ -20,6 +20,7 @@ def test_each_package_declares_its_registrations():
         load_plugins("dlp3d.nothing")
 
 
+@pytest.mark.slow
 def test_the_registries_find_every_package_through_its_entry_points():
     # a fresh interpreter: nothing imported but core's registries
     code = (
@@ -36,7 +37,9 @@ def test_the_registries_find_every_package_through_its_entry_points():
 
 
 def test_core_source_names_no_package_above_it():
-    upward = re.compile(r"^\s*(from|import)\s+dlp3d\.(baselines|policy|eval)\b|import_module\(\s*[\"']dlp3d\.(baselines|policy|eval)")
+    upward = re.compile(
+        r"^\s*(from|import)\s+dlp3d\.(baselines|policy|eval)\b|import_module\(\s*[\"']dlp3d\.(baselines|policy|eval)"
+    )
     hits = [
         f"{p.relative_to(CORE)}:{i}"
         for p in CORE.rglob("*.py")

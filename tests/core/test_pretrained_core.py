@@ -86,6 +86,7 @@ def test_a_missing_file_and_an_unknown_name(tmp_path):
         resolve_pretrained("pretrained:tiny/nope", tmp_path / "pt")
 
 
+@pytest.mark.slow
 def test_core_loads_without_the_other_packages():
     code = (
         "import sys, dlp3d.core.pretrained, dlp3d.core.train.checkpoint; "

@@ -111,6 +111,7 @@ def voxel_ds(tmp_path_factory):
     return d
 
 
+@pytest.mark.slow
 def test_generic_shapes_is_deterministic_and_complete(voxel_ds, tmp_path):
     m = read_manifest(voxel_ds)
     assert m["counts"] == {"train": 2, "val": 1, "test": 1}
@@ -259,6 +260,7 @@ def test_cli_generates_generic_shapes(tmp_path):
     assert args._dataset == "generic-shapes-rgbd"
 
 
+@pytest.mark.slow
 def test_closer_camera_makes_the_objects_larger(tmp_path):
     """``camera_distance`` / ``camera_elevation`` reach the renderer and the manifest; a closer camera gives
     the objects a larger share of the pixels (the framing experiment of docs/EVALUATION.md, whose close

@@ -36,6 +36,7 @@ def _assert_bitwise(a: dict, b: dict) -> None:
         assert torch.equal(a[k], b[k]), k
 
 
+@pytest.mark.slow
 def test_train_logs_every_term_validates_and_checkpoints(tmp_path):
     cfg = tf.run_config(steps=7, eval_every=3, ckpt_every=3)
     res = train(cfg, tmp_path, progress=False)

@@ -62,6 +62,7 @@ def _train_rows(out):
     return [{k: v for k, v in r.items() if k != "elapsed_s"} for r in rows if r["split"] == "train"]
 
 
+@pytest.mark.slow
 def test_3d_dlp_vc_resumed_run_is_bitwise_identical(data_root, tmp_path):
     assert _run("3d-dlp-vc", tmp_path / "full", 4, data_root) == 0
     assert _run("3d-dlp-vc", tmp_path / "split", 2, data_root) == 0
@@ -89,6 +90,7 @@ def test_ae_baseline_trains_and_reconstructs(data_root, tmp_path):
     assert torch.isfinite(out.recon).all()
 
 
+@pytest.mark.slow
 def test_a_run_does_not_resume_on_regenerated_data(data_root, tmp_path, capsys):
     """The checkpoint records the data's manifest checksum; the same data root regenerated with other
     settings (here another generator seed) is refused with a message naming the checksum, and the

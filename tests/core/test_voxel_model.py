@@ -43,6 +43,7 @@ def scene(shape=(16, 16, 16), B=2, shift=0):
     return {"x": x, "occ": occ, "labels": labels, "index": torch.arange(B)}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shape", [(16, 16, 16), (32, 32, 32), (16, 24, 32)])
 @pytest.mark.parametrize("variant", ["rgb", "occ"])
 def test_shapes_and_protocol(shape, variant):

@@ -236,7 +236,9 @@ def test_residual_prior_moves_proposals_off_what_the_background_explains():
     res = torch.zeros(1, 1, 16, 16, 16)
     res[:, :, 3:6, 2:5, 2:5] = 1.0
     weighted = kmeans_prior_rgb(x, occ, 8, generator=g(), voxel_weight=res + 1e-3)
-    assert on_cube(plain) <= 2 and on_cube(weighted) >= 5  # unweighted, the slab's 512 voxels outweigh the cube's 27
+    assert (
+        on_cube(plain) <= 2 and on_cube(weighted) >= 5
+    )  # unweighted, the slab's 512 voxels outweigh the cube's 27
     # the model computes the residual against its learned static background: one that paints the slab grey
     cfg = tiny(static_background=True, prior_residual_floor=1e-3, num_proposals=8, num_particles=4)
     m = DLP3DVoxel(cfg, (16, 16, 16)).eval()

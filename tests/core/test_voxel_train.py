@@ -22,6 +22,7 @@ def _rows(path):
     return [json.loads(line) for line in path.read_text().splitlines() if '"train"' in line]
 
 
+@pytest.mark.slow
 def test_smoke_training_and_resume_is_exact(data_root, tmp_path):
     from dlp3d.core.presets import get_run_config
     from dlp3d.core.train import load_trained, train
@@ -56,6 +57,7 @@ def test_smoke_training_and_resume_is_exact(data_root, tmp_path):
     assert out.recon.shape == (1, 3, 16, 16, 16) and out.entity_masks.shape[1] == cfg.model.num_particles
 
 
+@pytest.mark.slow
 def test_edit_command_writes_before_after(data_root, tmp_path):
     import argparse
 
@@ -109,6 +111,7 @@ def test_edit_command_writes_before_after(data_root, tmp_path):
     assert edit_cmd.run(bad) == 2
 
 
+@pytest.mark.slow
 def test_training_logs_per_label_diagnostics_and_the_probe_scripts_read_them(
     data_root, tmp_path, load_script
 ):

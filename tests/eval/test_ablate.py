@@ -78,6 +78,7 @@ def test_setting_filter_and_the_leaderboard_label_of_an_ablation_row(tmp_path):
     assert label_fields(cfg, **kw)["preset_drift"] == ["train.lr=0.5"]
 
 
+@pytest.mark.slow
 def test_ablation_runs_end_to_end(tmp_path):
     _entry_or_skip("3d-dlp-v")
     plan = plan_ablation(

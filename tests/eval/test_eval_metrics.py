@@ -129,6 +129,7 @@ def test_fg_ari_hand_computed():
     assert math.isnan(foreground_ari(em, torch.tensor([[0, 0, -1, 0, 0, 0]])).item())
 
 
+@pytest.mark.slow
 def test_fg_ari_matches_sklearn_batched(rng):
     sklearn_metrics = pytest.importorskip("sklearn.metrics")
     B, E, N = 4, 5, 200

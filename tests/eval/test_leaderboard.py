@@ -253,6 +253,7 @@ _BLOCKED = (
 )
 
 
+@pytest.mark.slow
 def test_the_committed_tables_are_rebuilt_from_the_result_files_alone(tmp_path):
     """With the protocols, the presets, the models, the dataset registry and the policy and baseline
     packages unimportable, the leaderboard module imports and rebuilds every committed table (Markdown and

@@ -4,6 +4,7 @@ README.md, leaves the tables' bytes as they are without plots, and regenerates t
 import io
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from dlp3d.eval.cli import main
@@ -43,6 +44,7 @@ def _chunks(png: bytes) -> list[bytes]:
     return out
 
 
+@pytest.mark.slow
 def test_leaderboard_plots_are_embedded_and_byte_identical(tmp_path):
     res = tmp_path / "runs"
     _results(res)

@@ -4,6 +4,8 @@ keeping each file's checksum valid and leaving files that have them alone."""
 import shutil
 from pathlib import Path
 
+import pytest
+
 from dlp3d.eval.results import read_result, write_result
 
 COMMITTED = Path(__file__).resolve().parents[2] / "leaderboard" / "results"
@@ -35,6 +37,7 @@ def test_missing_fields_are_added_and_the_checksum_stays_valid(tmp_path, load_sc
     assert mig.migrate(str(tmp_path)) == []  # a second run has nothing to do
 
 
+@pytest.mark.slow
 def test_the_drift_can_be_computed_with_another_revisions_presets(tmp_path, load_script):
     """``--presets-at REV`` runs the drift in REV's sources (here HEAD: the same presets, the same fields)."""
     mig = load_script("migrate_result_labels")

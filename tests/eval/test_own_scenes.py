@@ -23,6 +23,7 @@ def _ply(tmp_path, src, name="mine", *extra):
     )
 
 
+@pytest.mark.slow
 def test_ply_folder_trains_views_edits_and_evaluates_by_name(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("DLP3D_DATA", str(tmp_path / "data"))
     src = write_blocks_folder(tmp_path / "scans", n=6, nan_in_first=7)
@@ -100,6 +101,7 @@ def test_ply_folder_trains_views_edits_and_evaluates_by_name(tmp_path, monkeypat
     assert results and json.loads(results[0].read_text())["dataset"] == "my-blocks"
 
 
+@pytest.mark.slow
 def test_rgbd_frames_import_as_rgbd_and_as_voxels(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("DLP3D_DATA", str(tmp_path / "data"))
     src = write_frames_folder(tmp_path / "frames", n=4, size=(40, 48))
@@ -284,6 +286,7 @@ def test_bad_rgbd_inputs_name_the_file(tmp_path, capsys):
     print(json.dumps(said, indent=1))
 
 
+@pytest.mark.slow
 def test_recon_with_nothing_to_run_exits_nonzero_listing_the_names(tmp_path, monkeypatch, capsys):
     """An unknown dataset name (or one whose files are missing) is no longer a silent success; an imported
     dataset under --data-root is known by name."""

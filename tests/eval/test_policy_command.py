@@ -119,6 +119,7 @@ def test_a_policy_result_of_another_config_or_representation_is_stale():
     assert policy_result_drift(mine, "cpu", "stack", "3d-dlp", sp, None) == ["suite_preset.n_rollouts=1"]
 
 
+@pytest.mark.slow
 def test_policy_protocol_end_to_end_smoke_resumes_and_supersedes(tmp_path):
     """Demos → frames → 3D-DLP-VC → tokens → EC-Diffuser → live rollouts (smoke sizes, ~40 s); a rerun
     finds every seed done, also when the representation it used is given explicitly (policy_result_drift is
@@ -211,6 +212,7 @@ def test_policy_overrides_reach_the_configs_the_folder_key_and_the_stale_check(t
     ]
 
 
+@pytest.mark.slow
 def test_oracle_end_to_end_smoke_with_heldout_fit(tmp_path):
     """Demos -> state tokens (no frames, no representation) -> EC-Diffuser -> live rollouts without cameras;
     the held-out action fit and the overrides are in the result files."""
@@ -239,6 +241,7 @@ def test_oracle_end_to_end_smoke_with_heldout_fit(tmp_path):
     assert {p: p.read_bytes() for p in files} == before  # same overrides: every seed done
 
 
+@pytest.mark.slow
 def test_record_on_done_seeds_records_new_rollouts_without_retraining(tmp_path):
     """--record after every seed is done: the finished policy is loaded (no training step), every seed's
     episodes rerun and recorded; the result files are untouched and the rerun matches them."""
@@ -274,6 +277,7 @@ def test_record_on_done_seeds_records_new_rollouts_without_retraining(tmp_path):
     assert Image.open(summary["strips"][0]).size == (64 * min(6, plans), 64)
 
 
+@pytest.mark.slow
 def test_a_probe_above_the_threshold_refuses_the_rollouts(tmp_path, capsys):
     """With a threshold no read-out can meet, nothing is trained and no rollout runs; the message names the
     measured error, the threshold and the override."""

@@ -26,6 +26,8 @@ from dlp3d.eval.cli import main
 from dlp3d.eval.pretrained import pack_run, training_command
 from dlp3d.eval.results import read_result
 
+pytestmark = pytest.mark.slow  # expensive module fixtures (envs, demos, trained models, subprocesses)
+
 NAME = "3d-dlp-vc/generic-shapes-rgb"
 
 

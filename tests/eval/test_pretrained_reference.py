@@ -22,6 +22,7 @@ def committed():
     return [read_result(f) for f in files]
 
 
+@pytest.mark.slow
 def test_same_config_matches_every_seed_of_it(committed):
     cfg = copy.deepcopy(committed[0]["config"])
     cfg["train"]["seed"] = 7  # another seed of the same config still matches
@@ -48,6 +49,7 @@ def test_another_model_config_falls_back_to_the_same_data_and_says_so(committed)
     assert ref.match == "same data config" and ref.metrics["masked_psnr"][2] == len(ref.files) > 0
 
 
+@pytest.mark.slow
 def test_nothing_matches_another_dataset_or_a_missing_folder(committed, tmp_path):
     cfg = copy.deepcopy(committed[0]["config"])
     cfg["data"]["dataset"] = "no-such-dataset"

@@ -39,6 +39,7 @@ def test_the_repository_root_is_found(monkeypatch):
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_checkpoint_loads_verifies_and_scores_fresh_scenes(name, tmp_path):
     path = resolve_pretrained(PREFIX + name)

@@ -34,6 +34,7 @@ def _plan(out, data, datasets, seeds=2, **kw):
     )
 
 
+@pytest.mark.slow
 def test_recon_protocol_skips_results_and_rerun(tmp_path):
     out, data = tmp_path / "out", tmp_path / "data"
     plan = _plan(out, data, ["test-eval-blobs", "test-eval-external", "no-such-dataset"], seeds=2)
@@ -69,6 +70,7 @@ def test_recon_protocol_skips_results_and_rerun(tmp_path):
     assert {p: p.read_bytes() for p in files} == before
 
 
+@pytest.mark.slow
 def test_resume_after_kill_between_and_mid_job(tmp_path):
     out, data = tmp_path / "out", tmp_path / "data"
     env = {**os.environ, "PYTHONPATH": f"{HERE}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
@@ -142,6 +144,7 @@ def test_resume_after_kill_between_and_mid_job(tmp_path):
     assert wall["train_cumulative"] > wall["train"] > 0
 
 
+@pytest.mark.slow
 def test_submitit_local_executor_same_results(tmp_path, monkeypatch):
     pytest.importorskip("submitit")
     monkeypatch.setenv("PYTHONPATH", f"{HERE}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
@@ -201,6 +204,7 @@ def test_protocol_options_object_equals_keywords_and_rejects_bad_input(tmp_path)
         plan_recon(["test-eval-occ"], [M], 0, "smoke", str(tmp_path), opts)
 
 
+@pytest.mark.slow
 def test_a_result_of_another_config_is_stale_kept_and_recomputed(tmp_path):
     from dlp3d.eval.protocols.runner import result_state
 

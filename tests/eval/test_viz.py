@@ -2,6 +2,7 @@
 PNG figures are written, and `dlp3d-eval view` works on a trained checkpoint."""
 
 import eval_fixture  # noqa: F401
+import pytest
 import torch
 from torch.utils.data._utils.collate import default_collate
 
@@ -32,6 +33,7 @@ def _voxel_out(batch, E=3):
     )
 
 
+@pytest.mark.slow
 def test_voxel_recording_entities(tmp_path):
     batch = _voxel_batch()
     out = _voxel_out(batch)
@@ -99,6 +101,7 @@ def test_rgbd_and_edit_recordings(tmp_path):
     } <= ents
 
 
+@pytest.mark.slow
 def test_view_command_on_checkpoint(tmp_path):
     from dlp3d.core.presets import get_run_config
     from dlp3d.core.train import train

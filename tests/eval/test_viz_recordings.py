@@ -4,6 +4,7 @@ with a saved side-by-side blueprint; the file is read back (rerun.dataframe) and
 per-particle point counts are compared with the model's own masks."""
 
 import numpy as np
+import pytest
 import rerun as rr
 import torch
 from own_scenes_fixture import BOX, write_blocks_folder, write_frames_folder
@@ -30,6 +31,7 @@ def _colour_column(path, entity):
     return {s: c for s, c in zip(t["sample"].to_pylist(), t[f"{entity}:Color"].to_pylist()) if c is not None}
 
 
+@pytest.mark.slow
 def test_voxel_recording_has_per_particle_entities_timeline_and_blueprint(tmp_path, monkeypatch, capsys):
     data = tmp_path / "data"
     monkeypatch.setenv("DLP3D_DATA", str(data))
@@ -88,6 +90,7 @@ def test_voxel_recording_has_per_particle_entities_timeline_and_blueprint(tmp_pa
     assert blueprint_views(rrd) == 4  # input | reconstruction | particles | background
 
 
+@pytest.mark.slow
 def test_rgbd_recording_has_per_particle_pixels(tmp_path, monkeypatch):
     data = tmp_path / "data"
     monkeypatch.setenv("DLP3D_DATA", str(data))

@@ -10,6 +10,8 @@ from dlp3d.core.io import CorruptFileError
 from dlp3d.policy.demos import collect_demos, open_demos, run_episode
 from dlp3d.policy.envs import make_env, make_env_from_args, proprio
 
+pytestmark = pytest.mark.slow  # expensive module fixtures (envs, demos, trained models, subprocesses)
+
 
 @pytest.fixture(scope="module")
 def stack_file(tmp_path_factory):

@@ -180,6 +180,7 @@ def _demos(n=3, t=24, m=4, seed=0):
     return eps
 
 
+@pytest.mark.slow
 def test_tiny_overfit_reproduces_demo_actions(tmp_path):
     torch.manual_seed(0)
     eps = _demos()
@@ -311,6 +312,7 @@ def test_first_slot_action_weight():
         _cfg(action_weight_slots="last").validate()
 
 
+@pytest.mark.slow
 def test_resume_with_schedule_ema_and_heldout_fit_matches_uninterrupted(tmp_path):
     """Warm-up + cosine, EMA and the held-out action fit at every checkpoint: a run resumed from its
     half-way checkpoint ends with the same weights (live and EMA) and the same history."""

@@ -19,6 +19,8 @@ from dlp3d.policy.envs import (
 )
 from dlp3d.policy.envs.capture import quat_xyzw_to_matrix, rotation_6d
 
+pytestmark = pytest.mark.slow  # expensive module fixtures (envs, demos, trained models, subprocesses)
+
 
 @pytest.fixture(scope="module")
 def env():

@@ -13,6 +13,8 @@ from dlp3d.policy.demos.scripted import make_scripted_policy
 from dlp3d.policy.envs import env_args, make_env, proprio
 from dlp3d.policy.frames import FrameStore, extract_frames, frame_from_env
 
+pytestmark = pytest.mark.slow  # expensive module fixtures (envs, demos, trained models, subprocesses)
+
 
 def test_table_plane_height_and_camera_alignment():
     env = make_env("stack", seed=2, render_cameras=True, image_size=128)

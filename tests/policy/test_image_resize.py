@@ -67,6 +67,7 @@ def store(tmp_path_factory):
     return FrameStore(d / "frames")
 
 
+@pytest.mark.slow
 def test_dataset_tokens_and_live_capture_share_the_resize(store):
     from dlp3d.core.data.registry import load_dataset
     from dlp3d.core.models.registry import get_model_entry

@@ -12,6 +12,8 @@ from dlp3d.policy.language import (
     sample_paraphrase,
 )
 
+pytestmark = pytest.mark.slow  # expensive module fixtures (envs, demos, trained models, subprocesses)
+
 
 @pytest.fixture(scope="module")
 def minilm():

@@ -65,6 +65,7 @@ def test_token_layout_and_cube_symmetry(stack_env):
 @pytest.mark.parametrize(
     "task, n", [("stack_three", 3), ("square", 1), ("nut_assembly", 2), ("pick_place", 1)]
 )
+@pytest.mark.slow
 def test_every_scripted_task_has_oracle_objects(task, n):
     env = make_env(task, seed=0, render_cameras=False)
     try:
@@ -73,6 +74,7 @@ def test_every_scripted_task_has_oracle_objects(task, n):
         env.close()
 
 
+@pytest.mark.slow
 def test_dart_collection_records_the_clean_actions(monkeypatch, stack_env):
     """With noise > 0 the env executes perturbed actions but the demo's labels are the demonstrator's own."""
     clean, executed = [], []

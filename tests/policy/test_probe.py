@@ -21,6 +21,8 @@ from dlp3d.policy.probe import (  # noqa: E402
 )
 from dlp3d.policy.workspace import task_workspace  # noqa: E402
 
+pytestmark = pytest.mark.slow  # expensive module fixtures (envs, demos, trained models, subprocesses)
+
 
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):

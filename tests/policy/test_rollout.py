@@ -66,6 +66,7 @@ def _policy_for(obs, horizon=4, exe=2):
     return pol.eval()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["2d-dlp", "2d-dlp-mv"])
 def test_live_rollout_2d(env, method, tmp_path):
     rep = _rep_2d(method)

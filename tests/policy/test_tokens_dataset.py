@@ -14,6 +14,8 @@ from dlp3d.core.presets import get_run_config  # noqa: E402
 from dlp3d.core.train.config import DatasetInfo  # noqa: E402
 from dlp3d.policy.tokens_dataset import Representation, build_token_episodes, voxel_episodes  # noqa: E402
 
+pytestmark = pytest.mark.slow  # expensive module fixtures (envs, demos, trained models, subprocesses)
+
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):

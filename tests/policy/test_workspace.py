@@ -59,6 +59,7 @@ def tight_run(tmp_path_factory):
     return root, FrameStore(task / "frames"), FrameStore(task / "frames-tight"), run
 
 
+@pytest.mark.slow
 def test_box_rules_of_run_configs(tight_run):
     _, full, tight, run = tight_run
     ws = workspace_of_checkpoint(run)  # a tight-crop checkpoint config -> the tight box
@@ -82,6 +83,7 @@ def test_box_rules_of_run_configs(tight_run):
     assert task_workspace("stack").same_box(*FULL) and not task_workspace("stack").same_box(*TIGHT)
 
 
+@pytest.mark.slow
 def test_tokens_and_live_frames_use_the_checkpoints_box(tight_run):
     from dlp3d.policy.demos.hdf5 import DemoFile
     from dlp3d.policy.ec_diffuser import ECDiffuserPolicy, get_policy_preset

@@ -40,6 +40,7 @@ def _params(run_dir: Path) -> dict[str, torch.Tensor]:
     return tf.state_of(load_trained(run_dir)[0])
 
 
+@pytest.mark.slow
 def test_sigkill_or_sigterm_mid_run_then_resume_is_bitwise_identical(tmp_path):
     """Two training subprocesses run side by side; one gets SIGKILL, the other SIGTERM (deferred: it
     checkpoints the step it is in, then ends by the signal). Both resume to the parameters of an uninterrupted

@@ -8,10 +8,11 @@ A package adds its registering module to an entry-point group in its ``pyproject
     [project.entry-points."dlp3d.datasets"]
     myscenes = "mylab.data.register"       # importing it calls register_dataset(...)
 
-(the suite's own packages do exactly this), and the core registries load every entry point of their group the first time a name is looked up, so core
-never imports a package above it by name. Entry points are package metadata: they exist once the package is
-installed (``pip install -e packages/<name>``, as ``scripts/bootstrap.sh`` does); a source tree that is only on
-``PYTHONPATH`` registers nothing, and the registries say so.
+(the suite's own packages do exactly this), and the core registries load every entry point of their group
+the first time a name is looked up, so core never imports a package above it by name. Entry points are
+package metadata: they exist once the package is installed (``pip install -e packages/<name>``, as
+``scripts/bootstrap.sh`` does); a source tree that is only on ``PYTHONPATH`` registers nothing, and the
+registries say so.
 """
 
 from __future__ import annotations

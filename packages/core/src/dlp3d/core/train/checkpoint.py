@@ -439,7 +439,9 @@ def _read_verified(path: Path) -> tuple[dict[str, Any], dict[str, bytes]]:
         raise CorruptFileError(
             cfg_path, "checksum mismatch (the file was modified or damaged)", _remedy(path)
         )
-    blobs = verify_listed_files(path, meta.get("files", {}), _DATA_FILES, cfg_path, "checkpoint", _remedy(path))
+    blobs = verify_listed_files(
+        path, meta.get("files", {}), _DATA_FILES, cfg_path, "checkpoint", _remedy(path)
+    )
     return meta, blobs
 
 

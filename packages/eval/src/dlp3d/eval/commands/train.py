@@ -21,7 +21,8 @@ batch size are global)."""
 
 
 def _register_all() -> None:
-    """Loads the installed packages' model and dataset registrations (entry points, :mod:`dlp3d.core.plugins`)."""
+    """Loads the installed packages' model and dataset registrations (entry points, see
+    :mod:`dlp3d.core.plugins`)."""
     from dlp3d.core.plugins import GROUPS, load_plugins
 
     for group in GROUPS:

@@ -174,7 +174,9 @@ class ImageDLPConfig(Config):
         if self.transparency_warmup < 0:
             raise ConfigError(f"{name}.transparency_warmup: must be >= 0, got {self.transparency_warmup}")
         if self.alpha_bias_init is not None and not 0.0 < self.alpha_bias_init < 1.0:
-            raise ConfigError(f"{name}.alpha_bias_init: must be in (0, 1) or None, got {self.alpha_bias_init}")
+            raise ConfigError(
+                f"{name}.alpha_bias_init: must be in (0, 1) or None, got {self.alpha_bias_init}"
+            )
         if min(self.transparency_prior) <= 0:
             raise ConfigError(f"{name}.transparency_prior: Beta concentrations must be > 0")
         for f in (

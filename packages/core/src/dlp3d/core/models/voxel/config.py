@@ -130,11 +130,11 @@ class DLP3DVoxelConfig(Config):
     )
     prior_residual_floor: float | None = doc(
         None,
-        "rgb with static_background: the K-means prior weights each voxel by its L* times (floor + the squared "
-        "colour residual between the input and the learned static background), so proposals go where the "
-        "background does not already explain the scene (the moving arm and cubes) instead of onto the table, "
-        "which otherwise holds half the selected particles; the floor keeps every lit voxel a candidate "
-        "while the background is untrained. None = the paper's L* weights",
+        "rgb with static_background: the K-means prior weights each voxel by its L* times (floor + the "
+        "squared colour residual between the input and the learned static background), so proposals go "
+        "where the background does not already explain the scene (the moving arm and cubes) instead of "
+        "onto the table, which otherwise holds half the selected particles; the floor keeps every lit "
+        "voxel a candidate while the background is untrained. None = the paper's L* weights",
         compat=None,
     )
     bg_warmup: int = doc(

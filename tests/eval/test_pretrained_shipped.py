@@ -29,6 +29,7 @@ RANGES = {
     "iou": (0.0, 1.0),
     "object_recall": (0.0, 1.0),
     "masked_psnr": (0.0, 100.0),
+    "psnr": (0.0, 100.0),
 }
 
 
@@ -59,4 +60,5 @@ def test_shipped_checkpoint_loads_verifies_and_scores_fresh_scenes(name, tmp_pat
         lo, hi = RANGES.get(metric, (-math.inf, math.inf))
         assert s["mean"] is not None and math.isfinite(s["mean"]), metric
         assert lo <= s["mean"] <= hi, (metric, s["mean"])
-    assert {"fg_ari", "masked_psnr"} <= set(rec["metrics"])
+    voxels = get_dataset_spec(cfg.data.dataset).kind == "voxels"
+    assert {"fg_ari", "masked_psnr" if voxels else "psnr"} <= set(rec["metrics"])

@@ -41,11 +41,20 @@ def training_command(rec: dict[str, Any]) -> str:
         cmd = ["dlp3d-eval", "train", "--model", method, "--dataset", ds, "--preset", preset]
         sets = [*sets, f"train.seed={seed}"]
     root = ((rec.get("config") or {}).get("data") or {}).get("root")
-    if root not in (None, "data") and preset != "smoke":  # smoke: <out>/data, implied by the command's --out
+    # smoke: <out>/data, implied by the command's --out; ./data (however spelled) is the default
+    if root not in (None, "data") and preset != "smoke" and not _is_default_root(root):
         cmd += ["--data-root", str(root)]
     for s in sets:
         cmd += ["--set", s]
     return shlex.join(cmd)
+
+
+def _is_default_root(root: str) -> bool:
+    """``root`` is ./data of the working directory (an absolute spelling of the default data root)."""
+    try:
+        return Path(root).resolve() == (Path.cwd() / "data").resolve()
+    except OSError:
+        return False
 
 
 def _check_match(rec: dict[str, Any], meta: dict[str, Any], result_file: Path, ckpt: Path) -> None:

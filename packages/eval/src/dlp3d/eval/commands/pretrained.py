@@ -212,13 +212,17 @@ def _report(rows, rerun_command, out: Path) -> None:
         "measured now on fresh scenes (new seeds, never the training scenes) vs the committed leaderboard "
         "(leaderboard/results/, same method, dataset and preset; mean ± std over its seeds):",
         f"{'checkpoint':<40} {'scenes':>6}  {'FG-ARI':>7} {'leaderboard FG-ARI':<28} "
-        f"{'masked PSNR':>11} {'leaderboard masked PSNR':<28} leaderboard rows",
+        f"{'PSNR':>11} {'leaderboard PSNR':<28} leaderboard rows",
     ]
     for spec, r, ref in rows:
+        # voxel tables report the PSNR over occupied voxels (masked), RGB-D tables the image PSNR
+        k = "masked_psnr" if "masked_psnr" in r.metrics else "psnr"
         lines.append(
             f"{spec:<40} {r.num_samples:>6}  {_fmt(r.metrics.get('fg_ari')):>7} {_pm(ref, 'fg_ari'):<28} "
-            f"{_fmt(r.metrics.get('masked_psnr')):>11} {_pm(ref, 'masked_psnr'):<28} {ref.match}"
+            f"{_fmt(r.metrics.get(k)) + (' m' if k == 'masked_psnr' else ''):>11} {_pm(ref, k):<28} "
+            f"{ref.match}"
         )
+    lines.append("(PSNR: masked PSNR of the occupied voxels (m) for voxel models, image PSNR for RGB-D)")
     lines += ["", "result files:"]
     lines += [f"  {r.result_file}  ({r.seconds:.0f} s; fresh data: {r.data_root})" for _, r, _ in rows]
     pngs = [f for _, r, _ in rows for f in r.files if f.suffix == ".png"]

@@ -84,13 +84,9 @@ def generate_fresh(
     if task is not None:
         _generate_robot(cfg, root, task, demos, data_seed, progress)
         return
-    res = int(cfg.data.resolution)
-    opts: dict[str, Any] = {
-        "count": int(scenes),
-        "seed": int(data_seed),
-        "resolution": res,
-        "progress": progress,
-    }
+    opts: dict[str, Any] = {"count": int(scenes), "seed": int(data_seed), "progress": progress}
+    if cfg.data.resolution is not None:  # voxel data (RGB-D runs have no grid resolution)
+        opts["resolution"] = int(cfg.data.resolution)
     image_size = int(getattr(cfg.model, "image_size", 0) or 0)
     if spec.kind == "rgbd" and image_size:
         opts["image_size"] = image_size
@@ -190,7 +186,8 @@ def evaluate_fresh(
     model, cfg = load_trained(step_dir, device=device)
     spec = get_dataset_spec(cfg.data.dataset)
     out = Path(out)
-    tag = f"seed{int(data_seed)}-n{int(scenes)}-r{int(cfg.data.resolution)}"
+    size = cfg.data.resolution if cfg.data.resolution is not None else getattr(cfg.model, "image_size", 0)
+    tag = f"seed{int(data_seed)}-n{int(scenes)}-r{int(size or 0)}"
     tag += "" if _robot_task(cfg) is None else f"-d{int(demos)}"
     root = out / "data" / tag
     generate_fresh(cfg, root, scenes, data_seed, demos=demos, progress=progress)

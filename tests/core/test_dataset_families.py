@@ -126,8 +126,6 @@ from dlp3d.core.models.registry import get_model_entry, list_models
 from dlp3d.core.presets import get_run_config, list_presets
 from dlp3d.core.train.config import run_key
 
-pytestmark = pytest.mark.slow  # expensive module fixtures (envs, demos, trained models, subprocesses)
-
 families, keys = {}, {}
 for d in list_registered():
     families[d] = dataset_family(d)

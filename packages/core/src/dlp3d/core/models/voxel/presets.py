@@ -29,21 +29,38 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 from dlp3d.core.config import ConfigError
 from dlp3d.core.data.families import GENERIC_SHAPES, MIMICGEN, RGBD_SD_V2, SHAPENET_SCENES, dataset_family
 from dlp3d.core.models.voxel.config import DLP3DVoxelConfig
 
-__all__ = ["paper_model_config", "presets"]
+__all__ = ["PaperRow", "paper_model_config", "presets"]
 
 # paper, per dataset family (dlp3d.core.data.families, declared by each dataset's registration):
-# (M, beta_kl, beta_f, beta_obj, glimpse ratio, d_obj, d_bg, fg mults, bg mults, epochs, dataset size)
-_PAPER_TABLE: dict[str, tuple[Any, ...]] = {
-    MIMICGEN: (40, 0.02, 0.005, 0.02, 0.25, 4, 4, (2, 2, 4), (1, 1, 1, 2, 4), 16, 180_000),
-    RGBD_SD_V2: (24, 0.2, 0.005, 0.02, 0.125, 4, 4, (1, 2, 4), (1, 1, 1, 2, 4), 15, 70),
-    GENERIC_SHAPES: (16, 0.2, 0.005, 0.02, 0.25, 4, 4, (1, 2, 4), (1, 1, 1, 2, 4), 18, 40_000),
-    SHAPENET_SCENES: (24, 0.02, 0.005, 0.02, 0.25, 5, 5, (1, 2, 4), (1, 1, 1, 2, 8), 200, 40_000),
+@dataclass(frozen=True)
+class PaperRow:
+    """One row of the paper's 3D-DLP-VC / -V hyper-parameter table (appendix), per dataset family."""
+
+    num_particles: int  # M
+    beta_kl: float  # β_KL
+    beta_f: float  # β_f, the appearance / background KL factor
+    beta_obj: float  # β_obj, the active-particle regulariser
+    glimpse_ratio: float  # anchor_s
+    d_obj: int  # z_f size
+    d_bg: int  # z_bg size
+    fg_mults: tuple[int, ...]  # particle encoder / decoder width multipliers
+    bg_mults: tuple[int, ...]  # background encoder / decoder width multipliers
+    epochs: int  # training epochs at batch 32
+    dataset_size: int  # scenes the epochs count over (80 % train split)
+
+
+_PAPER_TABLE: dict[str, PaperRow] = {
+    MIMICGEN: PaperRow(40, 0.02, 0.005, 0.02, 0.25, 4, 4, (2, 2, 4), (1, 1, 1, 2, 4), 16, 180_000),
+    RGBD_SD_V2: PaperRow(24, 0.2, 0.005, 0.02, 0.125, 4, 4, (1, 2, 4), (1, 1, 1, 2, 4), 15, 70),
+    GENERIC_SHAPES: PaperRow(16, 0.2, 0.005, 0.02, 0.25, 4, 4, (1, 2, 4), (1, 1, 1, 2, 4), 18, 40_000),
+    SHAPENET_SCENES: PaperRow(24, 0.02, 0.005, 0.02, 0.25, 5, 5, (1, 2, 4), (1, 1, 1, 2, 8), 200, 40_000),
 }
 # prior table per glimpse ratio: (offset σ, scale σ)
 _PRIOR_TABLE = {0.25: (0.2, 0.3), 0.125: (0.1, 0.15)}
@@ -71,12 +88,13 @@ def _robot_cpu(variant: str) -> dict[str, Any]:
 
 def paper_model_config(dataset: str, variant: str) -> tuple[DLP3DVoxelConfig, int]:
     """The paper's model config for ``dataset`` and its number of training steps at batch 32."""
-    M, bkl, bf, bobj, gr, dobj, dbg, fg, bg, epochs, size = _PAPER_TABLE[dataset_family(dataset)]
+    row = _PAPER_TABLE[dataset_family(dataset)]
+    gr = row.glimpse_ratio
     off_std, sc_std = _PRIOR_TABLE[gr]
     cfg = DLP3DVoxelConfig(
         variant=variant,
         num_proposals=64,
-        num_particles=M,
+        num_particles=row.num_particles,
         kmeans_iters=5,
         kmeans_keep=4000,
         kmeans_samples=2048,
@@ -85,18 +103,18 @@ def paper_model_config(dataset: str, variant: str) -> tuple[DLP3DVoxelConfig, in
         glimpse_stem_stride=2,
         patch_size=16,
         base_channels=32,
-        fg_mults=fg,
-        bg_mults=bg,
+        fg_mults=row.fg_mults,
+        bg_mults=row.bg_mults,
         hidden_dim=256,
-        d_obj=dobj,
-        d_bg=dbg,
-        beta_kl=bkl,
-        beta_f=bf,
-        beta_obj=bobj,
+        d_obj=row.d_obj,
+        d_bg=row.d_bg,
+        beta_kl=row.beta_kl,
+        beta_f=row.beta_f,
+        beta_obj=row.beta_obj,
         prior_offset_std=off_std,
         prior_scale_std=sc_std,
     )
-    steps = epochs * math.ceil(0.8 * size / 32)
+    steps = row.epochs * math.ceil(0.8 * row.dataset_size / 32)
     return cfg, steps
 
 

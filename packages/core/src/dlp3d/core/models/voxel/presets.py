@@ -38,6 +38,7 @@ from dlp3d.core.models.voxel.config import DLP3DVoxelConfig
 
 __all__ = ["PaperRow", "paper_model_config", "presets"]
 
+
 # paper, per dataset family (dlp3d.core.data.families, declared by each dataset's registration):
 @dataclass(frozen=True)
 class PaperRow:

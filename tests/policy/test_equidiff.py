@@ -11,11 +11,10 @@ from dlp3d.baselines.equidiff import (
     EquiDiffPolicy,
     EquiDiffTrainConfig,
     VoxelWindows,
-    load_equidiff,
     rot_z,
     rotate_xy,
-    train_equidiff,
 )
+from dlp3d.core.policies import load_policy, train_policy
 
 
 def _roll_field(f, k):
@@ -78,7 +77,9 @@ def test_noise_prediction_and_plans_are_equivariant():
         rotation_center_xy=[0.1, -0.2],
     )
     pol = EquiDiffPolicy(cfg).eval()
-    pol.fit_normalizers(torch.randn(50, 7), torch.randn(50, 10))
+    action, proprio = torch.randn(50, 7), torch.randn(50, 10)
+    voxels = torch.zeros(50, 3, 8, 8, 8, dtype=torch.uint8)
+    pol.fit_normalizer(VoxelWindows([{"voxels": voxels, "proprio": proprio, "action": action}], horizon=4))
     pol.update_ema(0.0)
     vox = torch.rand(2, 3, 8, 8, 8)
     prop = torch.randn(2, 10)
@@ -123,9 +124,9 @@ def test_tiny_training_and_reload(tmp_path):
     )
     tcfg = EquiDiffTrainConfig(batch_size=4, lr=1e-3, steps=6, ema_start=2, log_every=2, ckpt_every=3)
     pol = EquiDiffPolicy(cfg)
-    res = train_equidiff(pol, data, tcfg, tmp_path / "run", progress=False)
+    res = train_policy(pol, data, tcfg, tmp_path / "run", progress=False)
     assert res.steps == 6 and res.checkpoint.name == "step_00000006"
-    pol2, meta = load_equidiff(tmp_path / "run")
+    pol2, meta = load_policy(tmp_path / "run", kind="equidiff")
     b = data.batch(torch.tensor([0, 7]))
     a1 = pol.plan(b["voxels"], b["proprio"], generator=torch.Generator().manual_seed(0))
     a2 = pol2.plan(b["voxels"], b["proprio"], generator=torch.Generator().manual_seed(0))

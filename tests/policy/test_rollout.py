@@ -104,11 +104,13 @@ def test_token_roundtrip_voxel_layout():
 
 
 def test_live_rollout_equidiff_and_seeded_protocol(env):
-    from dlp3d.baselines.equidiff import EquiDiffPolicy, get_equidiff_preset
+    from dlp3d.baselines.equidiff import EquiDiffPolicy, VoxelWindows, get_equidiff_preset
 
     mcfg, _ = get_equidiff_preset("smoke", 4, 2)
     pol = EquiDiffPolicy(mcfg.replace(horizon=4, n_exe_steps=2, diffusion_steps=3))
-    pol.fit_normalizers(torch.randn(20, 7) * 0.3, torch.randn(20, 10))
+    action, proprio = torch.randn(20, 7) * 0.3, torch.randn(20, 10)
+    voxels = torch.zeros(20, 3, 16, 16, 16, dtype=torch.uint8)
+    pol.fit_normalizer(VoxelWindows([{"voxels": voxels, "proprio": proprio, "action": action}], horizon=4))
     pol.update_ema(0.0)
     agent = VoxelAgent(pol, resolution=16)
     obs, ctx = agent.observe(env)

@@ -9,6 +9,9 @@ observation tokens come from (``tokens``):
 - ``"state"``: tokens read from the simulator state (:mod:`dlp3d.policy.oracle`; no cameras, no frames, no
   representation) — an upper bound that separates a weak learner from a weak representation; EC-Diffuser;
 - ``"voxels"``: no tokens; a voxel policy (EquiDiff) reads the fused RGB grid itself.
+
+A method also names its ``policy``: the registered policy family (:mod:`dlp3d.core.policies`) trained on
+those observations (``ec-diffuser`` on tokens, ``equidiff`` on voxels).
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ class PolicyMethod:
         label: the leaderboard's method name: the paper's name for methods in the paper, otherwise a name
             that says it is ours and not in the paper.
         tokens: one of :data:`TOKEN_KINDS` (see the module docstring).
+        policy: the registered policy family (:func:`dlp3d.core.policies.get_policy_class`) it trains.
         summary: one line for the CLI help.
         representation: model registry name of the frozen representation (``tokens == "particles"``).
         dataset: registered frames dataset the representation is trained on.
@@ -49,6 +53,7 @@ class PolicyMethod:
     label: str
     tokens: str
     summary: str
+    policy: str = "ec-diffuser"
     representation: str = ""
     dataset: str = ""
     camera: str = ""
@@ -67,10 +72,6 @@ class PolicyMethod:
         """Whether its rollouts (and data) need rendered camera frames."""
         return self.tokens != "state"
 
-    @property
-    def ec_diffuser(self) -> bool:
-        """Whether the policy is EC-Diffuser on tokens (particle or state tokens)."""
-        return self.tokens in ("particles", "state")
 
 
 POLICY_METHODS: dict[str, PolicyMethod] = {
@@ -111,6 +112,7 @@ POLICY_METHODS: dict[str, PolicyMethod] = {
             "EquiDiff (voxel only)",
             "voxels",
             "C4-equivariant diffusion policy on the RGB voxel grid",
+            policy="equidiff",
         ),
         PolicyMethod(
             "oracle",

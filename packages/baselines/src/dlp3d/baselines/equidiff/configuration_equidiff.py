@@ -66,6 +66,43 @@ class EquiDiffConfig(Config):
         if len(self.rotation_center_xy) != 2:
             raise ConfigError("EquiDiffConfig.rotation_center_xy: expected [x, y]")
 
+    @classmethod
+    def preset(
+        cls, name: str, horizon: int = 16, n_exe_steps: int = 8
+    ) -> tuple[EquiDiffConfig, EquiDiffTrainConfig]:
+        """``smoke`` (seconds), ``cpu`` (~20 min on 2 cores at 32³), ``paper`` (64³ GPU scale)."""
+        if name == "smoke":
+            return (
+                cls(
+                    enc_fields=[2, 4],
+                    hidden=32,
+                    cond_dim=32,
+                    n_blocks=1,
+                    diffusion_steps=10,
+                    horizon=min(horizon, 8),
+                    n_exe_steps=min(n_exe_steps, 4),
+                ),
+                EquiDiffTrainConfig(batch_size=4, lr=1e-3, steps=20, ema_start=5, log_every=5, ckpt_every=10),
+            )
+        if name == "cpu":
+            return (
+                cls(
+                    enc_fields=[4, 8, 16, 32],
+                    hidden=128,
+                    cond_dim=128,
+                    n_blocks=3,
+                    diffusion_steps=20,
+                    horizon=horizon,
+                    n_exe_steps=n_exe_steps,
+                ),
+                EquiDiffTrainConfig(
+                    batch_size=16, lr=3e-4, steps=3000, ema_start=300, log_every=50, ckpt_every=500, bf16=True
+                ),
+            )
+        if name == "paper":
+            return cls(horizon=horizon, n_exe_steps=n_exe_steps), EquiDiffTrainConfig()
+        raise ConfigError(f"unknown EquiDiff preset {name!r}; choose one of {list(PRESETS)}")
+
     @property
     def downsample(self) -> int:
         """The grid side must be divisible by this (exact equivariance of the 2x pooling)."""
@@ -91,39 +128,13 @@ class EquiDiffTrainConfig(Config):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"EquiDiffTrainConfig.{name}: must be positive")
 
+    def lr_at(self, step: int) -> float:
+        """The learning rate of every step (constant)."""
+        return self.lr
+
 
 def get_equidiff_preset(
     preset: str, horizon: int = 16, n_exe_steps: int = 8
 ) -> tuple[EquiDiffConfig, EquiDiffTrainConfig]:
-    """``smoke`` (seconds), ``cpu`` (~20 min on 2 cores at 32³), ``paper`` (64³ GPU scale)."""
-    if preset == "smoke":
-        return (
-            EquiDiffConfig(
-                enc_fields=[2, 4],
-                hidden=32,
-                cond_dim=32,
-                n_blocks=1,
-                diffusion_steps=10,
-                horizon=min(horizon, 8),
-                n_exe_steps=min(n_exe_steps, 4),
-            ),
-            EquiDiffTrainConfig(batch_size=4, lr=1e-3, steps=20, ema_start=5, log_every=5, ckpt_every=10),
-        )
-    if preset == "cpu":
-        return (
-            EquiDiffConfig(
-                enc_fields=[4, 8, 16, 32],
-                hidden=128,
-                cond_dim=128,
-                n_blocks=3,
-                diffusion_steps=20,
-                horizon=horizon,
-                n_exe_steps=n_exe_steps,
-            ),
-            EquiDiffTrainConfig(
-                batch_size=16, lr=3e-4, steps=3000, ema_start=300, log_every=50, ckpt_every=500, bf16=True
-            ),
-        )
-    if preset == "paper":
-        return (EquiDiffConfig(horizon=horizon, n_exe_steps=n_exe_steps), EquiDiffTrainConfig())
-    raise ConfigError(f"unknown EquiDiff preset {preset!r}; choose one of {list(PRESETS)}")
+    """:meth:`EquiDiffConfig.preset`."""
+    return EquiDiffConfig.preset(preset, horizon, n_exe_steps)

@@ -24,7 +24,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .configuration_equidiff import EquiDiffConfig
+from dlp3d.core.policies import BasePolicy, register_policy
+
+from .configuration_equidiff import EquiDiffConfig, EquiDiffTrainConfig
 from .group_conv import (
     C4FieldNorm,
     C4GroupConv3d,
@@ -32,6 +34,7 @@ from .group_conv import (
     orientation_features,
     rotate_xy,
 )
+from .windows import VoxelWindows
 
 __all__ = ["C4VoxelEncoder", "EquivariantNormalizer", "EquiDiffPolicy", "cosine_beta_schedule"]
 
@@ -163,8 +166,15 @@ class _FrameDenoiser(nn.Module):
         return self.out(h).transpose(1, 2)
 
 
-class EquiDiffPolicy(nn.Module):
+@register_policy
+class EquiDiffPolicy(BasePolicy):
     """C4-equivariant diffusion policy on voxels. See the module docstring."""
+
+    name = "equidiff"
+    label = "EquiDiff"
+    config_class = EquiDiffConfig
+    train_config_class = EquiDiffTrainConfig
+    windows_class = VoxelWindows
 
     def __init__(self, cfg: EquiDiffConfig):
         super().__init__()
@@ -195,15 +205,19 @@ class EquiDiffPolicy(nn.Module):
     def live_modules(self) -> nn.ModuleDict:
         return nn.ModuleDict({"encoder": self.encoder, "denoiser": self.denoiser})
 
+    def trainable_parameters(self):
+        return self.live_modules().parameters()
+
     @torch.no_grad()
     def update_ema(self, decay: float) -> None:
         for pe, p in zip(self.ema.parameters(), self.live_modules().parameters()):
             pe.lerp_(p.detach(), 1.0 - decay)
 
     @torch.no_grad()
-    def fit_normalizers(self, actions: torch.Tensor, proprio: torch.Tensor) -> None:
-        self.action_norm.fit(actions)
-        self.proprio_norm.fit(proprio)
+    def fit_normalizer(self, windows: VoxelWindows) -> None:
+        """Action and proprio statistics over the windows' frames (one action per frame, no padding)."""
+        self.action_norm.fit(windows.all_actions())
+        self.proprio_norm.fit(windows.proprio)
         self.fitted.fill_(True)
 
     def predict_noise(
@@ -236,7 +250,7 @@ class EquiDiffPolicy(nn.Module):
         """``batch``: ``voxels [B, C, D, H, W]`` (float in [0, 1] or uint8), ``proprio [B, P]``,
         ``action [B, H, A]`` (raw). Returns ``loss`` (epsilon MSE)."""
         if not bool(self.fitted):
-            raise RuntimeError("EquiDiffPolicy: call fit_normalizers(actions, proprio) before training")
+            raise RuntimeError("EquiDiffPolicy: call fit_normalizer(windows) before training")
         vox = _voxels(batch["voxels"], self.cfg.in_channels)
         a0 = self.action_norm.normalize(batch["action"].float())
         p = self.proprio_norm.normalize(batch["proprio"].float())
@@ -245,8 +259,13 @@ class EquiDiffPolicy(nn.Module):
         noise = torch.randn(a0.shape, device=a0.device, generator=generator)
         a_t = self.sqrt_ac[t].view(b, 1, 1) * a0 + self.sqrt_1m_ac[t].view(b, 1, 1) * noise
         eps = self.predict_noise(a_t, t, self.encoder(vox), p)
-        loss = F.mse_loss(eps.float(), noise)
-        return {"loss": loss, "mse_eps": loss.detach()}
+        return {"loss": F.mse_loss(eps.float(), noise)}
+
+    def predict_action(
+        self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """``plan(obs["voxels"], obs["proprio"]) [B, H, A]``."""
+        return self.plan(obs["voxels"], obs["proprio"], generator=generator)
 
     @torch.no_grad()
     def plan(

@@ -426,18 +426,26 @@ def suite_preset_with(preset: str, overrides: list[str] | None) -> PolicySuitePr
     return apply_overrides(get_suite_preset(preset), split_overrides(overrides)["suite"])
 
 
+#: the packages whose import registers the policy families the methods name (``PolicyMethod.policy``)
+POLICY_FAMILY_PACKAGES = ("dlp3d.policy.ec_diffuser", "dlp3d.baselines.equidiff")
+
+
+def policy_family(method: str):
+    """The registered policy family (a :class:`dlp3d.core.policies.BasePolicy` subclass) ``method`` trains."""
+    import importlib
+
+    from dlp3d.core.policies import get_policy_class
+
+    for mod in POLICY_FAMILY_PACKAGES:
+        importlib.import_module(mod)
+    return get_policy_class(get_method(method).policy)
+
+
 def policy_configs(method: str, preset: str, task: str, overrides: list[str] | None = None):
     """``(model config, training config)`` of ``method``'s policy at ``preset`` for ``task`` with the
     ``policy.model.X`` / ``policy.train.X`` overrides applied (token widths are set later from the data)."""
     ov = split_overrides(overrides)
-    if get_method(method).tokens == "voxels":
-        from dlp3d.baselines.equidiff import get_equidiff_preset
-
-        mcfg, tcfg = get_equidiff_preset(preset, *_horizon(task))
-    else:
-        from dlp3d.policy.ec_diffuser import get_policy_preset
-
-        mcfg, tcfg = get_policy_preset(preset, task)
+    mcfg, tcfg = policy_family(method).config_class.preset(preset, *_horizon(task))
     return apply_overrides(mcfg, ov["model"]), apply_overrides(tcfg, ov["train"])
 
 
@@ -498,6 +506,116 @@ def _token_probe(
     return report
 
 
+@dataclass
+class _StageInputs:
+    """What the policy stage of one (task, method) has resolved before it builds its training data."""
+
+    task: str
+    method: str
+    preset: str
+    sp: PolicySuitePreset
+    tcfg: Any
+    out: Path
+    data_root: Path
+    store: Any  # the task's FrameStore (methods with cameras), else None
+    demos: Path | None  # the demonstrations file (methods without cameras), else None
+    workspace: Any
+    representation: dict[str, str]
+    rep_overrides: list[str]
+    meta: dict[str, Any]
+    record: bool
+    progress: bool
+
+
+@dataclass
+class PolicyData:
+    """The training data of one token kind and what goes with it: the episodes (the policy family's
+    ``windows_class`` input), the model-config fields they set (token widths, EquiDiff's rotation centre),
+    the policy's checkpoint folder under the method's parent folder (``policy_dir(parent, mcfg, tcfg)``) and
+    its rollout agent (``agent(policy)``); the representation checkpoint and the token probe, where made."""
+
+    episodes: list[dict[str, Any]]
+    config_fields: dict[str, Any]
+    policy_dir: Any
+    agent: Any
+    rep_ckpt: str | None = None
+    probe: dict[str, Any] | None = None
+
+
+def _token_widths(eps: list[dict[str, Any]]) -> dict[str, int]:
+    return {
+        "particle_dim": int(eps[0]["particles"].shape[-1]),
+        "bg_dim": int(eps[0]["bg"].shape[-1]) if "bg" in eps[0] else 0,
+        "action_dim": int(eps[0]["action"].shape[-1]),
+        "proprio_dim": int(eps[0]["proprio"].shape[-1]),
+    }
+
+
+def _particle_data(x: _StageInputs) -> PolicyData:
+    """Tokens of a frozen particle representation (trained here unless given) on the task's frames."""
+    from dlp3d.policy.rollout import ParticleAgent
+    from dlp3d.policy.tokens_dataset import build_token_episodes
+
+    rep, rep_ckpt = _representation(
+        x.method, x.task, x.preset, x.sp, x.store, x.out, x.representation, x.rep_overrides, x.data_root,
+        x.progress, x.workspace,
+    )  # fmt: skip
+    eps = build_token_episodes(rep, x.store, cache_dir=x.out / "cache" / "tokens", progress=x.progress)
+    x.meta.update(representation=rep_ckpt, text_encoder=TEXT_ENCODER_NONE)
+    probe = None
+    if x.workspace is not None:
+        src = Path(x.store.manifest["source"]["file"])
+        probe = _token_probe(
+            x.task, x.method, x.preset, eps, src, x.store.demos, x.workspace, x.sp, x.tcfg, x.out
+        )
+    return PolicyData(
+        eps,
+        _token_widths(eps),
+        lambda parent, mcfg, tcfg: policy_dir(parent, mcfg, tcfg, rep_ckpt),
+        lambda pol: ParticleAgent(rep, pol),
+        rep_ckpt=rep_ckpt,
+        probe=probe,
+    )
+
+
+def _state_data(x: _StageInputs) -> PolicyData:
+    """Simulator-state tokens read from the demos' stored states (no frames, no representation)."""
+    from dlp3d.policy.demos.hdf5 import DemoFile
+    from dlp3d.policy.oracle import state_episodes
+    from dlp3d.policy.rollout import StateAgent
+
+    eps = state_episodes(x.demos, x.sp.n_demos, progress=x.progress)
+    x.meta.update(text_encoder=TEXT_ENCODER_NONE)
+    with DemoFile(x.demos) as df:
+        names = list(df.names)[: x.sp.n_demos]
+    probe = _token_probe(x.task, x.method, x.preset, eps, x.demos, names, None, x.sp, x.tcfg, x.out)
+    return PolicyData(
+        eps,
+        _token_widths(eps),
+        lambda parent, mcfg, tcfg: state_policy_dir(parent, mcfg, tcfg, x.demos, x.sp.n_demos),
+        lambda pol: StateAgent(pol, images=x.record),
+        probe=probe,
+    )
+
+
+def _voxel_data(x: _StageInputs) -> PolicyData:
+    """The task's fused RGB voxel grids; the rotation axis is the grid's centre."""
+    from dlp3d.policy.rollout import VoxelAgent
+    from dlp3d.policy.tokens_dataset import voxel_episodes
+
+    center = [(a + b) / 2 for a, b in zip(x.store.pmin[:2], x.store.pmax[:2])]
+    return PolicyData(
+        voxel_episodes(x.store, x.sp.resolution, progress=x.progress),
+        {"rotation_center_xy": center},
+        lambda parent, mcfg, tcfg: Path(parent, f"{mcfg.hash()}-{tcfg.hash()}"),
+        lambda pol: VoxelAgent(pol, x.sp.resolution),
+    )
+
+
+#: the training data of each token kind (:data:`dlp3d.policy.methods.TOKEN_KINDS`)
+POLICY_DATA = {"particles": _particle_data, "state": _state_data, "voxels": _voxel_data}
+
+
 def run_task_method(
     task: str,
     method: str,
@@ -517,16 +635,10 @@ def run_task_method(
 
     ``overrides``: ``--set`` values (:func:`split_overrides`): the policy's (``policy.model.X``,
     ``policy.train.X``), the suite preset's (``suite.X``) and the representation's (the rest)."""
+    from dlp3d.core.policies import train_policy
     from dlp3d.eval.results import checkpoint_revision, make_result, read_result, result_path, write_result
     from dlp3d.policy.envs import make_env
-    from dlp3d.policy.rollout import (
-        ParticleAgent,
-        RolloutConfig,
-        RolloutRecorder,
-        StateAgent,
-        VoxelAgent,
-        evaluate_seeds,
-    )
+    from dlp3d.policy.rollout import RolloutConfig, RolloutRecorder, evaluate_seeds
 
     from .labels import policy_label_fields
 
@@ -559,109 +671,49 @@ def run_task_method(
     device = "cuda" if torch.cuda.is_available() else "cpu"
     data_root = preset_data_root(data_root, preset, sp)
     meta: dict[str, Any] = {"task": task, "method": method, "preset": preset}
-    probe: dict[str, Any] | None = None
-    fit = fit_heldout = None
+    fit_heldout = None
     heldout_curve: list[dict[str, float]] = []
-    rep_ckpt = None
+    store = src = None
     if m.uses_cameras:
         store = _ensure_frames(task, sp, data_root, demos, progress, ws)
         meta["frames"] = str(store.root)
     else:
         src = _ensure_demos(task, sp, data_root, demos, progress)
         meta["demos"] = str(src)
-    if m.tokens == "voxels":
-        from dlp3d.baselines.equidiff import EquiDiffPolicy, VoxelWindows, train_equidiff
-        from dlp3d.policy.tokens_dataset import voxel_episodes
-
-        center = [(a + b) / 2 for a, b in zip(store.pmin[:2], store.pmax[:2])]
-        mcfg = mcfg.replace(rotation_center_xy=center)
-        eps = voxel_episodes(store, sp.resolution, progress=progress)
-        pol = EquiDiffPolicy(mcfg)
-        pdir = out / "checkpoints" / task / f"policy-{method}" / f"{mcfg.hash()}-{tcfg.hash()}"
-        _log(f"{task}/{method}: policy -> {pdir}")
-        res = train_equidiff(
-            pol, VoxelWindows(eps, mcfg.horizon), tcfg, pdir, meta=meta, progress=progress, device=device
-        )
-        agent = VoxelAgent(pol, sp.resolution)
-    else:
-        from dlp3d.policy.ec_diffuser import ECDiffuserPolicy, WindowSampler, action_fit, train_policy
-
-        parent = out / "checkpoints" / task / f"policy-{method}"
-        if m.tokens == "particles":
-            from dlp3d.policy.tokens_dataset import build_token_episodes
-
-            rep, rep_ckpt = _representation(
-                method,
-                task,
-                preset,
-                sp,
-                store,
-                out,
-                representation or {},
-                ov["representation"],
-                data_root,
-                progress,
-                ws,
-            )
-            eps = build_token_episodes(rep, store, cache_dir=out / "cache" / "tokens", progress=progress)
-            meta.update(representation=rep_ckpt, text_encoder=TEXT_ENCODER_NONE)
-            if ws is not None:
-                probe = _token_probe(
-                    task,
-                    method,
-                    preset,
-                    eps,
-                    Path(store.manifest["source"]["file"]),
-                    store.demos,
-                    ws,
-                    sp,
-                    tcfg,
-                    out,
-                )
-        else:  # simulator-state tokens from the demos' stored states
-            from dlp3d.policy.demos.hdf5 import DemoFile
-            from dlp3d.policy.oracle import state_episodes
-
-            eps = state_episodes(src, sp.n_demos, progress=progress)
-            meta.update(text_encoder=TEXT_ENCODER_NONE)
-            with DemoFile(src) as df:
-                names = list(df.names)[: sp.n_demos]
-            probe = _token_probe(task, method, preset, eps, src, names, None, sp, tcfg, out)
-        mcfg = mcfg.replace(
-            particle_dim=int(eps[0]["particles"].shape[-1]),
-            bg_dim=int(eps[0]["bg"].shape[-1]) if "bg" in eps[0] else 0,
-            action_dim=int(eps[0]["action"].shape[-1]),
-            proprio_dim=int(eps[0]["proprio"].shape[-1]),
-        )
-        train_eps, held_eps = _split_heldout(eps, tcfg.heldout_demos, f"{task}/{method}")
-        pol = ECDiffuserPolicy(mcfg)
-        if m.tokens == "particles":
-            pdir = policy_dir(parent, mcfg, tcfg, rep_ckpt)
-        else:
-            pdir = state_policy_dir(parent, mcfg, tcfg, src, sp.n_demos)
-        _log(f"{task}/{method}: policy -> {pdir}")
-        windows = WindowSampler(train_eps, mcfg.horizon)
-        held = WindowSampler(held_eps, mcfg.horizon) if held_eps else None
-        res = train_policy(
-            pol, windows, tcfg, pdir, meta=meta, progress=progress, device=device, heldout=held
-        )
-        fit = action_fit(pol, windows)
+    inputs = _StageInputs(
+        task, method, preset, sp, tcfg, out, data_root, store, src, ws, representation or {},
+        ov["representation"], meta, record, progress,
+    )  # fmt: skip
+    data = POLICY_DATA[m.tokens](inputs)
+    probe, rep_ckpt = data.probe, data.rep_ckpt
+    family = policy_family(method)
+    mcfg = mcfg.replace(**data.config_fields)
+    # a training config without heldout_demos (EquiDiff's) trains on every demo
+    train_eps, held_eps = _split_heldout(data.episodes, getattr(tcfg, "heldout_demos", 0), f"{task}/{method}")
+    pol = family(mcfg)
+    pdir = data.policy_dir(out / "checkpoints" / task / f"policy-{method}", mcfg, tcfg)
+    _log(f"{task}/{method}: policy -> {pdir}")
+    windows = family.windows_class(train_eps, mcfg.horizon)
+    held = family.windows_class(held_eps, mcfg.horizon) if held_eps else None
+    res = train_policy(pol, windows, tcfg, pdir, meta=meta, progress=progress, device=device, heldout=held)
+    fit = pol.action_fit(windows)
+    if fit is not None:
         _log(
             f"{task}/{method}: planned vs demo actions on training windows: L1 {fit['action_l1']:.3f} vs "
             f"{fit['mean_action_l1']:.3f} for the mean action (ratio {fit['ratio']:.2f})"
         )
-        if held is not None:
-            fit_heldout = action_fit(pol, held)
-            heldout_curve = [
-                {k: h[k] for k in ("step", "heldout_ratio", "heldout_gripper") if k in h}
-                for h in res.history
-                if "heldout_ratio" in h
-            ]
-            _log(
-                f"{task}/{method}: on {len(held_eps)} held-out demos: ratio {fit_heldout['ratio']:.3f}, "
-                f"gripper sign agreement {fit_heldout['gripper_sign_agreement']:.2f}"
-            )
-        agent = ParticleAgent(rep, pol) if m.tokens == "particles" else StateAgent(pol, images=record)
+    if held is not None and fit is not None:
+        fit_heldout = pol.action_fit(held)
+        heldout_curve = [
+            {k: h[k] for k in ("step", "heldout_ratio", "heldout_gripper") if k in h}
+            for h in res.history
+            if "heldout_ratio" in h
+        ]
+        _log(
+            f"{task}/{method}: on {len(held_eps)} held-out demos: ratio {fit_heldout['ratio']:.3f}, "
+            f"gripper sign agreement {fit_heldout['gripper_sign_agreement']:.2f}"
+        )
+    agent = data.agent(pol)
     t_train = time.time() - t0
     rcfg = RolloutConfig(
         seeds=list(sp.seeds), n_rollouts=sp.n_rollouts, max_steps=sp.max_steps, image_size=sp.image_size
@@ -691,7 +743,7 @@ def run_task_method(
             "episode_seeds": [r.seed * 10_000 + i for i in range(len(r.successes))],
             "recording": str(rec_path) if record else None,
             "scripted_help": False,
-            "action_fit": fit,  # dlp3d.policy.ec_diffuser.action_fit on the training windows
+            "action_fit": fit,  # the policy's action_fit on the training windows (None: the family has none)
         }
         if fit_heldout is not None:  # on the windows of demos held out of training, and at every checkpoint
             extra.update(action_fit_heldout=fit_heldout, action_fit_heldout_history=heldout_curve)

@@ -1,7 +1,12 @@
 """EC-Diffuser on particle tokens (LeRobot-style: configuration + modeling), with proprio and language tokens.
 
-from dlp3d.policy.ec_diffuser import ECDiffuserConfig, ECDiffuserPolicy, get_policy_preset
+Importing it registers the ``ec-diffuser`` policy family (:mod:`dlp3d.core.policies`); it trains with the
+shared policy trainer::
+
+    from dlp3d.policy.ec_diffuser import ECDiffuserConfig, ECDiffuserPolicy, WindowSampler, train_policy
 """
+
+from dlp3d.core.policies import PolicyTrainResult, load_policy, read_meta, save_policy, train_policy
 
 from .configuration_ec_diffuser import (
     ACTION_WEIGHT_SLOTS,
@@ -17,8 +22,9 @@ from .configuration_ec_diffuser import (
 from .evaluation import action_fit
 from .modeling_ec_diffuser import ECDiffuserPolicy, PINTDenoiser, Plan, cosine_beta_schedule
 from .normalization import TokenNormalizer
-from .training import KIND, PolicyTrainResult, load_policy, read_meta, save_policy, train_policy
 from .windows import WindowSampler
+
+KIND = ECDiffuserPolicy.name
 
 __all__ = [
     "ACTION_WEIGHT_SLOTS",

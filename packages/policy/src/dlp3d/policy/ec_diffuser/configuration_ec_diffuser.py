@@ -9,8 +9,9 @@ Names used throughout the policy code:
   gripper opening), ``G`` background-latent width (``z_bg``; 0 = no background token);
 - ``L`` language tokens (0 when the policy is not language conditioned).
 
-Presets: ``smoke`` (seconds, tests), ``cpu`` (the policy part of one task x one method in about 20 min on
-2 CPU cores), ``paper`` (the paper's Table "Hyperparameters for training EC-Diffuser on 3D-DLP-VC").
+Presets (:meth:`ECDiffuserConfig.preset`): ``smoke`` (seconds, tests), ``cpu`` (the policy part of one task x
+one method in about 20 min on 2 CPU cores), ``paper`` (the paper's Table "Hyperparameters for training
+EC-Diffuser on 3D-DLP-VC").
 """
 
 from __future__ import annotations
@@ -122,6 +123,35 @@ class ECDiffuserConfig(Config):
                 f"ECDiffuserConfig.hidden_dim: {self.hidden_dim} is not divisible by n_heads={self.n_heads}"
             )
 
+    @classmethod
+    def preset(
+        cls, name: str, horizon: int = 16, n_exe_steps: int = 8
+    ) -> tuple[ECDiffuserConfig, PolicyTrainConfig]:
+        """Model + training config of the named preset at planning horizon ``horizon`` / ``n_exe_steps``.
+
+        - ``smoke``: 2 tiny layers, a few dozen steps: seconds, for tests and CI.
+        - ``cpu``: 3 layers of width 128 (MLP ratio 2), batch 16, lr 1e-3, 2000 steps (about 15 passes over
+          the ``cpu`` protocol's 20 demos' windows); chosen by :func:`action_fit` (docs/results/
+          2026-12-20-ec-diffuser-cpu-preset.md).
+        - ``paper``: 6 layers / 8 heads / width 256, batch 512, lr 1e-4, T = 5, EMA 0.995.
+        """
+        h, exe = horizon, n_exe_steps
+        if name == "smoke":
+            return (
+                cls(horizon=min(h, 8), n_exe_steps=min(exe, 4), hidden_dim=32, n_layers=2, n_heads=2),
+                PolicyTrainConfig(batch_size=8, lr=1e-3, steps=30, ema_start=10, log_every=5, ckpt_every=15),
+            )
+        if name == "cpu":
+            return (
+                cls(horizon=h, n_exe_steps=exe, hidden_dim=128, n_layers=3, n_heads=4, mlp_ratio=2.0),
+                PolicyTrainConfig(
+                    batch_size=16, lr=1e-3, steps=2000, ema_start=200, log_every=50, ckpt_every=500
+                ),
+            )
+        if name == "paper":
+            return cls(horizon=h, n_exe_steps=exe), PolicyTrainConfig()
+        raise ConfigError(f"unknown policy preset {name!r}; choose one of {list(PRESETS)}")
+
 
 @dataclass
 class PolicyTrainConfig(Config):
@@ -168,6 +198,10 @@ class PolicyTrainConfig(Config):
         if not 0.0 <= self.ema_decay < 1.0:
             raise ConfigError(f"PolicyTrainConfig.ema_decay: must be in [0, 1), got {self.ema_decay}")
 
+    def lr_at(self, step: int) -> float:
+        """The learning rate of optimisation step ``step`` (:func:`lr_at`)."""
+        return lr_at(self, step)
+
 
 PRESETS = ("smoke", "cpu", "paper")
 
@@ -188,36 +222,5 @@ def lr_at(cfg: PolicyTrainConfig, step: int) -> float:
 
 
 def get_policy_preset(preset: str, task: str = "stack") -> tuple[ECDiffuserConfig, PolicyTrainConfig]:
-    """Model + training config of a named preset for one task (horizon/exe from :data:`TASK_HORIZONS`).
-
-    - ``smoke``: 2 tiny layers, a few dozen steps: seconds, for tests and CI.
-    - ``cpu``: 3 layers of width 128 (MLP ratio 2), batch 16, lr 1e-3, 2000 steps (≈ 15 passes over the
-      20 demos' ≈ 2200 windows of the ``cpu`` protocol). 0.85–1.2 s per step here (one thread, loaded
-      2-core machine; M = 12, H = 16). Chosen by :func:`action_fit` on the 3d-dlp ``stack`` tokens (planned /
-      mean-action L1 on the training windows, 1 = no better than the mean action): lr 3e-4 × 1000 steps
-      (the first cpu preset) 0.89; lr 1e-3: 0.89 / 0.81 / 0.69 / 0.59 after 500 / 1000 / 1500 / 2000.
-    - ``paper``: 6 layers / 8 heads / width 256, batch 512, lr 1e-4, T = 5, EMA 0.995.
-    """
-    h, exe = horizon_for_task(task)
-    if preset == "smoke":
-        return (
-            ECDiffuserConfig(
-                horizon=min(h, 8), n_exe_steps=min(exe, 4), hidden_dim=32, n_layers=2, n_heads=2
-            ),
-            PolicyTrainConfig(batch_size=8, lr=1e-3, steps=30, ema_start=10, log_every=5, ckpt_every=15),
-        )
-    if preset == "cpu":
-        return (
-            ECDiffuserConfig(
-                horizon=h, n_exe_steps=exe, hidden_dim=128, n_layers=3, n_heads=4, mlp_ratio=2.0
-            ),
-            PolicyTrainConfig(
-                batch_size=16, lr=1e-3, steps=2000, ema_start=200, log_every=50, ckpt_every=500
-            ),
-        )
-    if preset == "paper":
-        return (
-            ECDiffuserConfig(horizon=h, n_exe_steps=exe),
-            PolicyTrainConfig(),
-        )
-    raise ConfigError(f"unknown policy preset {preset!r}; choose one of {list(PRESETS)}")
+    """:meth:`ECDiffuserConfig.preset` at the task's horizon and executed steps (:data:`TASK_HORIZONS`)."""
+    return ECDiffuserConfig.preset(preset, *horizon_for_task(task))

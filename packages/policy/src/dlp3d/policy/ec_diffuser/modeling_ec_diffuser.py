@@ -30,8 +30,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .configuration_ec_diffuser import ECDiffuserConfig
+from dlp3d.core.policies import BasePolicy, register_policy
+
+from .configuration_ec_diffuser import ECDiffuserConfig, PolicyTrainConfig
 from .normalization import TokenNormalizer
+from .windows import WindowSampler
 
 __all__ = [
     "PINTDenoiser",
@@ -230,8 +233,15 @@ class Plan:
     particles: torch.Tensor
 
 
-class ECDiffuserPolicy(nn.Module):
+@register_policy
+class ECDiffuserPolicy(BasePolicy):
     """Diffusion policy over particle-token windows: normaliser + denoiser + EMA denoiser + DDPM schedule."""
+
+    name = "ec-diffuser"
+    label = "EC-Diffuser"
+    config_class = ECDiffuserConfig
+    train_config_class = PolicyTrainConfig
+    windows_class = WindowSampler
 
     def __init__(self, cfg: ECDiffuserConfig):
         super().__init__()
@@ -311,6 +321,19 @@ class ECDiffuserPolicy(nn.Module):
         for pe, p in zip(self.ema.parameters(), self.denoiser.parameters()):
             pe.lerp_(p.detach(), 1.0 - decay)
 
+    def trainable_parameters(self):
+        return self.denoiser.parameters()
+
+    def fit_normalizer(self, windows: WindowSampler) -> None:
+        """Per-stream statistics of the windows' (unpadded) episodes."""
+        self.normalizer.fit(windows.episodes())
+
+    def action_fit(self, windows: WindowSampler) -> dict:
+        """:func:`~dlp3d.policy.ec_diffuser.evaluation.action_fit` with its defaults."""
+        from .evaluation import action_fit  # evaluation imports this module
+
+        return action_fit(self, windows)
+
     # ------------------------------------------------------------------------------------------------ train
     def compute_loss(
         self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None
@@ -322,7 +345,7 @@ class ECDiffuserPolicy(nn.Module):
         unweighted L1 of every stream over its denoised entries (``l1_action``, ...).
         """
         if not bool(self.normalizer.fitted):
-            raise RuntimeError("ECDiffuserPolicy: fit the normaliser (policy.normalizer.fit(episodes)) first")
+            raise RuntimeError("ECDiffuserPolicy: fit the normaliser (policy.fit_normalizer(windows)) first")
         self._check_window(batch)
         x0 = self.normalizer.normalize_all({k: batch[k] for k in self.streams})
         b = x0["action"].shape[0]
@@ -351,6 +374,12 @@ class ECDiffuserPolicy(nn.Module):
     # ------------------------------------------------------------------------------------------------- plan
     def normalize_obs(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         return {k: self.normalizer.normalize(k, obs[k]) for k in OBS_STREAMS if k in self.streams}
+
+    def predict_action(
+        self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """``plan(obs, obs["lang"], obs["lang_mask"]).actions [B, H, A]`` (language keys optional)."""
+        return self.plan(obs, obs.get("lang"), obs.get("lang_mask"), generator=generator).actions
 
     @torch.no_grad()
     def plan(

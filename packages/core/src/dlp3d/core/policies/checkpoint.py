@@ -1,0 +1,76 @@
+"""Policy checkpoints in the suite's format (:mod:`dlp3d.core.train.checkpoint`).
+
+``<out>/checkpoints/step_<n>/``: ``model.safetensors`` (the policy's state: weights, EMA weights and the
+normaliser's statistics), ``optim.safetensors``, ``trainer_state.json`` (step, loss history) and
+``config.json`` with ``run_config = {"kind": <family name>, "model": ..., "train": ...}`` and the caller's
+metadata under ``meta``. The kind names the registered family that rebuilds the policy.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from dlp3d.core.train.checkpoint import check_checkpoint_kind, load_checkpoint, resolve_checkpoint, save_checkpoint
+
+from .base import BasePolicy
+from .registry import get_policy_class
+
+__all__ = ["save_policy", "load_policy", "read_meta", "run_config", "remedy"]
+
+
+def remedy(cls: type[BasePolicy]) -> str:
+    return f"point at an {cls.label} policy run directory"
+
+
+def run_config(policy: BasePolicy, train_cfg: Any | None) -> dict[str, Any]:
+    return {
+        "kind": policy.name,
+        "model": policy.cfg.to_dict(),
+        "train": train_cfg.to_dict() if train_cfg is not None else None,
+    }
+
+
+def save_policy(
+    policy: BasePolicy,
+    out_dir: str | Path,
+    *,
+    train_cfg: Any | None = None,
+    step: int = 0,
+    history: list[dict[str, float]] | None = None,
+    optimizer: torch.optim.Optimizer | None = None,
+    meta: dict[str, Any] | None = None,
+) -> Path:
+    """Writes ``<out_dir>/checkpoints/step_<step>/`` atomically (keeps the last two); returns its path."""
+    opt_state = optimizer.state_dict() if optimizer is not None else {"state": {}, "param_groups": []}
+    return save_checkpoint(
+        Path(out_dir) / "checkpoints",
+        step,
+        policy.state_dict(),
+        opt_state,
+        {"history": history or []},
+        run_config(policy, train_cfg),
+        extra_meta={"meta": meta or {}},
+        keep_last=2,
+    )
+
+
+def load_policy(
+    path: str | Path, map_location: str | torch.device = "cpu", kind: str | None = None
+) -> tuple[BasePolicy, dict[str, Any]]:
+    """Rebuilds the policy of a run folder or checkpoint directory (verified) with the registered family of
+    its kind; ``kind``: require that family. Returns ``(policy.eval(), checkpoint metadata)``."""
+    ckpt = load_checkpoint(resolve_checkpoint(path))
+    if kind is not None:
+        check_checkpoint_kind(ckpt, kind, remedy(get_policy_class(kind)))
+    cls = get_policy_class(ckpt.meta.get("run_config", {}).get("kind"))
+    policy = cls(cls.config_class.from_dict(ckpt.meta["run_config"]["model"]))
+    policy.load_state_dict(ckpt.model_state)
+    return policy.to(map_location).eval(), ckpt.meta
+
+
+def read_meta(path: str | Path) -> dict[str, Any]:
+    """The caller metadata stored with a policy checkpoint."""
+    return load_checkpoint(resolve_checkpoint(path)).meta.get("meta", {})

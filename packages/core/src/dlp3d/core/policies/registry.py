@@ -1,0 +1,49 @@
+"""Registry of policy families by name (the ``run_config.kind`` of their checkpoints).
+
+A family registers its :class:`~dlp3d.core.policies.base.BasePolicy` subclass once, when its package is
+imported (``import dlp3d.policy.ec_diffuser``, ``import dlp3d.baselines.equidiff``)::
+
+    register_policy(ECDiffuserPolicy)
+"""
+
+from __future__ import annotations
+
+from .base import BasePolicy
+
+__all__ = ["register_policy", "get_policy_class", "list_policies", "UnknownPolicyError"]
+
+_POLICIES: dict[str, type[BasePolicy]] = {}
+_REQUIRED = ("name", "label", "config_class", "train_config_class", "windows_class")
+
+
+class UnknownPolicyError(KeyError):
+    def __str__(self) -> str:  # KeyError quotes its message
+        return str(self.args[0])
+
+
+def register_policy(cls: type[BasePolicy]) -> type[BasePolicy]:
+    """Registers ``cls`` under ``cls.name`` (usable as a class decorator); re-registering a name replaces it."""
+    if not (isinstance(cls, type) and issubclass(cls, BasePolicy)):
+        raise TypeError(f"register_policy: {cls!r} is not a BasePolicy subclass")
+    missing = [a for a in _REQUIRED if not hasattr(cls, a)]
+    if missing:
+        raise TypeError(f"register_policy: {cls.__name__} does not declare {missing}")
+    if not callable(getattr(cls.config_class, "preset", None)):
+        raise TypeError(f"register_policy: {cls.config_class.__name__} has no preset(name, horizon, n_exe_steps)")
+    _POLICIES[cls.name] = cls
+    return cls
+
+
+def get_policy_class(name: str) -> type[BasePolicy]:
+    """The family registered as ``name``; :class:`UnknownPolicyError` naming the registered ones otherwise."""
+    try:
+        return _POLICIES[name]
+    except KeyError:
+        raise UnknownPolicyError(
+            f"unknown policy family {name!r}; registered: {list_policies()} (a family registers itself when "
+            "its package is imported: import dlp3d.policy.ec_diffuser, import dlp3d.baselines.equidiff)"
+        ) from None
+
+
+def list_policies() -> list[str]:
+    return sorted(_POLICIES)

@@ -1,0 +1,134 @@
+"""The policy trainer (every family): seeded, resumable, atomic checkpoints, EMA, NaN guard, progress bar.
+
+Batches are drawn with a generator seeded by ``(seed, step)`` and the learning rate is a function of the step
+(``train_cfg.lr_at(step)``), so a resumed run sees exactly the batches, noise and learning rates an
+uninterrupted run would have (bitwise on CPU). A fresh run fits the normaliser on the training windows and
+copies the live weights into the EMA; a resumed one restores both from the checkpoint
+(:func:`dlp3d.core.train.checkpoint.resume_module_state`, which also checks the family and the model config).
+
+With ``heldout`` windows (demos held out of training), the policy's :meth:`~BasePolicy.action_fit` of the EMA
+weights on them is measured at every checkpoint (seeded, so resuming does not change it) and stored in the
+loss history (``heldout_ratio``, ``heldout_gripper``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm.auto import tqdm
+
+from dlp3d.core.train.checkpoint import find_resume_checkpoint, resume_module_state
+
+from .base import BasePolicy, PolicyWindows
+from .checkpoint import remedy, save_policy
+
+__all__ = ["train_policy", "PolicyTrainResult"]
+
+
+@dataclass
+class PolicyTrainResult:
+    out_dir: Path
+    checkpoint: Path
+    steps: int
+    final_loss: float
+    seconds: float
+    history: list[dict[str, float]] = field(default_factory=list)
+
+
+def _log_heldout_fit(policy: BasePolicy, heldout: PolicyWindows, step: int, history: list) -> None:
+    """Adds the EMA policy's action fit on the held-out windows to the history entry of ``step``."""
+    policy.eval()
+    fit = policy.action_fit(heldout)
+    policy.train()
+    if fit is None:
+        return
+    if not history or history[-1].get("step") != step:
+        history.append({"step": step})
+    history[-1]["heldout_ratio"] = fit["ratio"]
+    if fit.get("gripper_sign_agreement") is not None:
+        history[-1]["heldout_gripper"] = fit["gripper_sign_agreement"]
+
+
+def train_policy(
+    policy: BasePolicy,
+    windows: PolicyWindows,
+    cfg: Any,
+    out_dir: str | Path,
+    *,
+    resume: bool = True,
+    meta: dict[str, Any] | None = None,
+    progress: bool = True,
+    device: str | torch.device = "cpu",
+    heldout: PolicyWindows | None = None,
+) -> PolicyTrainResult:
+    """Trains ``policy`` (a registered family) ``cfg.steps`` steps on ``windows``, resuming from ``out_dir``
+    when it holds a checkpoint of the same family and model config; checkpoints every ``cfg.ckpt_every``
+    steps and at the end (keeps the last two). ``meta``: caller metadata stored in every checkpoint."""
+    out = Path(out_dir)
+    dev = torch.device(device)
+    policy.to(dev)
+    params = list(policy.trainable_parameters())
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    resumed = (
+        resume_module_state(out / "checkpoints", policy.name, remedy(type(policy)), policy, opt, policy.cfg.to_dict())
+        if resume
+        else None
+    )
+    step, history = resumed if resumed is not None else (0, [])
+    if resumed is None:
+        policy.fit_normalizer(windows)
+        policy.update_ema(0.0)
+    policy.to(dev)
+    t0 = time.time()
+    policy.train()
+    bar = tqdm(total=cfg.steps, initial=step, desc=policy.name, disable=not progress, dynamic_ncols=True)
+    running: dict[str, float] = {}
+    last = float("nan")
+    while step < cfg.steps:
+        for group in opt.param_groups:
+            group["lr"] = cfg.lr_at(step)
+        g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
+        idx = torch.randint(0, len(windows), (cfg.batch_size,), generator=g)
+        batch = {k: v.to(dev) for k, v in windows.batch(idx, generator=g).items()}
+        gd = g if dev.type == "cpu" else torch.Generator(dev).manual_seed(cfg.seed * 1_000_003 + step)
+        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=cfg.bf16):
+            losses = policy.compute_loss(batch, generator=gd)
+        loss = losses["loss"]
+        if not torch.isfinite(loss):
+            bar.close()
+            raise FloatingPointError(
+                f"{policy.label} training: loss became {loss.item()} at step {step}; the last good "
+                f"checkpoint in {out} is kept (step {history[-1]['step'] if history else 0}). Lower the "
+                "learning rate or check the training data for outliers."
+            )
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+        opt.step()
+        step += 1
+        policy.update_ema(0.0 if step < cfg.ema_start else cfg.ema_decay)
+        for k, v in losses.items():
+            running[k] = running.get(k, 0.0) + float(v.detach())
+        if step % cfg.log_every == 0 or step == cfg.steps:
+            n = cfg.log_every if step % cfg.log_every == 0 else step % cfg.log_every
+            entry = {"step": step, **{k: v / n for k, v in running.items()}}
+            history.append(entry)
+            last = entry["loss"]
+            running = {}
+            bar.set_postfix({k: f"{v:.4f}" for k, v in entry.items() if k != "step"})
+        bar.update(1)
+        if step % cfg.ckpt_every == 0 or step == cfg.steps:
+            if heldout is not None:
+                _log_heldout_fit(policy, heldout, step, history)
+            save_policy(policy, out, train_cfg=cfg, step=step, history=history, optimizer=opt, meta=meta)
+    bar.close()
+    policy.eval()
+    losses_logged = [h["loss"] for h in history if "loss" in h]
+    if losses_logged:
+        last = losses_logged[-1]
+    return PolicyTrainResult(out, find_resume_checkpoint(out / "checkpoints"), step, last, time.time() - t0, history)

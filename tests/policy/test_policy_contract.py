@@ -1,0 +1,130 @@
+"""The contract every registered policy family keeps (:class:`dlp3d.core.policies.BasePolicy`), at a tiny size.
+
+Parametrised over :func:`dlp3d.core.policies.list_policies`: a new family registers itself and adds one
+entry to ``CASES`` (its tiny episodes and how a batch becomes an observation); the test fails until it does.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import dlp3d.baselines.equidiff  # noqa: F401  (registers equidiff)
+import dlp3d.policy.ec_diffuser  # noqa: F401  (registers ec-diffuser)
+from dlp3d.core.config import ConfigError
+from dlp3d.core.io import CorruptFileError
+from dlp3d.core.policies import get_policy_class, list_policies, load_policy, read_meta, train_policy
+
+H, EXE, T = 4, 2, 7
+
+
+def _token_episodes(g: torch.Generator) -> list[dict[str, torch.Tensor]]:
+    return [
+        {
+            "particles": torch.randn(T, 3, 12, generator=g),
+            "proprio": torch.randn(T, 10, generator=g),
+            "action": torch.randn(T, 7, generator=g),
+        }
+        for _ in range(2)
+    ]
+
+
+def _voxel_episodes(g: torch.Generator) -> list[dict[str, torch.Tensor]]:
+    return [
+        {
+            "voxels": torch.randint(0, 256, (T, 3, 8, 8, 8), generator=g, dtype=torch.uint8),
+            "proprio": torch.randn(T, 10, generator=g),
+            "action": torch.randn(T, 7, generator=g),
+        }
+        for _ in range(2)
+    ]
+
+
+#: per family: (tiny episodes, the observation of slot 0 of a batch)
+CASES = {
+    "ec-diffuser": (_token_episodes, lambda b: {"particles": b["particles"][:, 0], "proprio": b["proprio"][:, 0]}),
+    "equidiff": (_voxel_episodes, lambda b: {"voxels": b["voxels"], "proprio": b["proprio"]}),
+}
+
+
+def _setup(name: str):
+    cls = get_policy_class(name)
+    episodes, obs_of = CASES[name]
+    mcfg, tcfg = cls.config_class.preset("smoke", H, EXE)
+    tcfg = tcfg.replace(batch_size=4, steps=4, ema_start=1, log_every=1, ckpt_every=2)
+    windows = cls.windows_class(episodes(torch.Generator().manual_seed(0)), mcfg.horizon)
+    return cls, mcfg, tcfg, windows, obs_of
+
+
+def _obs(windows, obs_of):
+    return obs_of(windows.batch(torch.tensor([0, 3, 5]), generator=torch.Generator().manual_seed(0)))
+
+
+def test_every_registered_family_has_a_case():
+    assert set(list_policies()) <= set(CASES), "add the new family's tiny episodes to CASES"
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_registry_and_presets(name):
+    cls = get_policy_class(name)
+    assert cls.name == name and cls.label
+    for preset in ("smoke", "cpu", "paper"):
+        mcfg, tcfg = cls.config_class.preset(preset, 16, 8)
+        assert isinstance(mcfg, cls.config_class) and isinstance(tcfg, cls.train_config_class)
+        assert tcfg.lr_at(0) > 0
+    with pytest.raises(ConfigError, match="unknown"):
+        cls.config_class.preset("huge")
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_loss_keys_finite_and_action_shapes(name):
+    cls, mcfg, _, windows, obs_of = _setup(name)
+    torch.manual_seed(0)
+    pol = cls(mcfg)
+    batch = windows.batch(torch.arange(4), generator=torch.Generator().manual_seed(0))
+    with pytest.raises(RuntimeError, match="fit_normalizer"):
+        pol.compute_loss(batch)
+    pol.fit_normalizer(windows)
+    pol.update_ema(0.0)
+    losses = pol.compute_loss(batch, generator=torch.Generator().manual_seed(0))
+    assert "loss" in losses and losses["loss"].dim() == 0
+    assert all(torch.isfinite(v).all() for v in losses.values())
+    losses["loss"].backward()
+    assert any(p.grad is not None for p in pol.trainable_parameters())
+    a = pol.eval().predict_action(_obs(windows, obs_of), generator=torch.Generator().manual_seed(0))
+    assert a.shape == (3, mcfg.horizon, mcfg.action_dim) and torch.isfinite(a).all()
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_save_load_round_trip_and_resume_are_exact(name, tmp_path):
+    cls, mcfg, tcfg, windows, obs_of = _setup(name)
+    torch.manual_seed(0)
+    full = cls(mcfg)
+    r_full = train_policy(full, windows, tcfg, tmp_path / "full", progress=False, meta={"who": "test"})
+    assert r_full.steps == tcfg.steps and r_full.checkpoint.name == f"step_{tcfg.steps:08d}"
+    # round trip: same state (weights, EMA, normaliser statistics), same actions, no refit needed
+    loaded, conf = load_policy(tmp_path / "full", kind=name)
+    assert type(loaded) is cls and conf["run_config"]["kind"] == name
+    assert read_meta(tmp_path / "full") == {"who": "test"}
+    want, got = full.state_dict(), loaded.state_dict()
+    assert want.keys() == got.keys() and all(torch.equal(want[k], got[k]) for k in want)
+    norm_keys = [k for k in want if "norm" in k or k == "fitted"]
+    assert norm_keys and any(not torch.equal(want[k], torch.zeros_like(want[k])) for k in norm_keys)
+    obs = _obs(windows, obs_of)
+    a = full.predict_action(obs, generator=torch.Generator().manual_seed(1))
+    b = loaded.predict_action(obs, generator=torch.Generator().manual_seed(1))
+    assert torch.equal(a, b)
+    # resume: half the steps, then a fresh (differently initialised) policy resumes to the end: bitwise equal
+    torch.manual_seed(0)
+    train_policy(cls(mcfg), windows, tcfg.replace(steps=tcfg.steps // 2), tmp_path / "half", progress=False)
+    torch.manual_seed(123)
+    resumed = cls(mcfg)
+    r_res = train_policy(resumed, windows, tcfg, tmp_path / "half", progress=False)
+    got = resumed.state_dict()
+    assert all(torch.equal(want[k], got[k]) for k in want)
+    assert r_res.history == r_full.history
+    # another family's loader refuses the checkpoint with the suite's message
+    other = next((n for n in list_policies() if n != name), None)
+    if other is not None:
+        with pytest.raises(CorruptFileError, match=f"not '{other}'"):
+            load_policy(tmp_path / "full", kind=other)

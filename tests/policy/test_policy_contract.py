@@ -1,4 +1,4 @@
-"""The contract every registered policy family keeps (:class:`dlp3d.core.policies.BasePolicy`), at a tiny size.
+"""The contract every registered policy family keeps (:class:`dlp3d.core.policies.BasePolicy`), tiny.
 
 Parametrised over :func:`dlp3d.core.policies.list_policies`: a new family registers itself and adds one
 entry to ``CASES`` (its tiny episodes and how a batch becomes an observation); the test fails until it does.
@@ -42,7 +42,10 @@ def _voxel_episodes(g: torch.Generator) -> list[dict[str, torch.Tensor]]:
 
 #: per family: (tiny episodes, the observation of slot 0 of a batch)
 CASES = {
-    "ec-diffuser": (_token_episodes, lambda b: {"particles": b["particles"][:, 0], "proprio": b["proprio"][:, 0]}),
+    "ec-diffuser": (
+        _token_episodes,
+        lambda b: {"particles": b["particles"][:, 0], "proprio": b["proprio"][:, 0]},
+    ),
     "equidiff": (_voxel_episodes, lambda b: {"voxels": b["voxels"], "proprio": b["proprio"]}),
 }
 

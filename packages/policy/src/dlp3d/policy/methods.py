@@ -73,7 +73,6 @@ class PolicyMethod:
         return self.tokens != "state"
 
 
-
 POLICY_METHODS: dict[str, PolicyMethod] = {
     m.name: m
     for m in (

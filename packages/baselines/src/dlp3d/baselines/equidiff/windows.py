@@ -40,9 +40,7 @@ class VoxelWindows:
     def __len__(self) -> int:
         return int(self.voxels.shape[0])
 
-    def batch(
-        self, idx: torch.Tensor, generator: torch.Generator | None = None
-    ) -> dict[str, torch.Tensor]:
+    def batch(self, idx: torch.Tensor, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
         """Samples ``idx [B]`` -> ``voxels [B, C, D, H, W]``, ``proprio [B, P]``, ``action [B, H, A]``
         (deterministic: ``generator`` is not used)."""
         a_idx = self.action_starts[idx][:, None] + torch.arange(self.horizon)[None]

@@ -11,7 +11,8 @@ Modelled on Diffusion Policy's small base classes (``predict_action``, ``set_nor
   the train config has the fields the trainer reads (``batch_size``, ``steps``, ``lr``, ``weight_decay``,
   ``ema_start``, ``ema_decay``, ``grad_clip``, ``log_every``, ``ckpt_every``, ``bf16``, ``seed``) and
   ``lr_at(step)``, the learning rate of a step (a pure function of the step, so resuming is exact);
-- ``windows_class``: the training-window sampler, ``windows_class(episodes, horizon)`` (:class:`PolicyWindows`).
+- ``windows_class``: the training-window sampler, ``windows_class(episodes, horizon)``
+  (:class:`PolicyWindows`).
 
 The normaliser is part of the module's state (buffers), so it is saved and restored with the weights.
 """
@@ -64,7 +65,7 @@ class BasePolicy(nn.Module):
     def predict_action(
         self, obs: Mapping[str, torch.Tensor], generator: torch.Generator | None = None
     ) -> torch.Tensor:
-        """Actions ``[B, H, A]`` (raw units) planned from one observation per batch entry (the EMA weights)."""
+        """Actions ``[B, H, A]`` (raw units) planned with the EMA weights from one observation per entry."""
         raise NotImplementedError
 
     def trainable_parameters(self) -> Iterable[nn.Parameter]:

@@ -13,7 +13,12 @@ from typing import Any
 
 import torch
 
-from dlp3d.core.train.checkpoint import check_checkpoint_kind, load_checkpoint, resolve_checkpoint, save_checkpoint
+from dlp3d.core.train.checkpoint import (
+    check_checkpoint_kind,
+    load_checkpoint,
+    resolve_checkpoint,
+    save_checkpoint,
+)
 
 from .base import BasePolicy
 from .registry import get_policy_class

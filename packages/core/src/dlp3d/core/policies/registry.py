@@ -22,14 +22,16 @@ class UnknownPolicyError(KeyError):
 
 
 def register_policy(cls: type[BasePolicy]) -> type[BasePolicy]:
-    """Registers ``cls`` under ``cls.name`` (usable as a class decorator); re-registering a name replaces it."""
+    """Registers ``cls`` under ``cls.name`` (a class decorator); registering a name again replaces it."""
     if not (isinstance(cls, type) and issubclass(cls, BasePolicy)):
         raise TypeError(f"register_policy: {cls!r} is not a BasePolicy subclass")
     missing = [a for a in _REQUIRED if not hasattr(cls, a)]
     if missing:
         raise TypeError(f"register_policy: {cls.__name__} does not declare {missing}")
     if not callable(getattr(cls.config_class, "preset", None)):
-        raise TypeError(f"register_policy: {cls.config_class.__name__} has no preset(name, horizon, n_exe_steps)")
+        raise TypeError(
+            f"register_policy: {cls.config_class.__name__} has no preset(name, horizon, n_exe_steps)"
+        )
     _POLICIES[cls.name] = cls
     return cls
 

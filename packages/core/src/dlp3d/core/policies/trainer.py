@@ -74,7 +74,9 @@ def train_policy(
     params = list(policy.trainable_parameters())
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     resumed = (
-        resume_module_state(out / "checkpoints", policy.name, remedy(type(policy)), policy, opt, policy.cfg.to_dict())
+        resume_module_state(
+            out / "checkpoints", policy.name, remedy(type(policy)), policy, opt, policy.cfg.to_dict()
+        )
         if resume
         else None
     )
@@ -131,4 +133,6 @@ def train_policy(
     losses_logged = [h["loss"] for h in history if "loss" in h]
     if losses_logged:
         last = losses_logged[-1]
-    return PolicyTrainResult(out, find_resume_checkpoint(out / "checkpoints"), step, last, time.time() - t0, history)
+    return PolicyTrainResult(
+        out, find_resume_checkpoint(out / "checkpoints"), step, last, time.time() - t0, history
+    )

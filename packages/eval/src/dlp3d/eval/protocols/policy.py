@@ -22,7 +22,9 @@ For every (task, method) of a suite (methods: :data:`dlp3d.policy.methods.POLICY
    yaws can be read out of the tokens of held-out demos, recorded in every result file (``probe``) and in
    ``<out>/probes/``; above ``suite.probe_max_error`` (0.02 m: half a cube width) nothing is trained and no
    rollout is run;
-4. **policy**: EC-Diffuser (particle and state tokens) or EquiDiff (``equidiff``) at the preset with the
+4. **policy**: the method's registered policy family (``PolicyMethod.policy``, :mod:`dlp3d.core.policies`:
+   EC-Diffuser on particle and state tokens, EquiDiff on voxels), trained by the one policy trainer on the
+   training data of the method's observation kind (:data:`POLICY_DATA`), at the preset with the
    ``--set policy.model.X / policy.train.X`` overrides, in ``<out>/checkpoints/<task>/policy-<method>/<config
    hashes>-<data identity>/`` (reused / resumed); with ``policy.train.heldout_demos`` the action fit on the
    held-out demos is logged at every checkpoint and reported;
@@ -557,9 +559,18 @@ def _particle_data(x: _StageInputs) -> PolicyData:
     from dlp3d.policy.tokens_dataset import build_token_episodes
 
     rep, rep_ckpt = _representation(
-        x.method, x.task, x.preset, x.sp, x.store, x.out, x.representation, x.rep_overrides, x.data_root,
-        x.progress, x.workspace,
-    )  # fmt: skip
+        x.method,
+        x.task,
+        x.preset,
+        x.sp,
+        x.store,
+        x.out,
+        x.representation,
+        x.rep_overrides,
+        x.data_root,
+        x.progress,
+        x.workspace,
+    )
     eps = build_token_episodes(rep, x.store, cache_dir=x.out / "cache" / "tokens", progress=x.progress)
     x.meta.update(representation=rep_ckpt, text_encoder=TEXT_ENCODER_NONE)
     probe = None
@@ -681,9 +692,22 @@ def run_task_method(
         src = _ensure_demos(task, sp, data_root, demos, progress)
         meta["demos"] = str(src)
     inputs = _StageInputs(
-        task, method, preset, sp, tcfg, out, data_root, store, src, ws, representation or {},
-        ov["representation"], meta, record, progress,
-    )  # fmt: skip
+        task=task,
+        method=method,
+        preset=preset,
+        sp=sp,
+        tcfg=tcfg,
+        out=out,
+        data_root=data_root,
+        store=store,
+        demos=src,
+        workspace=ws,
+        representation=representation or {},
+        rep_overrides=ov["representation"],
+        meta=meta,
+        record=record,
+        progress=progress,
+    )
     data = POLICY_DATA[m.tokens](inputs)
     probe, rep_ckpt = data.probe, data.rep_ckpt
     family = policy_family(method)

@@ -131,3 +131,22 @@ def test_save_load_round_trip_and_resume_are_exact(name, tmp_path):
     if other is not None:
         with pytest.raises(CorruptFileError, match=f"not '{other}'"):
             load_policy(tmp_path / "full", kind=other)
+
+
+def test_every_method_names_a_registered_family():
+    from dlp3d.policy.methods import POLICY_METHODS
+
+    for m in POLICY_METHODS.values():
+        assert get_policy_class(m.policy).name == m.policy
+
+
+def test_core_policies_import_nothing_above_core():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, dlp3d.core.policies; "
+        "bad = [m for m in sys.modules if m.startswith(('dlp3d.policy', 'dlp3d.baselines', 'dlp3d.eval'))]; "
+        "assert not bad, bad"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

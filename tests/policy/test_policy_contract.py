@@ -150,3 +150,12 @@ def test_core_policies_import_nothing_above_core():
         "assert not bad, bad"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_load_policy_refuses_a_checkpoint_of_no_registered_family(tmp_path):
+    from dlp3d.core.train.checkpoint import save_checkpoint
+
+    opt = {"state": {}, "param_groups": []}
+    save_checkpoint(tmp_path / "checkpoints", 1, {"w": torch.zeros(1)}, opt, {}, {"kind": "3d-dlp-vc"})
+    with pytest.raises(CorruptFileError, match="registered policy families"):
+        load_policy(tmp_path)

@@ -13,6 +13,7 @@ from typing import Any
 
 import torch
 
+from dlp3d.core.io import CorruptFileError
 from dlp3d.core.train.checkpoint import (
     check_checkpoint_kind,
     load_checkpoint,
@@ -21,7 +22,7 @@ from dlp3d.core.train.checkpoint import (
 )
 
 from .base import BasePolicy
-from .registry import get_policy_class
+from .registry import get_policy_class, list_policies
 
 __all__ = ["save_policy", "load_policy", "read_meta", "run_config", "remedy"]
 
@@ -70,7 +71,14 @@ def load_policy(
     ckpt = load_checkpoint(resolve_checkpoint(path))
     if kind is not None:
         check_checkpoint_kind(ckpt, kind, remedy(get_policy_class(kind)))
-    cls = get_policy_class(ckpt.meta.get("run_config", {}).get("kind"))
+    got = ckpt.meta.get("run_config", {}).get("kind")
+    if got not in list_policies():
+        raise CorruptFileError(
+            ckpt.path / "config.json",
+            f"holds a {got!r} checkpoint, not one of the registered policy families {list_policies()}",
+            "point at a policy run directory (or import the package that registers its family)",
+        )
+    cls = get_policy_class(got)
     policy = cls(cls.config_class.from_dict(ckpt.meta["run_config"]["model"]))
     policy.load_state_dict(ckpt.model_state)
     return policy.to(map_location).eval(), ckpt.meta

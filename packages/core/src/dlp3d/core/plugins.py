@@ -8,6 +8,9 @@ A package adds its registering module to an entry-point group in its ``pyproject
     [project.entry-points."dlp3d.datasets"]
     myscenes = "mylab.data.register"       # importing it calls register_dataset(...)
 
+    [project.entry-points."dlp3d.policies"]
+    mypolicy = "mylab.policy"              # importing it calls register_policy(...)
+
 (the suite's own packages do exactly this), and the core registries load every entry point of their group
 the first time a name is looked up, so core never imports a package above it by name. Entry points are
 package metadata: they exist once the package is installed (``pip install -e packages/<name>``, as
@@ -23,7 +26,7 @@ from importlib.metadata import entry_points
 __all__ = ["GROUPS", "load_plugins", "plugin_names"]
 
 #: the entry-point groups the core registries read
-GROUPS = ("dlp3d.models", "dlp3d.datasets")
+GROUPS = ("dlp3d.models", "dlp3d.datasets", "dlp3d.policies")
 
 _LOADED: set[tuple[str, str]] = set()
 

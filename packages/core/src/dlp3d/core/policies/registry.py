@@ -1,7 +1,8 @@
 """Registry of policy families by name (the ``run_config.kind`` of their checkpoints).
 
 A family registers its :class:`~dlp3d.core.policies.base.BasePolicy` subclass once, when its package is
-imported (``import dlp3d.policy.ec_diffuser``, ``import dlp3d.baselines.equidiff``)::
+imported, and declares that package as an entry point of the group ``dlp3d.policies`` in its
+``pyproject.toml`` (:mod:`dlp3d.core.plugins`), which this registry loads on first use::
 
     register_policy(ECDiffuserPolicy)
 """
@@ -36,16 +37,29 @@ def register_policy(cls: type[BasePolicy]) -> type[BasePolicy]:
     return cls
 
 
+def _ensure_registered() -> None:
+    """Loads every installed ``dlp3d.policies`` entry point (the packages that define policy families)."""
+    from dlp3d.core.plugins import load_plugins
+
+    load_plugins("dlp3d.policies")
+
+
 def get_policy_class(name: str) -> type[BasePolicy]:
     """The family registered as ``name``; :class:`UnknownPolicyError` naming the registered ones otherwise."""
+    if name not in _POLICIES:
+        _ensure_registered()
     try:
         return _POLICIES[name]
     except KeyError:
+        from dlp3d.core.plugins import missing_plugins_hint
+
         raise UnknownPolicyError(
             f"unknown policy family {name!r}; registered: {list_policies()} (a family registers itself when "
-            "its package is imported: import dlp3d.policy.ec_diffuser, import dlp3d.baselines.equidiff)"
+            "its package is imported; packages declare it as a `dlp3d.policies` entry point)"
+            + missing_plugins_hint("dlp3d.policies")
         ) from None
 
 
 def list_policies() -> list[str]:
+    _ensure_registered()
     return sorted(_POLICIES)

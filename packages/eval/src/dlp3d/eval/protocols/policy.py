@@ -428,18 +428,11 @@ def suite_preset_with(preset: str, overrides: list[str] | None) -> PolicySuitePr
     return apply_overrides(get_suite_preset(preset), split_overrides(overrides)["suite"])
 
 
-#: the packages whose import registers the policy families the methods name (``PolicyMethod.policy``)
-POLICY_FAMILY_PACKAGES = ("dlp3d.policy.ec_diffuser", "dlp3d.baselines.equidiff")
-
-
 def policy_family(method: str):
-    """The registered policy family (a :class:`dlp3d.core.policies.BasePolicy` subclass) ``method`` trains."""
-    import importlib
-
+    """The registered policy family (a :class:`dlp3d.core.policies.BasePolicy` subclass) ``method`` trains
+    (families register through ``dlp3d.policies`` entry points)."""
     from dlp3d.core.policies import get_policy_class
 
-    for mod in POLICY_FAMILY_PACKAGES:
-        importlib.import_module(mod)
     return get_policy_class(get_method(method).policy)
 
 
@@ -714,6 +707,7 @@ def run_task_method(
     mcfg = mcfg.replace(**data.config_fields)
     # a training config without heldout_demos (EquiDiff's) trains on every demo
     train_eps, held_eps = _split_heldout(data.episodes, getattr(tcfg, "heldout_demos", 0), f"{task}/{method}")
+    torch.manual_seed(int(getattr(tcfg, "seed", 0)))  # the initial weights: a function of the config alone
     pol = family(mcfg)
     pdir = data.policy_dir(out / "checkpoints" / task / f"policy-{method}", mcfg, tcfg)
     _log(f"{task}/{method}: policy -> {pdir}")

@@ -159,3 +159,27 @@ def test_load_policy_refuses_a_checkpoint_of_no_registered_family(tmp_path):
     save_checkpoint(tmp_path / "checkpoints", 1, {"w": torch.zeros(1)}, opt, {}, {"kind": "3d-dlp-vc"})
     with pytest.raises(CorruptFileError, match="registered policy families"):
         load_policy(tmp_path)
+
+
+def test_checkpoint_choice_by_heldout_fit_keeps_and_returns_the_best_checkpoint(tmp_path):
+    """``checkpoint_choice='heldout'``: the checkpoint with the lowest held-out action-fit ratio is kept in
+    <run>/best/, loaded into the policy at the end and named in ``choice``; resuming gives the same choice."""
+    cls, mcfg, tcfg, windows, _ = _setup("ec-diffuser")
+    held = cls.windows_class(_token_episodes(torch.Generator().manual_seed(9)), mcfg.horizon)
+    cfg = tcfg.replace(steps=6, ckpt_every=2, heldout_demos=1, checkpoint_choice="heldout")
+    torch.manual_seed(0)
+    pol = cls(mcfg)
+    res = train_policy(pol, windows, cfg, tmp_path / "run", progress=False, heldout=held)
+    curve = {h["step"]: h["heldout_ratio"] for h in res.history if "heldout_ratio" in h}
+    assert sorted(curve) == [2, 4, 6]
+    best = min(curve, key=lambda s: (curve[s], s))
+    assert res.choice == {"rule": "heldout", "step": best, "heldout_ratio": curve[best], "last_step": 6}
+    assert res.checkpoint == tmp_path / "run" / "best" / "checkpoints" / f"step_{best:08d}"
+    saved = load_policy(res.checkpoint)[0].state_dict()
+    assert all(torch.equal(saved[k], v) for k, v in pol.state_dict().items())  # the policy holds the best
+    # the default keeps the last weights; a resumed run (nothing left to train) makes the same choice
+    again = train_policy(cls(mcfg), windows, cfg, tmp_path / "run", progress=False, heldout=held)
+    assert again.choice == res.choice and again.checkpoint == res.checkpoint
+    with pytest.raises(ConfigError, match="needs held-out demos"):
+        tcfg.replace(checkpoint_choice="heldout").validate()
+    assert tcfg.hash() == tcfg.replace(checkpoint_choice="last").hash()  # the default keeps old hashes

@@ -8,7 +8,9 @@ copies the live weights into the EMA; a resumed one restores both from the check
 
 With ``heldout`` windows (demos held out of training), the policy's :meth:`~BasePolicy.action_fit` of the EMA
 weights on them is measured at every checkpoint (seeded, so resuming does not change it) and stored in the
-loss history (``heldout_ratio``, ``heldout_gripper``).
+loss history (``heldout_ratio``, ``heldout_gripper``). With ``cfg.checkpoint_choice == "heldout"`` the
+checkpoint with the lowest ratio so far is also written to ``<out>/best/`` and, at the end, its weights are
+loaded into the policy and returned as the checkpoint (``PolicyTrainResult.choice`` says which step and why).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
-from dlp3d.core.train.checkpoint import find_resume_checkpoint, resume_module_state
+from dlp3d.core.train.checkpoint import find_resume_checkpoint, load_checkpoint, resume_module_state
 
 from .base import BasePolicy, PolicyWindows
 from .checkpoint import remedy, save_policy
@@ -37,6 +39,7 @@ class PolicyTrainResult:
     final_loss: float
     seconds: float
     history: list[dict[str, float]] = field(default_factory=list)
+    choice: dict[str, Any] = field(default_factory=lambda: {"rule": "last"})
 
 
 def _log_heldout_fit(policy: BasePolicy, heldout: PolicyWindows, step: int, history: list) -> None:
@@ -69,6 +72,9 @@ def train_policy(
     when it holds a checkpoint of the same family and model config; checkpoints every ``cfg.ckpt_every``
     steps and at the end (keeps the last two). ``meta``: caller metadata stored in every checkpoint."""
     out = Path(out_dir)
+    by_heldout = getattr(cfg, "checkpoint_choice", "last") == "heldout"
+    if by_heldout and heldout is None:
+        raise ValueError("train_policy: checkpoint_choice='heldout' needs heldout windows")
     dev = torch.device(device)
     policy.to(dev)
     params = list(policy.trainable_parameters())
@@ -127,12 +133,27 @@ def train_policy(
         if step % cfg.ckpt_every == 0 or step == cfg.steps:
             if heldout is not None:
                 _log_heldout_fit(policy, heldout, step, history)
+                if by_heldout and _best_step(history) == step:  # before the main one: a resume redoes it
+                    save_policy(policy, out / "best", train_cfg=cfg, step=step, history=history, meta=meta)
             save_policy(policy, out, train_cfg=cfg, step=step, history=history, optimizer=opt, meta=meta)
     bar.close()
     policy.eval()
     losses_logged = [h["loss"] for h in history if "loss" in h]
     if losses_logged:
         last = losses_logged[-1]
-    return PolicyTrainResult(
-        out, find_resume_checkpoint(out / "checkpoints"), step, last, time.time() - t0, history
-    )
+    ckpt, choice = find_resume_checkpoint(out / "checkpoints"), {"rule": "last", "step": step}
+    best = _best_step(history) if by_heldout else None
+    if best is not None:
+        ckpt = out / "best" / "checkpoints" / f"step_{best:08d}"
+        data = load_checkpoint(ckpt)
+        policy.load_state_dict(data.model_state)
+        policy.to(dev).eval()
+        ratio = next(h["heldout_ratio"] for h in history if h.get("step") == best and "heldout_ratio" in h)
+        choice = {"rule": "heldout", "step": best, "heldout_ratio": ratio, "last_step": step}
+    return PolicyTrainResult(out, ckpt, step, last, time.time() - t0, history, choice)
+
+
+def _best_step(history: list[dict[str, float]]) -> int | None:
+    """The step of the lowest held-out action-fit ratio in ``history`` (the earliest of ties), or None."""
+    scored = [(h["heldout_ratio"], h["step"]) for h in history if "heldout_ratio" in h]
+    return min(scored)[1] if scored else None

@@ -762,6 +762,7 @@ def run_task_method(
             "recording": str(rec_path) if record else None,
             "scripted_help": False,
             "action_fit": fit,  # the policy's action_fit on the training windows (None: the family has none)
+            "checkpoint_choice": res.choice,  # which weights planned: the last, or the best held-out fit
         }
         if fit_heldout is not None:  # on the windows of demos held out of training, and at every checkpoint
             extra.update(action_fit_heldout=fit_heldout, action_fit_heldout_history=heldout_curve)

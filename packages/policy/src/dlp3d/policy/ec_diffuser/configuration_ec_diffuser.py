@@ -178,6 +178,13 @@ class PolicyTrainConfig(Config):
         "checkpoint and reported (0: none held out, action_fit on training windows)",
         compat=0,
     )
+    checkpoint_choice: str = doc(
+        "last",
+        "which weights plan the rollouts: 'last' (the final EMA weights) or 'heldout' (the checkpoint whose "
+        "held-out action_fit ratio was lowest; needs heldout_demos > 0; kept in <run>/best/ and recorded in "
+        "the result's extra.checkpoint_choice)",
+        compat="last",
+    )
     grad_clip: float = doc(1.0, "gradient-norm clip; 0 disables")
     log_every: int = doc(100, "steps between progress-bar loss updates / loss-history entries")
     ckpt_every: int = doc(5000, "steps between checkpoints (atomic; resume continues from the last)")
@@ -195,6 +202,14 @@ class PolicyTrainConfig(Config):
             )
         if self.warmup_steps < 0 or self.heldout_demos < 0 or self.lr_min < 0:
             raise ConfigError("PolicyTrainConfig: warmup_steps, heldout_demos and lr_min must be >= 0")
+        if self.checkpoint_choice not in ("last", "heldout"):
+            raise ConfigError(
+                f"PolicyTrainConfig.checkpoint_choice: {self.checkpoint_choice!r} not in ['last', 'heldout']"
+            )
+        if self.checkpoint_choice == "heldout" and self.heldout_demos == 0:
+            raise ConfigError(
+                "PolicyTrainConfig.checkpoint_choice='heldout' needs held-out demos: set heldout_demos > 0"
+            )
         if not 0.0 <= self.ema_decay < 1.0:
             raise ConfigError(f"PolicyTrainConfig.ema_decay: must be in [0, 1), got {self.ema_decay}")
 

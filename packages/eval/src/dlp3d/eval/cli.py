@@ -25,6 +25,7 @@ COMMANDS = [
     ),
     ("policy", "imitation-learning protocol: representation + EC-Diffuser/EquiDiff, seeded rollouts"),
     ("probe", "token probe: how well a frozen representation's tokens locate the task's objects"),
+    ("presets", "what each named preset (smoke, cpu, paper) sets for every model and policy"),
     ("leaderboard", "regenerate leaderboard/*.md and *.csv from result files"),
     ("view", "write a rerun recording (.rrd) and PNG figures of a decomposition"),
     ("edit", "latent editing: move/scale/remove a particle and write the before/after scene"),

@@ -24,6 +24,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "atomic_write_json",
+    "parse_json",
     "read_json",
     "sha256_file",
     "sha256_bytes",
@@ -75,12 +76,15 @@ def atomic_write_json(path: str | os.PathLike, obj: Any, *, indent: int = 2) -> 
 def read_json(path: str | os.PathLike) -> Any:
     """Reads JSON, raising :class:`CorruptFileError` (not a bare JSONDecodeError) on a bad file."""
     path = Path(path)
+    return parse_json(path.read_bytes(), path)
+
+
+def parse_json(data: bytes, path: str | os.PathLike) -> Any:
+    """JSON from the bytes of ``path`` (already read, e.g. checksummed), with :func:`read_json`'s errors."""
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise
+        return json.loads(data.decode("utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CorruptFileError(path, f"not valid JSON ({e})") from e
+        raise CorruptFileError(Path(path), f"not valid JSON ({e})") from e
 
 
 def sha256_bytes(data: bytes) -> str:

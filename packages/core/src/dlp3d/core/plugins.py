@@ -20,10 +20,9 @@ registries say so.
 
 from __future__ import annotations
 
-import importlib
 from importlib.metadata import entry_points
 
-__all__ = ["GROUPS", "load_plugins", "plugin_names"]
+__all__ = ["GROUPS", "load_plugins", "load_all_plugins", "plugin_names"]
 
 #: the entry-point groups the core registries read
 GROUPS = ("dlp3d.models", "dlp3d.datasets", "dlp3d.policies")
@@ -31,9 +30,14 @@ GROUPS = ("dlp3d.models", "dlp3d.datasets", "dlp3d.policies")
 _LOADED: set[tuple[str, str]] = set()
 
 
+def _installed(group: str) -> list:
+    """The installed entry points of ``group``, sorted by name."""
+    return sorted(entry_points(group=group), key=lambda e: e.name)
+
+
 def plugin_names(group: str) -> list[str]:
     """``name = value`` of every installed entry point of ``group`` (sorted by name)."""
-    return [f"{ep.name} = {ep.value}" for ep in sorted(entry_points(group=group), key=lambda e: e.name)]
+    return [f"{ep.name} = {ep.value}" for ep in _installed(group)]
 
 
 def load_plugins(group: str) -> list[str]:
@@ -44,13 +48,13 @@ def load_plugins(group: str) -> list[str]:
     if group not in GROUPS:
         raise ValueError(f"unknown entry-point group {group!r}; known: {', '.join(GROUPS)}")
     loaded = []
-    for ep in sorted(entry_points(group=group), key=lambda e: e.name):
+    for ep in _installed(group):
         key = (group, ep.value)
         if key in _LOADED:
             continue
         _LOADED.add(key)
         try:
-            target = ep.load() if ":" in ep.value else importlib.import_module(ep.value)
+            target = ep.load()  # the module, or its attribute for a "module:attr" value
         except Exception as e:
             dist = getattr(getattr(ep, "dist", None), "name", "?")
             raise ImportError(
@@ -61,6 +65,12 @@ def load_plugins(group: str) -> list[str]:
             target()
         loaded.append(ep.name)
     return loaded
+
+
+def load_all_plugins() -> None:
+    """Loads every group (models, datasets, policies): what a command does before it resolves any name."""
+    for group in GROUPS:
+        load_plugins(group)
 
 
 def missing_plugins_hint(group: str) -> str:

@@ -38,7 +38,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from dlp3d.core.io import CorruptFileError, read_json, sha256_bytes
+from dlp3d.core.io import CorruptFileError, parse_json, read_json, sha256_bytes
 
 __all__ = [
     "PREFIX",
@@ -150,7 +150,7 @@ def _verified(p: Path) -> tuple[dict[str, Any], dict[str, bytes]]:
         raise CorruptFileError(mpath, "checksum mismatch (the manifest was edited or damaged)", _remedy(p))
     files = m.get("files") or {}
     blobs = verify_listed_files(p, files, PACKED_FILES, mpath, "pretrained checkpoint", _remedy(p))
-    meta = _json_blob(blobs["config.json"], p / "config.json")
+    meta = parse_json(blobs["config.json"], p / "config.json")
     if not isinstance(meta, dict) or meta.get("checksum") != _meta_checksum(meta):
         raise CorruptFileError(p / "config.json", "checkpoint config signature mismatch", _remedy(p))
     for fname in ("model.safetensors", "trainer_state.json"):
@@ -187,15 +187,7 @@ def read_pretrained(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, 
     """``(config.json content, {file: bytes})`` of a verified pretrained folder, for the checkpoint loader."""
     p = Path(path)
     _, blobs = _verified(p)
-    return _json_blob(blobs.pop("config.json"), p / "config.json"), blobs
-
-
-def _json_blob(data: bytes, path: Path) -> Any:
-    """JSON from bytes already read and checksummed, as :func:`~dlp3d.core.io.read_json` reports errors."""
-    try:
-        return json.loads(data.decode("utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CorruptFileError(path, f"not valid JSON ({e})") from e
+    return parse_json(blobs.pop("config.json"), p / "config.json"), blobs
 
 
 def pack_pretrained(

@@ -42,7 +42,7 @@ def training_command(rec: dict[str, Any]) -> str:
         sets = [*sets, f"train.seed={seed}"]
     root = ((rec.get("config") or {}).get("data") or {}).get("root")
     # smoke: <out>/data, implied by the command's --out; ./data (however spelled) is the default
-    if root not in (None, "data") and preset != "smoke" and not _is_default_root(root):
+    if root is not None and preset != "smoke" and not _is_default_root(root):
         cmd += ["--data-root", str(root)]
     for s in sets:
         cmd += ["--set", s]

@@ -23,7 +23,12 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
-from dlp3d.core.train.checkpoint import find_resume_checkpoint, load_checkpoint, resume_module_state
+from dlp3d.core.train.checkpoint import (
+    find_resume_checkpoint,
+    load_checkpoint,
+    resume_module_state,
+    step_dir_name,
+)
 
 from .base import BasePolicy, PolicyWindows
 from .checkpoint import remedy, save_policy
@@ -133,7 +138,7 @@ def train_policy(
         if step % cfg.ckpt_every == 0 or step == cfg.steps:
             if heldout is not None:
                 _log_heldout_fit(policy, heldout, step, history)
-                if by_heldout and _best_step(history) == step:  # before the main one: a resume redoes it
+                if by_heldout and _best(history)[0] == step:  # before the main one: a resume redoes it
                     save_policy(policy, out / "best", train_cfg=cfg, step=step, history=history, meta=meta)
             save_policy(policy, out, train_cfg=cfg, step=step, history=history, optimizer=opt, meta=meta)
     bar.close()
@@ -142,18 +147,20 @@ def train_policy(
     if losses_logged:
         last = losses_logged[-1]
     ckpt, choice = find_resume_checkpoint(out / "checkpoints"), {"rule": "last", "step": step}
-    best = _best_step(history) if by_heldout else None
+    best, ratio = _best(history) if by_heldout else (None, None)
     if best is not None:
-        ckpt = out / "best" / "checkpoints" / f"step_{best:08d}"
-        data = load_checkpoint(ckpt)
-        policy.load_state_dict(data.model_state)
+        ckpt = out / "best" / "checkpoints" / step_dir_name(best)
+        policy.load_state_dict(load_checkpoint(ckpt).model_state)
         policy.to(dev).eval()
-        ratio = next(h["heldout_ratio"] for h in history if h.get("step") == best and "heldout_ratio" in h)
         choice = {"rule": "heldout", "step": best, "heldout_ratio": ratio, "last_step": step}
     return PolicyTrainResult(out, ckpt, step, last, time.time() - t0, history, choice)
 
 
-def _best_step(history: list[dict[str, float]]) -> int | None:
-    """The step of the lowest held-out action-fit ratio in ``history`` (the earliest of ties), or None."""
+def _best(history: list[dict[str, float]]) -> tuple[int | None, float | None]:
+    """``(step, ratio)`` of the lowest held-out action-fit ratio in ``history`` (the earliest of ties), or
+    ``(None, None)`` before the first held-out measurement."""
     scored = [(h["heldout_ratio"], h["step"]) for h in history if "heldout_ratio" in h]
-    return min(scored)[1] if scored else None
+    if not scored:
+        return None, None
+    ratio, step = min(scored)
+    return step, ratio

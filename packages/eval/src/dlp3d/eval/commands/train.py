@@ -23,10 +23,9 @@ batch size are global)."""
 def _register_all() -> None:
     """Loads the installed packages' model and dataset registrations (entry points, see
     :mod:`dlp3d.core.plugins`)."""
-    from dlp3d.core.plugins import GROUPS, load_plugins
+    from dlp3d.core.plugins import load_all_plugins
 
-    for group in GROUPS:
-        load_plugins(group)
+    load_all_plugins()
 
 
 def _listing() -> str:

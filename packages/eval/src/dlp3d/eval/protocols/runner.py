@@ -103,10 +103,9 @@ class JobOutcome:
 def import_plugins(plugins: tuple[str, ...] | list[str]) -> None:
     """Loads the installed packages' registrations (entry points, :mod:`dlp3d.core.plugins`) and imports any
     user plugin modules named on the command line."""
-    from dlp3d.core.plugins import GROUPS, load_plugins
+    from dlp3d.core.plugins import load_all_plugins
 
-    for group in GROUPS:
-        load_plugins(group)
+    load_all_plugins()
     for mod in plugins:
         importlib.import_module(mod)
 

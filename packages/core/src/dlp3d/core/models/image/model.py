@@ -23,13 +23,13 @@ seeded by the trainer); in ``eval()`` mode the posterior means are used (Beta me
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 from torch import nn
 
 from dlp3d.core.models.base import ReconOutput
+from dlp3d.core.models.common.blocks import logit
 from dlp3d.core.particles import Particles
 
 from .compositing import composite
@@ -115,7 +115,7 @@ class ImageDLP(nn.Module):
             {b.name: BackgroundDecoder(cfg.d_bg, s, bg_w, h, b.colours) for b in branches}
         )
         if cfg.alpha_bias_init is not None:
-            a0 = math.log(cfg.alpha_bias_init / (1.0 - cfg.alpha_bias_init))
+            a0 = logit(cfg.alpha_bias_init)
             for b in branches:
                 if b.has_alpha:
                     with torch.no_grad():

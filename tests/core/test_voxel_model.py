@@ -191,13 +191,13 @@ def test_token_packer():
     m = DLP3DVoxel(tiny(), (16, 16, 16)).eval()
     p = m.encode(scene()["x"])
     t = pack_tokens(p)
-    assert token_dim(3, 4) == 12 and t.particles.shape == (2, 4, 12) and t.background.shape == (2, 4)
-    assert torch.equal(t.particles[..., 6], torch.zeros(2, 4))  # depth slot is 0 for voxels
-    q = unpack_tokens(t)
+    assert token_dim(3, 4) == 12 and t.shape == (2, 4, 12) and t.dtype == torch.float32
+    assert torch.equal(t[..., 6], torch.zeros(2, 4))  # depth slot is 0 for voxels
+    q = unpack_tokens(t, p.z_bg, 3)
     for f in ("z_p", "z_s", "z_t", "z_f", "z_bg"):
         assert torch.equal(getattr(q, f), getattr(p, f))
-    assert t.sequence().shape == (2, 5, 12)
-    # image particles carry z_c in the depth slot
+    assert q.z_c is None
+    # image particles carry z_c in the depth slot; trailing caller columns are dropped on unpacking
     img = Particles(
         z_p=torch.rand(1, 3, 2),
         z_s=torch.rand(1, 3, 2),
@@ -207,8 +207,17 @@ def test_token_packer():
         z_c=torch.rand(1, 3),
     )
     ti = pack_tokens(img)
-    assert ti.particles.shape == (1, 3, 10) and torch.equal(ti.particles[..., 4], img.z_c)
-    assert torch.equal(unpack_tokens(ti).z_c, img.z_c)
+    assert ti.shape == (1, 3, token_dim(2, 4)) and torch.equal(ti[..., 4], img.z_c)
+    qi = unpack_tokens(torch.cat([ti, torch.ones(1, 3, 2)], -1), img.z_bg, 2, n_trailing=2)
+    assert torch.equal(qi.z_c, img.z_c) and torch.equal(qi.z_f, img.z_f)
+    # a denoised plan's overshooting transparency is clamped to [0, 1]
+    over = ti.clone()
+    over[..., 5] = torch.tensor([-0.2, 0.5, 1.3])
+    assert torch.equal(unpack_tokens(over, img.z_bg, 2).z_t, torch.tensor([[0.0, 0.5, 1.0]]))
+    with pytest.raises(ValueError, match="need z_c"):
+        pack_tokens(Particles(img.z_p, img.z_s, img.z_t, img.z_f, img.z_bg))
+    with pytest.raises(ValueError, match="expected particle tokens"):
+        unpack_tokens(ti[..., :6], img.z_bg, 2)
 
 
 def test_transparency_warmup_keeps_particles_on_then_releases():

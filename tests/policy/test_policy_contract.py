@@ -183,3 +183,20 @@ def test_checkpoint_choice_by_heldout_fit_keeps_and_returns_the_best_checkpoint(
     with pytest.raises(ConfigError, match="needs held-out demos"):
         tcfg.replace(checkpoint_choice="heldout").validate()
     assert tcfg.hash() == tcfg.replace(checkpoint_choice="last").hash()  # the default keeps old hashes
+
+
+@pytest.mark.parametrize("name", list_policies())
+def test_data_fields_are_fields_the_data_sets(name):
+    """``config_class.data_fields`` names real fields; the protocol's drift checks leave exactly those out."""
+    from dataclasses import fields
+
+    from dlp3d.eval.protocols.policy import data_fields
+    from dlp3d.policy.methods import POLICY_METHODS
+
+    cls = get_policy_class(name)
+    declared = cls.config_class.data_fields
+    assert isinstance(declared, frozenset) and declared
+    assert declared <= {f.name for f in fields(cls.config_class)}
+    for method in (m for m, spec in POLICY_METHODS.items() if spec.policy == name):
+        assert data_fields(method) == {f"policy.{k}" for k in declared}
+    assert {f"policy.{k}" for k in declared} <= data_fields("a-method-this-checkout-lacks")

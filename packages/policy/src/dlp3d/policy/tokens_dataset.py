@@ -8,11 +8,9 @@ the only variable):
 - ``2d-dlp-mv`` — 2D-DLP on ``agentview`` and ``sideview``, both views' tokens concatenated (each token also
   carries a one-hot of its camera, since positions are in that camera's image coordinates).
 
-Particle token layouts (``F`` columns):
-
-- voxels (d = 3): ``[z_p (3), z_s (3), depth (1) = 0, z_t (1), z_f (d_obj)]`` — 12 with d_obj = 4; the depth
-  column exists for parity with image tokens and is unused for voxels;
-- images (d = 2): ``[z_p (2), z_s (2), z_c (1), z_t (1), z_f (d_obj)] (+ one-hot view (V))``.
+Particle tokens follow the one layout of :mod:`dlp3d.core.tokens` (``[z_p, z_s, depth, z_t, z_f]``: 12 columns
+for voxel particles with d_obj = 4; image particles put ``z_c`` in the depth column); multi-view image tokens
+append a one-hot of their camera (V columns).
 
 The background stream is ``z_bg`` (per-view backgrounds concatenated for multi-view).
 
@@ -39,6 +37,7 @@ from tqdm.auto import tqdm
 
 from dlp3d.core.io import CorruptFileError, atomic_write_bytes, atomic_write_json, read_json, sha256_bytes
 from dlp3d.core.particles import Particles
+from dlp3d.core.tokens import pack_tokens, unpack_tokens
 
 from .frames.images import rgb_to_model_input
 from .methods import POLICY_METHODS, method_names
@@ -65,31 +64,20 @@ TOKENS_FORMAT = 2
 
 
 def particle_tokens(p: Particles, view_ids: torch.Tensor | None = None, n_views: int = 0) -> torch.Tensor:
-    """Packs particles into tokens ``[B, M, F]`` (layouts in the module docstring)."""
-    if p.dims == 3:
-        depth = torch.zeros_like(p.z_t)[..., None]
-        return torch.cat([p.z_p, p.z_s, depth, p.z_t[..., None], p.z_f], dim=-1).float()
-    if p.z_c is None:
-        raise ValueError("particle_tokens: image particles need z_c (composition order)")
-    cols = [p.z_p, p.z_s, p.z_c[..., None], p.z_t[..., None], p.z_f]
+    """Particles -> tokens ``[B, M, F]``: the layout of :func:`dlp3d.core.tokens.pack_tokens`, plus
+    (multi-view image tokens, ``n_views > 1``) a one-hot of each particle's camera ``view_ids [B, M]``."""
+    tokens = pack_tokens(p)
     if n_views > 1:
         if view_ids is None:
             raise ValueError("particle_tokens: multi-view tokens need view_ids [B, M]")
-        cols.append(F.one_hot(view_ids.long(), n_views).to(p.z_p.dtype))
-    return torch.cat(cols, dim=-1).float()
+        tokens = torch.cat([tokens, F.one_hot(view_ids.long(), n_views).float()], dim=-1)
+    return tokens
 
 
 def tokens_to_particles(tokens: torch.Tensor, bg: torch.Tensor, dims: int, n_views: int = 0) -> Particles:
-    """Inverse of :func:`particle_tokens` (for decoding imagined plans). ``tokens [B, M, F]``, ``bg [B, G]``.
-
-    Transparency is clamped to [0, 1] (denoised values may overshoot slightly)."""
-    d = dims
-    z_p, z_s = tokens[..., :d], tokens[..., d : 2 * d]
-    extra = tokens[..., 2 * d]
-    z_t = tokens[..., 2 * d + 1].clamp(0.0, 1.0)
-    end = tokens.shape[-1] - (n_views if (d == 2 and n_views > 1) else 0)
-    z_f = tokens[..., 2 * d + 2 : end]
-    return Particles(z_p=z_p, z_s=z_s, z_t=z_t, z_f=z_f, z_bg=bg, z_c=None if d == 3 else extra)
+    """Inverse of :func:`particle_tokens` (for decoding imagined plans). ``tokens [B, M, F]``, ``bg [B, G]``;
+    transparency clamped to [0, 1] (:func:`dlp3d.core.tokens.unpack_tokens`)."""
+    return unpack_tokens(tokens, bg, dims, n_trailing=n_views if (dims == 2 and n_views > 1) else 0)
 
 
 @dataclass

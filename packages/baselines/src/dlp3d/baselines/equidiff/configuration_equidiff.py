@@ -10,6 +10,7 @@ eef position taken relative to ``rotation_center_xy``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from dlp3d.core.config import Config, ConfigError, doc
 
@@ -21,6 +22,10 @@ PRESETS = ("smoke", "cpu", "paper")
 @dataclass
 class EquiDiffConfig(Config):
     """Encoder (C4 group-conv stack), frame-wise temporal denoiser and DDPM (epsilon prediction)."""
+
+    #: fields set from the training data, not by a preset (the protocol's drift checks do not compare them):
+    #: the action / proprio widths and the grid centre the C4 rotations turn about
+    data_fields: ClassVar[frozenset[str]] = frozenset({"action_dim", "proprio_dim", "rotation_center_xy"})
 
     in_channels: int = doc(3, "voxel channels (3 = RGB; 4 = RGB + occupancy)")
     enc_fields: list[int] = doc(

@@ -7,7 +7,9 @@ Modelled on Diffusion Policy's small base classes (``predict_action``, ``set_nor
 - ``name``: the registry name, also the ``run_config.kind`` of its checkpoints (``"ec-diffuser"``);
 - ``label``: its name in messages (``"EC-Diffuser"``);
 - ``config_class`` / ``train_config_class``: :class:`dlp3d.core.config.Config` dataclasses; the model config
-  owns the presets, ``config_class.preset(name, horizon, n_exe_steps) -> (model config, train config)``;
+  owns the presets, ``config_class.preset(name, horizon, n_exe_steps) -> (model config, train config)``,
+  and names in ``config_class.data_fields`` (a frozenset) the fields the protocol sets from the training data
+  (token widths, a grid centre), which no preset sets and no drift check compares;
   the train config has the fields the trainer reads (``batch_size``, ``steps``, ``lr``, ``weight_decay``,
   ``ema_start``, ``ema_decay``, ``grad_clip``, ``log_every``, ``ckpt_every``, ``bf16``, ``seed``) and
   ``lr_at(step)``, the learning rate of a step (a pure function of the step, so resuming is exact);

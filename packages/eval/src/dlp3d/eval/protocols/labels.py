@@ -94,13 +94,7 @@ def policy_label_fields(config: dict[str, Any], *, method: str, preset: str, tas
     from dlp3d.core.config import compat_values
     from dlp3d.core.train.config import EXECUTION_FIELDS
 
-    from .policy import (
-        _DERIVED_MODEL_FIELDS,
-        DATA_WIDTH_FIELDS,
-        get_suite_preset,
-        policy_config_drift,
-        policy_configs,
-    )
+    from .policy import data_fields, get_suite_preset, policy_config_drift, policy_configs
 
     drift = policy_config_drift({"config": config, "method": method}, preset, task)
     try:
@@ -113,7 +107,7 @@ def policy_label_fields(config: dict[str, Any], *, method: str, preset: str, tas
     except Exception:  # noqa: BLE001 — unknown method or preset: key the raw fields
         compat = {}
     keyed = {k: v for k, v in config.items() if k != "policy" or v}  # an unrecorded policy: the rest
-    ignore = EXECUTION_FIELDS | DATA_WIDTH_FIELDS | _DERIVED_MODEL_FIELDS  # what the drift ignores too
+    ignore = EXECUTION_FIELDS | data_fields(method)  # what the drift ignores too
     return {"preset_drift": drift, "config_key": config_key(keyed, compat, ignore)}
 
 

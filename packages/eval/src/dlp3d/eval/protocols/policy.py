@@ -118,10 +118,6 @@ PAPER_METHOD = {n: m.label for n, m in POLICY_METHODS.items()}
 REPRESENTATION_DATASET = {m.representation: m.dataset for m in POLICY_METHODS.values() if m.representation}
 #: ``--set`` prefixes of the policy's configs (the rest go to the representation's run config)
 POLICY_OVERRIDE_PREFIXES = ("policy.model.", "policy.train.", "suite.")
-#: model-config fields set from the token data, not by a preset (not compared by the drift checks)
-DATA_WIDTH_FIELDS = frozenset(
-    {f"policy.{k}" for k in ("particle_dim", "action_dim", "proprio_dim", "bg_dim", "language_dim")}
-)
 TEXT_ENCODER_NONE = "none (task-specific policy, not language conditioned)"
 
 
@@ -426,6 +422,16 @@ def split_overrides(overrides: list[str] | None) -> dict[str, list[str]]:
 def suite_preset_with(preset: str, overrides: list[str] | None) -> PolicySuitePreset:
     """The named suite preset with the ``suite.X=...`` overrides applied."""
     return apply_overrides(get_suite_preset(preset), split_overrides(overrides)["suite"])
+
+
+def data_fields(method: str) -> frozenset[str]:
+    """``policy.<field>`` of every model-config field that ``method``'s family sets from the training data
+    (its config class's ``data_fields``): no preset sets them, so the drift checks and keys leave them out.
+    A method this checkout does not know: the fields of every family's."""
+    from dlp3d.core.policies import get_policy_class, list_policies
+
+    families = [get_method(method).policy] if method in POLICY_METHODS else list_policies()
+    return frozenset(f"policy.{k}" for f in families for k in get_policy_class(f).config_class.data_fields)
 
 
 def policy_family(method: str):
@@ -872,13 +878,11 @@ def policy_config_drift(
     if not was.get("policy"):  # not recorded (or a test's stub): compare the rest
         was.pop("policy", None)
         now.pop("policy")
-    ignore = EXECUTION_FIELDS | DATA_WIDTH_FIELDS | _DERIVED_MODEL_FIELDS | _GATE_FIELDS
+    ignore = EXECUTION_FIELDS | data_fields(method) | _GATE_FIELDS
     changed = config_diff(json.loads(json.dumps(was)), json.loads(json.dumps(now)), ignore, compat)
     return [f"{k}={json.dumps(v)}" for k, (v, _) in changed.items()]
 
 
-#: EquiDiff model fields the protocol sets from the task's data (the workspace box)
-_DERIVED_MODEL_FIELDS = frozenset({"policy.rotation_center_xy"})
 #: suite-preset fields that decide whether rollouts run, not what they measure
 _GATE_FIELDS = frozenset({"suite_preset.probe_max_error"})
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 from dlp3d.core.config import Config, ConfigError, doc
 
@@ -65,6 +66,11 @@ class ECDiffuserConfig(Config):
     Token widths (``particle_dim``, ``action_dim``, ``proprio_dim``, ``bg_dim``, ``language_dim``) are set
     from the token dataset (``cfg.replace(...)``); stored in the config so a checkpoint rebuilds itself.
     """
+
+    #: fields set from the training data, not by a preset (the protocol's drift checks do not compare them)
+    data_fields: ClassVar[frozenset[str]] = frozenset(
+        {"particle_dim", "action_dim", "proprio_dim", "bg_dim", "language_dim"}
+    )
 
     particle_dim: int = doc(12, "F: width of one particle token (12 for 3D-DLP voxel tokens)")
     action_dim: int = doc(7, "A: action width (7 = MimicGen OSC delta [dx, dy, dz, drot(3), gripper])")

@@ -21,6 +21,7 @@ from dlp3d.eval.metrics import (
     masked_psnr,
     predicted_occupancy,
     psnr,
+    region_psnr,
     ssim,
 )
 
@@ -232,6 +233,26 @@ def test_compute_metrics_dispatch_voxels_and_rgbd():
     assert m["psnr"].tolist() == [100.0, 100.0]
     assert m["depth_mae_m"].tolist() == pytest.approx([0.1, 0.1], abs=1e-5)
     assert m["lpips"].tolist() == pytest.approx([0.0, 0.0], abs=1e-6)
+    assert m["psnr_background"].tolist() == [100.0, 100.0] and m["psnr_objects"].isnan().all()
+
+
+def test_region_psnr_hand_computed():
+    """Each region's PSNR sees only its pixels (all three channels): background 0, objects 1..K, robot."""
+    target = torch.zeros(1, 3, 2, 2)
+    pred = target.clone()
+    pred[0, :, 0, 0] = 0.1  # background pixel: error 0.1 in each channel
+    pred[0, 0, 0, 1] = 0.5  # object pixel: error 0.5 in one channel of three
+    labels = torch.tensor([[[0, 1], [2, 3]]])  # background, object 1, object 2, the robot (3)
+    m = region_psnr(pred, target, labels, robot_label=3)
+    # background: one pixel, MSE 0.01 -> 20 dB; objects: two pixels × 3 channels, SSE 0.25 -> MSE 0.25/6
+    assert m["psnr_background"].item() == pytest.approx(20.0)
+    assert m["psnr_objects"].item() == pytest.approx(10 * math.log10(6 / 0.25))
+    assert m["psnr_robot"].item() == 100.0  # exact on the robot's pixel (capped)
+    assert set(region_psnr(pred, target, labels, None)) == {"psnr_objects", "psnr_background"}
+    # without a robot label the robot's pixel counts as an object
+    assert region_psnr(pred, target, labels, None)["psnr_objects"].item() == pytest.approx(
+        10 * math.log10(9 / 0.25)
+    )
 
 
 def test_object_recall_hand_computed():

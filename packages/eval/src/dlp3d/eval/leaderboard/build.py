@@ -41,7 +41,16 @@ PRESET_ORDER = {"smoke": 0, "cpu": 1, "paper": 2}
 #: A table also shows the rows of these tables whose paper method it lists (3D-DLP-D's RGB-D reconstruction
 #: results appear in the slot-comparison table too).
 ALSO_FROM = {"slot_comparison_rgbd": ("recon_rgbd",)}
-DECIMALS = {"masked_psnr": 2, "psnr": 2, "psnr_depth": 2, "success_rate_pct": 1, "episode_steps": 0}
+DECIMALS = {
+    "masked_psnr": 2,
+    "psnr": 2,
+    "psnr_depth": 2,
+    "psnr_objects": 2,
+    "psnr_robot": 2,
+    "psnr_background": 2,
+    "success_rate_pct": 1,
+    "episode_steps": 0,
+}
 METRIC_LABEL = {
     "masked_psnr": "Masked PSNR ↑",
     "iou": "IoU ↑",
@@ -52,6 +61,9 @@ METRIC_LABEL = {
     "fg_ari_objects": "FG-ARI objects ↑",
     "object_recall": "object recall ↑",
     "psnr_depth": "depth PSNR ↑",
+    "psnr_objects": "objects PSNR ↑",
+    "psnr_robot": "robot PSNR ↑",
+    "psnr_background": "background PSNR ↑",
     "depth_rmse_m": "depth RMSE m ↓",
     "depth_mae_m": "depth MAE m ↓",
     "success_rate_pct": "success % ↑",

@@ -7,6 +7,10 @@
 | RGB-D (``x [B, 4, H, W]``, multi-view ``[B, V, 4, H, W]``) | ``psnr``, ``ssim``, ``lpips`` (on RGB),
   ``psnr_depth`` (normalised depth, valid pixels only), ``depth_rmse_m``, ``depth_mae_m``, ``fg_ari`` |
 
+Labelled RGB-D scenes (instance labels: 0 background, 1..K objects, the robot's label in robot scenes) also
+get the colour PSNR of each region, so a low ``psnr`` can be traced to the part of the scene that limits it:
+``psnr_objects`` (the task objects), ``psnr_robot`` (robot scenes) and ``psnr_background`` (label 0).
+
 Multi-view samples are scored per view and averaged over views. RGB-only models (2D-DLP:
 ``recon [B, 3, H, W]``) on RGB-D data are scored on colour only (no depth metrics).
 """
@@ -20,7 +24,7 @@ from .image import depth_error, psnr, ssim
 from .perceptual import lpips
 from .voxel import iou, masked_psnr, predicted_occupancy
 
-__all__ = ["compute_metrics", "metric_names", "HIGHER_IS_BETTER"]
+__all__ = ["compute_metrics", "metric_names", "region_psnr", "HIGHER_IS_BETTER"]
 
 HIGHER_IS_BETTER = {
     "masked_psnr": True,
@@ -34,6 +38,9 @@ HIGHER_IS_BETTER = {
     "fg_ari": True,
     "fg_ari_objects": True,
     "object_recall": True,
+    "psnr_objects": True,
+    "psnr_robot": True,
+    "psnr_background": True,
 }
 
 
@@ -66,13 +73,28 @@ def _decomposition(out, labels: torch.Tensor | None, robot_label: int | None) ->
 def psnr_masked(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     """``10 · log10(1 / MSE)`` per image with the MSE over ``valid`` pixels only (peak 1, capped at 100 dB).
 
-    pred, target: ``[B, 1, H, W]``; valid: ``[B, 1, H, W]`` bool. An image with no valid pixel gives NaN.
+    pred, target: ``[B, C, H, W]``; valid: ``[B, 1, H, W]`` bool (every channel of a valid pixel counts). An
+    image with no valid pixel gives NaN.
     """
     v = valid.to(pred.dtype).double()
     err = ((pred.double() - target.double()) ** 2 * v).flatten(1).sum(1)
-    n = v.flatten(1).sum(1)
+    n = v.flatten(1).sum(1) * pred.shape[1]
     mse = torch.where(n > 0, err / n.clamp_min(1), torch.full_like(err, float("nan")))
     return 10.0 * torch.log10(1.0 / mse.clamp_min(1e-10))
+
+
+def region_psnr(
+    rgb_p: torch.Tensor, rgb_t: torch.Tensor, labels: torch.Tensor, robot_label: int | None
+) -> dict[str, torch.Tensor]:
+    """Colour PSNR per scene region: ``psnr_objects`` (labels ≥ 1 but the robot), ``psnr_background`` (0) and,
+    with a ``robot_label``, ``psnr_robot``. ``rgb_* [B, 3, H, W]``, ``labels [B, H, W]``; ``[B]`` each, NaN
+    for an image without that region."""
+    lab = labels.to(rgb_p.device).unsqueeze(1)
+    robot = lab == robot_label if robot_label is not None else torch.zeros_like(lab, dtype=torch.bool)
+    regions = {"psnr_objects": (lab >= 1) & ~robot, "psnr_background": lab == 0}
+    if robot_label is not None:
+        regions["psnr_robot"] = robot
+    return {k: psnr_masked(rgb_p, rgb_t, m) for k, m in regions.items()}
 
 
 @torch.no_grad()
@@ -117,6 +139,9 @@ def compute_metrics(batch: dict, out, kind: str, robot_label: int | None = None)
         res["ssim"] = ssim(rgb_p, rgb_t)
         res["lpips"] = lpips(rgb_p, rgb_t)
         valid = flat(batch["valid"]).bool().to(x.device)
+        labels = batch.get("labels")
+        if labels is not None and flat(labels).shape[-2:] == rgb_t.shape[-2:]:
+            res.update(region_psnr(rgb_p, rgb_t, flat(labels), robot_label))
         if rgb_only:
             if multi:
                 res = {k: v.view(B, -1).nanmean(1) for k, v in res.items()}

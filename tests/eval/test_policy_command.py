@@ -275,6 +275,26 @@ def test_record_on_done_seeds_records_new_rollouts_without_retraining(tmp_path):
     assert [p.split("/")[-1] for p in summary["strips"]] == ["strip_failure_seed42_ep0.png"]
     plans = math.ceil(16 / get_policy_preset("smoke", "stack")[0].n_exe_steps)
     assert Image.open(summary["strips"][0]).size == (64 * min(6, plans), 64)
+    # --record outcomes reruns only the first successful and the first failed episode (no success here:
+    # seed 42's episode 0, the first failure)
+    assert run_policy_protocol("mimicgen12", ["stack"], ["oracle"], "smoke", record="outcomes", **kw) == 0
+    assert {p: p.read_bytes() for p in files} == before
+    summary = json.loads((rec_dir / "oracle.json").read_text())
+    assert summary["seeds"] == {
+        "42": {"episodes": [0], "success": [False], "steps": [16], "matches_result_file": True}
+    }
+    assert [p.split("/")[-1] for p in summary["strips"]] == ["strip_failure_seed42_ep0.png"]
+    with pytest.raises(ConfigError, match="record"):
+        run_policy_protocol("mimicgen12", ["stack"], ["oracle"], "smoke", record="some", **kw)
+
+
+def test_outcome_episodes_pick_the_first_success_and_the_first_failure():
+    from dlp3d.eval.protocols.policy import _outcome_episodes
+
+    assert _outcome_episodes({42: [False, False], 123: [False, True, True]}) == {42: [0], 123: [1]}
+    assert _outcome_episodes({42: [True, False, True]}) == {42: [0, 1]}
+    assert _outcome_episodes({42: [True], 123: [True]}) == {42: [0]}
+    assert _outcome_episodes({42: []}) == {}
 
 
 @pytest.mark.slow

@@ -117,7 +117,7 @@ class RolloutRecorder:
 
         out: list[Path] = []
         for want, label in ((True, "success"), (False, "failure")):
-            hit = next(((r.seed, i) for r in runs for i, ok in enumerate(r.successes) if ok == want), None)
+            hit = next(((r.seed, i) for r in runs for i, ok in r.indexed() if ok == want), None)
             if hit is None or not self.frames.get(hit):
                 continue
             fr = self.frames[hit]
@@ -349,6 +349,12 @@ class SeedResult:
     steps: list[int]
     seconds: float
     episodes: list[dict[str, Any]] = field(default_factory=list)
+    #: the rollout index ``i`` of each entry (episode seed ``seed·10000 + i``); empty = 0, 1, 2, ...
+    indices: list[int] = field(default_factory=list)
+
+    def indexed(self) -> list[tuple[int, bool]]:
+        """``(rollout index, success)`` of each episode run."""
+        return list(zip(self.indices or range(len(self.successes)), self.successes))
 
     @property
     def rate_pct(self) -> float:
@@ -365,13 +371,15 @@ def evaluate_seeds(
     on_seed_done: Callable[[SeedResult], None] | None = None,
     skip_seeds: Sequence[int] = (),
     record_all: bool = False,
+    episodes: dict[int, Sequence[int]] | None = None,
 ) -> list[SeedResult]:
     """Runs ``cfg.n_rollouts`` episodes for every seed of ``cfg.seeds`` in ``env`` (re-seeded and soft-reset
     per episode; the caller owns and closes it).
 
     ``on_seed_done`` is called after each seed (the protocol writes that seed's result file there, so a killed
     run resumes at the next seed); seeds in ``skip_seeds`` are not run. The recorder (if any) records the
-    first episode of the first seed run, or every episode with ``record_all``.
+    first episode of the first seed run, or every episode with ``record_all``. ``episodes``: only these
+    rollout indices per seed (a seed missing from it is not run), e.g. to rerun chosen episodes exactly.
     """
     tune_malloc()  # each step's live encode reuses freed host blocks (measured 58–64 vs 88–101 ms per encode)
     results = []
@@ -379,8 +387,11 @@ def evaluate_seeds(
         if s in skip_seeds:
             continue
         t0 = time.time()
+        if episodes is not None and s not in episodes:
+            continue
         res = SeedResult(s, [], [], 0.0)
-        bar = tqdm(range(cfg.n_rollouts), desc=f"rollouts seed {s}", disable=not progress, dynamic_ncols=True)
+        todo = list(episodes[s]) if episodes is not None else range(cfg.n_rollouts)
+        bar = tqdm(todo, desc=f"rollouts seed {s}", disable=not progress, dynamic_ncols=True)
         for i in bar:
             if recorder is not None:
                 recorder.seed = s
@@ -393,6 +404,7 @@ def evaluate_seeds(
                 episode=i,
             )
             res.successes.append(ep["success"])
+            res.indices.append(int(i))
             res.steps.append(ep["steps"])
             res.episodes.append(ep)
             bar.set_postfix(success=f"{res.rate_pct:.0f}%")

@@ -58,7 +58,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "for --preset smoke, so a smoke run writes nothing outside --out; else $DLP3D_DATA or ./data)",
     )
     parser.add_argument(
-        "--record", action="store_true", help="rerun recording of executed frames + imagined plans"
+        "--record",
+        nargs="?",
+        const="all",
+        default=False,
+        choices=("all", "outcomes"),
+        help="rerun recording of executed frames + imagined plans: a new run records its first episode; on a "
+        "finished (task, method) --record reruns and records every episode, --record outcomes only the "
+        "first successful and the first failed one (with their PNG strips)",
     )
     parser.add_argument(
         "--representation",

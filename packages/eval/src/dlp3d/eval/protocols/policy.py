@@ -636,7 +636,7 @@ def run_task_method(
     suite: str = "mimicgen12",
     representation: dict[str, str] | None = None,
     overrides: list[str] | None = None,
-    record: bool = False,
+    record: bool | str = False,
     demos: str | None = None,
     progress: bool = True,
     suite_preset: PolicySuitePreset | None = None,
@@ -748,7 +748,8 @@ def run_task_method(
     env = make_env(task, seed=0, image_size=sp.image_size, render_cameras=m.uses_cameras or record)
     if rerecord:
         try:
-            return _rerecord(env, agent, rcfg, recorder, files, rec_path, progress)
+            which = record if isinstance(record, str) else "all"
+            return _rerecord(env, agent, rcfg, recorder, files, rec_path, progress, which)
         finally:
             env.close()
             recorder.close()
@@ -808,26 +809,50 @@ def run_task_method(
     return written
 
 
-def _rerecord(env, agent, rcfg, recorder, files: dict, rec_path: Path, progress: bool) -> list[Path]:
-    """Reruns every seed's episodes (the result files' episode seeds) of a finished policy, recording each
-    one, and writes ``<recording>.json`` beside the recording: per seed the episodes' success and steps, and
-    whether they match the seed's result file (they should: the rollouts are seeded). No result file is
-    written or changed. Returns the result files."""
+def _outcome_episodes(successes: dict[int, list[bool]]) -> dict[int, list[int]]:
+    """``{seed: [rollout index]}`` of the first successful and the first failed episode of ``{seed: [success
+    of each rollout]}`` (seed order, then episode order; either may not exist)."""
+    picked: dict[int, list[int]] = {}
+    for want in (True, False):
+        for s, oks in successes.items():
+            hit = next((i for i, ok in enumerate(oks) if ok == want), None)
+            if hit is not None:
+                picked.setdefault(s, []).append(hit)
+                break
+    return {s: sorted(ix) for s, ix in picked.items()}
+
+
+def _rerecord(
+    env, agent, rcfg, recorder, files: dict, rec_path: Path, progress: bool, which: str = "all"
+) -> list[Path]:
+    """Reruns a finished policy's episodes (the result files' episode seeds) and records each one: every
+    episode (``which="all"``), or only the first successful and the first failed one (``"outcomes"``, two
+    episodes instead of all). Writes ``<recording>.json`` beside the recording: per seed the rollout indices
+    rerun, their success and steps, and whether they match the seed's result file (they should: the
+    rollouts are seeded), plus the PNG strips. No result file is written or changed. Returns the result
+    files."""
     from dlp3d.core.io import atomic_write_json
     from dlp3d.eval.results import read_result
     from dlp3d.policy.rollout import evaluate_seeds
 
     t0 = time.time()
-    runs = evaluate_seeds(env, agent, rcfg, recorder=recorder, progress=progress, record_all=True)
+    was = {s: [v >= 50.0 for v in read_result(f)["per_sample"]["success_rate_pct"]] for s, f in files.items()}
+    episodes = _outcome_episodes(was) if which == "outcomes" else None
+    runs = evaluate_seeds(
+        env, agent, rcfg, recorder=recorder, progress=progress, record_all=True, episodes=episodes
+    )
     summary: dict[str, Any] = {"recording": rec_path.name, "seeds": {}, "seconds": round(time.time() - t0, 1)}
     for r in runs:
         per = read_result(files[r.seed])["per_sample"]
-        was = [v >= 50.0 for v in per["success_rate_pct"]]
+        idx = [i for i, _ in r.indexed()]
+        was_ok = [per["success_rate_pct"][i] >= 50.0 for i in idx]
+        was_steps = [int(per["episode_steps"][i]) for i in idx]
         summary["seeds"][str(r.seed)] = {
+            "episodes": idx,
             "success": [bool(v) for v in r.successes],
             "steps": [int(v) for v in r.steps],
-            "matches_result_file": was == [bool(v) for v in r.successes]
-            and [int(v) for v in per["episode_steps"]] == [int(v) for v in r.steps],
+            "matches_result_file": was_ok == [bool(v) for v in r.successes]
+            and was_steps == [int(v) for v in r.steps],
         }
         _log(f"seed {r.seed}: recorded {len(r.successes)} episodes, success {r.rate_pct:.1f}%")
     atomic_write_json(rec_path.with_suffix(".json"), summary)
@@ -945,7 +970,7 @@ def run_policy_protocol(
     *,
     out: str | Path,
     data_root: str | Path | None = None,
-    record: bool = False,
+    record: bool | str = False,
     representation: dict[str, str] | None = None,
     overrides: list[str] | None = None,
     demos: str | None = None,
@@ -953,7 +978,11 @@ def run_policy_protocol(
     progress: bool = True,
 ) -> int:
     """Runs the protocol; returns an exit status (0 ok, 1 some (task, method) failed, 2 unusable input).
-    ``data_root``: see :func:`protocol_data_root` (``smoke`` defaults to ``<out>/data``)."""
+    ``data_root``: see :func:`protocol_data_root` (``smoke`` defaults to ``<out>/data``). ``record``: record
+    the rollouts in rerun (the first episode of a new run; a finished (task, method) reruns its episodes:
+    all of them for True / ``"all"``, the first successful and the first failed one for ``"outcomes"``)."""
+    if record not in (False, True, "all", "outcomes"):
+        raise ConfigError(f"record: expected False, True, 'all' or 'outcomes', got {record!r}")
     from dlp3d.policy.probe import ProbeRefusedError
 
     if suite not in SUITES:

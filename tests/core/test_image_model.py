@@ -324,3 +324,41 @@ def test_alpha_bias_init_starts_glimpses_nearly_transparent():
     assert _cfg().hash() == _cfg(alpha_bias_init=None).hash() != _cfg(alpha_bias_init=0.05).hash()
     with pytest.raises(Exception, match="alpha_bias_init"):
         _cfg(alpha_bias_init=1.5).validate()
+
+
+def test_label_diagnostics_hand_computed_on_an_image():
+    """The shared per-label diagnostics on a 4×4 image: background mask and coverage means over each group's
+    pixels, and each particle's group read at its mean position (x indexes W, y = −1 is the top row)."""
+    from dlp3d.core.models.common.diagnostics import label_diagnostics
+
+    labels = torch.zeros(1, 4, 4, dtype=torch.long)
+    labels[0, :2, :2] = 1  # object 1: the top-left 2×2
+    m_bg = torch.full((1, 1, 4, 4), 0.25)
+    m_bg[0, 0, :2, :2] = 0.75
+    cover = 1.0 - m_bg[:, 0]
+    z_p = torch.tensor([[[-1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]])  # top-left, bottom-right, bottom-left
+    z_t = torch.tensor([[0.9, 0.2, 0.6]])
+    d = label_diagnostics(m_bg, cover, z_p, z_t, labels, {"table": [0], "object1": [1], "robot": [2]}, near=0)
+    assert d["diag/on"] == 2.0
+    assert d["diag/object1/m_bg"] == pytest.approx(0.75) and d["diag/table/m_bg"] == pytest.approx(0.25)
+    assert d["diag/object1/fg"] == pytest.approx(0.25) and d["diag/table/fg"] == pytest.approx(0.75)
+    assert d["diag/object1/sel"] == pytest.approx(1 / 3) and d["diag/table/sel"] == pytest.approx(2 / 3)
+    assert "diag/robot/m_bg" not in d and d["diag/robot/sel"] == 0.0 and "diag/empty/fg" not in d
+
+
+@pytest.mark.parametrize("cls, model_cls", [(DLP3DDConfig, DLP3DD), (DLP2DConfig, DLP2D)])
+def test_image_models_log_per_label_diagnostics(cls, model_cls):
+    cfg = _cfg(cls)
+    m = model_cls(cfg)
+    b = _batch(s=cfg.image_size)
+    labels = torch.zeros(2, cfg.image_size, cfg.image_size, dtype=torch.long)
+    labels[:, 4:12, 4:12] = 1
+    b["labels"] = labels
+    out = m(b)
+    d = m.diagnostics(b, out, {"table": [0], "object1": [1]})
+    assert {"diag/on", "diag/table/m_bg", "diag/object1/fg", "diag/object1/sel"} <= set(d)
+    manual = out["masks"].sum(1)[labels == 1].mean().item()
+    assert d["diag/object1/fg"] == pytest.approx(manual)
+    assert d["diag/table/sel"] + d["diag/object1/sel"] == pytest.approx(1.0)  # every pixel is labelled
+    assert m.diagnostics({"x": b["x"]}, out) == {}
+    assert m.diagnostics({**b, "labels": labels[:, :8, :8]}, out) == {}  # labels at another size

@@ -30,6 +30,7 @@ from torch import nn
 
 from dlp3d.core.models.base import ReconOutput
 from dlp3d.core.models.common.blocks import logit
+from dlp3d.core.models.common.diagnostics import label_diagnostics
 from dlp3d.core.particles import Particles
 
 from .compositing import composite
@@ -290,6 +291,23 @@ class ImageDLP(nn.Module):
         if self.training and self.cfg.transparency_warmup > 0:
             self.train_steps += 1
         return {**enc, **dec}
+
+    def diagnostics(
+        self, batch: dict, out: dict, groups: dict[str, list[int] | None] | None = None
+    ) -> dict[str, float]:
+        """Per-label diagnostics of a training forward (:mod:`dlp3d.core.models.common.diagnostics`: per
+        label group the background mask, the particles' summed masks and the share of particles whose mean
+        position lies on it); ``{}`` when the batch has no instance labels at the model's image size. The
+        trainer logs them with every train row. Multi-view labels ``[B, V, H, W]`` fold like the images."""
+        labels = batch.get("labels") if isinstance(batch, dict) else None
+        s = self.cfg.image_size
+        if labels is None or tuple(labels.shape[-2:]) != (s, s):
+            return {}
+        labels = labels.reshape(-1, s, s)
+        if labels.shape[0] != out["masks"].shape[0]:
+            return {}
+        cover = out["masks"].sum(1)
+        return label_diagnostics(out["bg_mask"], cover, out["z_p_mu"], out["z_t"], labels, groups)
 
     def loss(self, batch: dict, out: dict) -> dict[str, torch.Tensor]:
         """All loss terms (``loss`` = total). See :mod:`.losses`."""

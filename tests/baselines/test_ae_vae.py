@@ -165,5 +165,5 @@ def test_bad_inputs():
         model({"x": torch.rand(3, 8, 8, 8), "occ": torch.ones(1, 8, 8, 8)})
     with pytest.raises(KeyError, match="'x'"):
         model({"rgb": torch.rand(1, 3, 8, 8, 8)})
-    with pytest.raises(ValueError, match="no baseline modality"):
+    with pytest.raises(ValueError, match="no modality"):
         build_ae(AEConfig(**TINY), {"kind": "voxels", "channels": 4})

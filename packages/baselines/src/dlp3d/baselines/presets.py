@@ -137,11 +137,11 @@ VAE_BETA = {"rgb_voxels": 10.0, "occ_voxels": 0.1, "rgbd": 0.1}
 def vae_presets(preset: str, dataset: str) -> RunConfig:
     _check(preset)
     vox = _is_voxel_dataset(dataset)
-    from dlp3d.baselines.common.modality import modality_from_info
+    from dlp3d.core.data.modality import modality_of
     from dlp3d.core.data.registry import get_dataset_spec
 
     try:
-        beta = VAE_BETA[modality_from_info(get_dataset_spec(dataset))]
+        beta = VAE_BETA[modality_of(get_dataset_spec(dataset))]
     except (KeyError, ValueError):
         beta = VAEConfig.beta
     return RunConfig(

@@ -18,8 +18,9 @@ from torch import nn
 from dlp3d.baselines.ae.configuration_ae import AEConfig
 from dlp3d.baselines.common.conv import ConvDecoder, ConvEncoder
 from dlp3d.baselines.common.losses import reconstruction_loss
-from dlp3d.baselines.common.modality import check_input, in_channels, modality_from_info, spatial_dims
+from dlp3d.baselines.common.modality import check_input
 from dlp3d.baselines.common.views import fold_views, unfold_views
+from dlp3d.core.data.modality import in_channels, modality_of, spatial_dims
 from dlp3d.core.models.base import ReconOutput
 
 __all__ = ["AEModel", "build_ae"]
@@ -33,7 +34,7 @@ class AEModel(nn.Module):
 
     def __init__(self, cfg: AEConfig, modality: str):
         super().__init__()
-        self.cfg, self.modality = cfg, modality_from_info(modality)
+        self.cfg, self.modality = cfg, modality_of(modality)
         self.dims = spatial_dims(self.modality)
         c = in_channels(self.modality)
         self.encoder = ConvEncoder(
@@ -97,4 +98,4 @@ class AEModel(nn.Module):
 
 
 def build_ae(cfg: AEConfig, dataset_info: Any) -> AEModel:
-    return AEModel(cfg, modality_from_info(dataset_info))
+    return AEModel(cfg, modality_of(dataset_info))

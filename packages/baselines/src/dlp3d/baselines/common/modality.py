@@ -1,65 +1,20 @@
-"""Which input modality a baseline is built for, and validation of the batches it receives.
+"""Validation of the batches a baseline receives, per input modality.
 
-The three modalities of the paper's reconstruction tables:
-
-* ``rgb_voxels`` — ``x [B, 3, D, H, W]`` RGB in [0, 1] (needs ``occ [B, 1, D, H, W]`` for the chroma term);
-* ``occ_voxels`` — ``x [B, 1, D, H, W]`` occupancy in {0, 1};
-* ``rgbd``       — ``x [B, 4, H, W]`` RGB + normalised depth in [0, 1] (multi-view: ``[B, V, 4, H, W]``).
-
-The modality is read from the dataset description handed to ``build()`` (``kind`` and ``channels`` of a
-:class:`dlp3d.core.data.registry.DatasetSpec`, or a mapping with those keys).
+The modalities (``rgb_voxels``, ``occ_voxels``, ``rgbd``) and how a dataset declares its one are defined once
+in :mod:`dlp3d.core.data.modality`; the baselines read it from the dataset description handed to
+``build()`` (:func:`dlp3d.core.data.modality.modality_of`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, Literal
+from typing import Any
 
 import torch
 
-__all__ = ["Modality", "MODALITIES", "modality_from_info", "spatial_dims", "in_channels", "check_input"]
+from dlp3d.core.data.modality import in_channels, spatial_dims
 
-Modality = Literal["rgb_voxels", "occ_voxels", "rgbd"]
-MODALITIES: tuple[str, ...] = ("rgb_voxels", "occ_voxels", "rgbd")
-
-_BY_KIND = {("voxels", 3): "rgb_voxels", ("voxels", 1): "occ_voxels", ("rgbd", 4): "rgbd"}
-
-
-def _get(info: Any, key: str) -> Any:
-    if isinstance(info, Mapping):
-        return info.get(key)
-    return getattr(info, key, None)
-
-
-def modality_from_info(info: Any) -> str:
-    """``rgb_voxels`` / ``occ_voxels`` / ``rgbd`` from a dataset spec (``kind``, ``channels``), or a modality
-    name given directly."""
-    if isinstance(info, str):
-        if info not in MODALITIES:
-            raise ValueError(f"modality {info!r} is not one of {list(MODALITIES)}")
-        return info
-    kind, channels = _get(info, "kind"), _get(info, "channels")
-    if kind is None or channels is None:
-        raise ValueError(
-            f"dataset info {info!r} has no 'kind'/'channels'; pass a DatasetSpec or a mapping "
-            "{'kind': 'voxels'|'rgbd', 'channels': 1|3|4}"
-        )
-    try:
-        return _BY_KIND[(str(kind), int(channels))]
-    except KeyError:
-        raise ValueError(
-            f"no baseline modality for dataset kind={kind!r} with channels={channels}; supported: "
-            "voxels/3 (RGB voxels), voxels/1 (occupancy voxels), rgbd/4 (RGB-D images)"
-        ) from None
-
-
-def spatial_dims(modality: str) -> int:
-    """3 for voxel modalities, 2 for RGB-D images."""
-    return 2 if modality == "rgbd" else 3
-
-
-def in_channels(modality: str) -> int:
-    return {"rgb_voxels": 3, "occ_voxels": 1, "rgbd": 4}[modality]
+__all__ = ["check_input"]
 
 
 def check_input(

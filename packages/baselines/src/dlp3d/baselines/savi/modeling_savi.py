@@ -20,9 +20,10 @@ import torch
 from torch import nn
 
 from dlp3d.baselines.common.losses import rgbd_loss, valid_mask
-from dlp3d.baselines.common.modality import check_input, modality_from_info
+from dlp3d.baselines.common.modality import check_input
 from dlp3d.baselines.common.slots import SlotAttention, SoftPositionEmbed, coord_grid
 from dlp3d.baselines.savi.configuration_savi import SAViConfig
+from dlp3d.core.data.modality import modality_of
 from dlp3d.core.models.base import ReconOutput
 
 __all__ = ["SAViModel", "build_savi", "mask_centroids"]
@@ -168,6 +169,6 @@ class SAViModel(nn.Module):
 
 
 def build_savi(cfg: SAViConfig, dataset_info: Any) -> SAViModel:
-    if modality_from_info(dataset_info) != "rgbd":
+    if modality_of(dataset_info) != "rgbd":
         raise ValueError(f"SAVi is an RGB-D baseline (4-channel images); got dataset {dataset_info!r}")
     return SAViModel(cfg)

@@ -26,11 +26,12 @@ import torch.nn.functional as F
 from torch import nn
 
 from dlp3d.baselines.common.losses import rgbd_loss, valid_mask
-from dlp3d.baselines.common.modality import check_input, modality_from_info
+from dlp3d.baselines.common.modality import check_input
 from dlp3d.baselines.common.slots import SlotAttention
 from dlp3d.baselines.common.views import fold_views, unfold_views
 from dlp3d.baselines.savi.modeling_savi import mask_centroids
 from dlp3d.baselines.slate.configuration_slate import SLATEConfig
+from dlp3d.core.data.modality import modality_of
 from dlp3d.core.models.base import ReconOutput
 
 __all__ = ["SLATEModel", "DiscreteVAE", "build_slate"]
@@ -276,7 +277,7 @@ class SLATEModel(nn.Module):
 
 
 def build_slate(cfg: SLATEConfig, dataset_info: Any) -> SLATEModel:
-    if modality_from_info(dataset_info) != "rgbd":
+    if modality_of(dataset_info) != "rgbd":
         raise ValueError(f"SLATE is an RGB-D baseline (4-channel images); got dataset {dataset_info!r}")
     shape = getattr(dataset_info, "spatial_shape", None)
     if shape is None and isinstance(dataset_info, Mapping):

@@ -14,8 +14,8 @@ from typing import Any
 import torch
 
 from dlp3d.baselines.ae.modeling_ae import AEModel
-from dlp3d.baselines.common.modality import modality_from_info
 from dlp3d.baselines.vae.configuration_vae import VAEConfig
+from dlp3d.core.data.modality import modality_of
 from dlp3d.core.models.common.kl import kl_gaussian
 
 __all__ = ["VAEModel", "build_vae"]
@@ -43,4 +43,4 @@ class VAEModel(AEModel):
 
 
 def build_vae(cfg: VAEConfig, dataset_info: Any) -> VAEModel:
-    return VAEModel(cfg, modality_from_info(dataset_info))
+    return VAEModel(cfg, modality_of(dataset_info))

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from dlp3d.core.data.modality import modality_of
+
 __all__ = [
     "PAPER_METHOD",
     "paper_method",
     "paper_dataset",
     "recon_table",
+    "RECON_TABLE",
     "DEFAULT_METHODS",
     "default_methods",
 ]
@@ -22,12 +25,15 @@ PAPER_METHOD = {
     "slate": "SLATE",
 }
 
-#: Default methods per dataset kind (models absent from this checkout are reported and skipped).
+#: Default methods per modality (:mod:`dlp3d.core.data.modality`; models absent from this checkout are
+#: reported and skipped).
 DEFAULT_METHODS = {
     "rgb_voxels": ["3d-dlp-vc", "ae", "vae"],
-    "occupancy_voxels": ["3d-dlp-v", "ae", "vae"],
+    "occ_voxels": ["3d-dlp-v", "ae", "vae"],
     "rgbd": ["3d-dlp-d", "ae", "vae", "savi", "slate"],
 }
+#: The paper's reconstruction table of each modality (table ids, :mod:`dlp3d.eval.leaderboard.paper`)
+RECON_TABLE = {"rgb_voxels": "recon_rgb_voxels", "occ_voxels": "recon_occupancy_voxels", "rgbd": "recon_rgbd"}
 
 
 def paper_method(method: str) -> str:
@@ -45,19 +51,13 @@ def paper_dataset(name: str, tags: tuple[str, ...] = ()) -> str:
     return name
 
 
-def modality(kind: str, channels: int) -> str:
-    if kind == "voxels":
-        return "rgb_voxels" if channels == 3 else "occupancy_voxels"
-    return "rgbd"
-
-
 def default_methods(kind: str, channels: int) -> list[str]:
-    return list(DEFAULT_METHODS[modality(kind, channels)])
+    return list(DEFAULT_METHODS[modality_of({"kind": kind, "channels": channels})])
 
 
 def recon_table(kind: str, channels: int, method: str) -> str:
-    """The paper table a reconstruction result belongs to."""
-    mod = modality(kind, channels)
-    if mod == "rgbd":
-        return "slot_comparison_rgbd" if method in ("savi", "slate") else "recon_rgbd"
-    return "recon_rgb_voxels" if mod == "rgb_voxels" else "recon_occupancy_voxels"
+    """The paper table a reconstruction result belongs to (the slot models' RGB-D rows: their own table)."""
+    mod = modality_of({"kind": kind, "channels": channels})
+    if mod == "rgbd" and method in ("savi", "slate"):
+        return "slot_comparison_rgbd"
+    return RECON_TABLE[mod]

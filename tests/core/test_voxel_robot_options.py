@@ -5,7 +5,7 @@ import pytest
 import torch
 from test_voxel_model import scene, tiny
 
-from dlp3d.core.config import ConfigError
+from dlp3d.core.config import ConfigError, config_hash
 from dlp3d.core.models.voxel.compositing import composite_occ_from_logsum, composite_rgb_from_sums
 from dlp3d.core.models.voxel.losses import rgb_recon_loss
 from dlp3d.core.models.voxel.model import DLP3DVoxel
@@ -258,3 +258,22 @@ def config_hash_of(cfg):
     from dlp3d.core.config import config_hash
 
     return config_hash(cfg)
+
+
+def test_height_profile_background_paints_one_value_per_height_layer():
+    """bg_profile='height': the background is the volume decoder's output averaged over the horizontal axes
+    (H, W), so every column of a layer is the same; the default hashes as before the field existed."""
+    vol = DLP3DVoxel(tiny(static_background=True), (16, 16, 16)).eval()
+    torch.manual_seed(0)
+    hgt = DLP3DVoxel(tiny(static_background=True, bg_profile="height"), (16, 16, 16)).eval()
+    hgt.load_state_dict(vol.state_dict())
+    z0 = torch.zeros(1, tiny().d_bg)
+    full, layers = vol._background(z0), hgt._background(z0)
+    assert torch.allclose(layers, full.mean(dim=(-2, -1), keepdim=True).expand_as(full))
+    assert torch.equal(layers[..., 3, 5], layers[..., 11, 2]) and not torch.equal(
+        full[..., 3, 5], full[..., 11, 2]
+    )
+    out = hgt(scene(B=1))
+    assert torch.allclose(out["bg"], out["bg"][..., :1, :1].expand_as(out["bg"]))
+    assert config_hash(tiny()) == config_hash(tiny(bg_profile="volume"))
+    assert config_hash(tiny(bg_profile="height")) != config_hash(tiny())

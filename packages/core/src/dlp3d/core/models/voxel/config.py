@@ -128,6 +128,15 @@ class DLP3DVoxelConfig(Config):
         "(the table and walls), so nothing that moves (arm, cubes) can be explained by the background",
         compat=False,
     )
+    bg_profile: Literal["volume", "height"] = doc(
+        "volume",
+        "what the background decoder may paint: 'volume' = any voxel volume; 'height' = one colour (or "
+        "occupancy) per height layer, its output averaged over the two horizontal axes, so it paints the "
+        "table's horizontal slab but nothing local (a cube or the arm cannot be background, even where a "
+        "cube usually stands: a static background otherwise paints a blob there); the grid's first axis "
+        "(D) is height",
+        compat="volume",
+    )
     prior_residual_floor: float | None = doc(
         None,
         "rgb with static_background: the K-means prior weights each voxel by its L* times (floor + the "

@@ -147,8 +147,16 @@ class DLP3DVoxel(nn.Module):
         """``[B, 1, D, H, W]``: Σ_c (x − c_bg)², the squared colour residual of ``x [B, 3, D, H, W]`` against
         the static background's learned colour volume (z_bg ≡ 0), without gradients."""
         z0 = x.new_zeros(1, self.cfg.d_bg)
-        bg = torch.sigmoid(self.bg_dec(z0).float())
+        bg = torch.sigmoid(self._background(z0).float())
         return (x.float() - bg).pow(2).sum(1, keepdim=True)
+
+    def _background(self, z_bg: torch.Tensor) -> torch.Tensor:
+        """Background logits ``[B, C, D, H, W]`` of ``z_bg [B, d_bg]``; with ``bg_profile='height'`` the mean
+        over the horizontal axes (H, W), the same in every column of a height layer."""
+        bg = self.bg_dec(z_bg)
+        if self.cfg.bg_profile == "height":
+            bg = bg.mean(dim=(-2, -1), keepdim=True).expand_as(bg)
+        return bg
 
     def _place_scale(self, z_s: torch.Tensor) -> torch.Tensor:
         """Half-extent used for glimpses and placement: sigmoid(z_s) clamped to [1e-3, max_scale]."""
@@ -236,7 +244,7 @@ class DLP3DVoxel(nn.Module):
         B, M = p.z_t.shape
         P = cfg.patch_size
         logits = self.particle_dec(p.z_f.reshape(B * M, -1)).reshape(B, M, -1, P, P, P)
-        bg = self.bg_dec(p.z_bg)
+        bg = self._background(p.z_bg)
         with torch.autocast(p.z_p.device.type, enabled=False):
             logits, bg = logits.float(), bg.float()
             z_t = p.z_t.float()

@@ -22,6 +22,7 @@ import hashlib
 import json
 import types
 import typing
+import warnings
 from collections.abc import Iterable
 from dataclasses import MISSING, dataclass, field, fields, is_dataclass
 from typing import Any, TypeVar, get_args, get_origin, get_type_hints
@@ -31,11 +32,15 @@ T = TypeVar("T")
 __all__ = [
     "Config",
     "ConfigError",
+    "ConfigRenamedWarning",
     "doc",
     "from_dict",
     "to_dict",
     "config_hash",
     "compat_values",
+    "renamed_fields",
+    "former_names",
+    "upgrade_dict",
     "flatten_config",
     "config_diff",
     "apply_overrides",
@@ -47,10 +52,21 @@ class ConfigError(ValueError):
     """A configuration value is unknown, missing or of the wrong type. The message names the field."""
 
 
+class ConfigRenamedWarning(UserWarning):
+    """A saved config used a field's former name; it was read under the current name."""
+
+
 _NO_COMPAT = object()
 
 
-def doc(default: Any, text: str, *, factory: bool = False, compat: Any = _NO_COMPAT) -> Any:
+def doc(
+    default: Any,
+    text: str,
+    *,
+    factory: bool = False,
+    compat: Any = _NO_COMPAT,
+    renamed_from: str | tuple[str, ...] | None = None,
+) -> Any:
     """A dataclass field with a default and its documentation.
 
     ``factory=True`` treats ``default`` as a zero-argument callable (for lists/dicts/nested configs).
@@ -59,10 +75,18 @@ def doc(default: Any, text: str, *, factory: bool = False, compat: Any = _NO_COM
     (:func:`config_hash`), and comparisons with records that lack the field treat it as that value
     (:func:`config_diff` with ``compat=``), so adding the field leaves every existing checkpoint and result
     valid; any other value is a new config.
+    ``renamed_from``: the field's name when configs were first hashed — a name, or a tuple of names for a
+    tuple field that merged former scalar fields (its items are their values, in order). Saved configs with
+    the former name(s) still load (:func:`from_dict` maps them, with a :class:`ConfigRenamedWarning`), an
+    override with a former name is an error naming the new one (:func:`apply_overrides`), and
+    :func:`config_hash` hashes the field under its former name(s), so renaming a field leaves every hash,
+    checkpoint folder and result valid. Stored dicts are compared after :func:`upgrade_dict`.
     """
     meta: dict[str, Any] = {"doc": text}
     if compat is not _NO_COMPAT:
         meta["compat"] = compat
+    if renamed_from is not None:
+        meta["renamed_from"] = renamed_from
     if factory:
         return field(default_factory=default, metadata=meta)
     return field(default=default, metadata=meta)
@@ -99,8 +123,10 @@ def to_dict(cfg: Any) -> Any:
 
 def config_hash(cfg: Any, n: int = 12, exclude: Iterable[str] = ()) -> str:
     """Stable short hash of a config's canonical JSON (sorted keys); fields at their ``compat`` value are
-    left out, so a field added later does not change the hash of configs that keep the old behaviour.
-    ``exclude``: dotted keys left out as well (e.g. fields that do not change what a run computes)."""
+    left out, so a field added later does not change the hash of configs that keep the old behaviour, and
+    renamed fields are written under their former names (``renamed_from``), so a rename changes no hash.
+    ``exclude``: dotted keys (current names) left out as well (e.g. fields that do not change what a run
+    computes)."""
     d = to_dict(cfg)
 
     def parent(key: str) -> tuple[dict | None, str]:
@@ -119,6 +145,10 @@ def config_hash(cfg: Any, n: int = 12, exclude: Iterable[str] = ()) -> str:
         node, leaf = parent(key)
         if node is not None:
             del node[leaf]
+    for key, former in reversed(renamed_fields(cfg).items()):  # children before a renamed parent
+        node, leaf = parent(key)
+        if node is not None:
+            _write_former(node, leaf, former)
     blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:n]
 
@@ -131,6 +161,83 @@ def compat_values(cfg: Any, prefix: str = "") -> dict[str, Any]:
             if "compat" in f.metadata:
                 out[prefix + f.name] = to_dict(f.metadata["compat"])
             out.update(compat_values(getattr(cfg, f.name), f"{prefix}{f.name}."))
+    return out
+
+
+def renamed_fields(cfg: Any, prefix: str = "") -> dict[str, str | tuple[str, ...]]:
+    """``{dotted key: former name(s)}`` of every field of ``cfg`` (recursively) declared with
+    ``renamed_from``; the former names are leaf names in the same parent (a tuple: a merged tuple field)."""
+    out: dict[str, str | tuple[str, ...]] = {}
+    if is_dataclass(cfg) and not isinstance(cfg, type):
+        for f in fields(cfg):
+            if "renamed_from" in f.metadata:
+                out[prefix + f.name] = f.metadata["renamed_from"]
+            out.update(renamed_fields(getattr(cfg, f.name), f"{prefix}{f.name}."))
+    return out
+
+
+def _write_former(node: dict[str, Any], key: str, former: str | tuple[str, ...], prefix: str = "") -> None:
+    """Moves ``node[key]`` to ``prefix`` + its former name (a merged tuple back into its former fields)."""
+    value = node.pop(key)
+    if isinstance(former, str):
+        node[prefix + former] = value
+    else:
+        node.update(zip((prefix + n for n in former), value, strict=True))
+
+
+def former_names(flat: dict[str, Any], renamed: dict[str, str | tuple[str, ...]]) -> dict[str, Any]:
+    """A flattened config dict (:func:`flatten_config`, current names) with every field of ``renamed``
+    (:func:`renamed_fields`) written under its former name(s), as :func:`config_hash` writes them: for
+    keys over config dicts that must not change when a field is renamed."""
+    out = dict(flat)
+    for key, former in renamed.items():
+        if key in out:
+            _write_former(out, key, former, key[: key.rfind(".") + 1])
+    return out
+
+
+def _read_former(cls: type, data: dict[str, Any], where: str, warn: bool) -> dict[str, Any]:
+    """``data`` (a mapping for ``cls``) with the former names of ``cls``'s renamed fields mapped to the
+    current ones; a merged tuple field takes its items from the former fields (an absent one: the item of
+    the field's default). Both a former and the current name given is a :class:`ConfigError`."""
+    out = dict(data)
+    for f in fields(cls):
+        former = f.metadata.get("renamed_from")
+        names = (former,) if isinstance(former, str) else tuple(former or ())
+        given = [n for n in names if n in out]
+        if not given:
+            continue
+        if f.name in out:
+            raise ConfigError(f"{where}: both {given[0]!r} (the former name) and {f.name!r} are given")
+        if warn:
+            old = "/".join(f"{where}.{n}" for n in given)
+            warnings.warn(
+                f"{old} was renamed to {f.name}; reading it as {f.name}", ConfigRenamedWarning, stacklevel=4
+            )
+        if isinstance(former, str):
+            out[f.name] = out.pop(former)
+            continue
+        default = f.default if f.default is not MISSING else None
+        if default is None and len(given) < len(names):
+            raise ConfigError(f"{where}: {f.name} needs all of its former fields {list(names)}")
+        out[f.name] = [out.pop(n) if n in out else default[i] for i, n in enumerate(names)]
+    return out
+
+
+def upgrade_dict(cfg: Any, data: Any) -> Any:
+    """A stored config dict (a result's, checkpoint's or manifest's) with every former field name mapped to
+    the current one, following the nested configs of ``cfg`` — an instance (its actual values, so
+    ``RunConfig.model`` is read as its model's class) or a config class — so that it compares with
+    ``to_dict(cfg)`` under :func:`config_diff`. Silent (loading warns, comparing does not)."""
+    cls = cfg if isinstance(cfg, type) else type(cfg)
+    if not is_dataclass(cls) or not isinstance(data, dict):
+        return data
+    out = _read_former(cls, data, cls.__name__, warn=False)
+    hints = get_type_hints(cls) if isinstance(cfg, type) else {}
+    for f in fields(cls):
+        if f.name in out:
+            sub = hints.get(f.name) if isinstance(cfg, type) else getattr(cfg, f.name)
+            out[f.name] = upgrade_dict(sub, out[f.name])
     return out
 
 
@@ -255,6 +362,7 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
 def _from_dict(cls: type[T], data: dict[str, Any], where: str) -> T:
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
+    data = _read_former(cls, data, where, warn=True)
     hints = get_type_hints(cls)
     known = {f.name: f for f in fields(cls) if f.init}
     unknown = sorted(set(data) - set(known))
@@ -282,7 +390,8 @@ def from_dict(cls: type[T], data: dict[str, Any]) -> T:
 
 
 def apply_overrides(cfg: T, overrides: list[str]) -> T:
-    """Applies ``key.sub=value`` strings (values parsed as JSON when possible) and re-validates."""
+    """Applies ``key.sub=value`` strings (values parsed as JSON when possible) and re-validates. A key with
+    a field's former name (``renamed_from``) is an error naming the current one."""
     data = to_dict(cfg)
     for item in overrides:
         if "=" not in item:
@@ -299,9 +408,22 @@ def apply_overrides(cfg: T, overrides: list[str]) -> T:
                 raise ConfigError(f"override {key!r}: no field {p!r} in {type(cfg).__name__}")
             node = node[p]
         if not isinstance(node, dict) or parts[-1] not in node:
+            _reject_former_name(cfg, parts)
             raise ConfigError(f"override {key!r}: unknown field {parts[-1]!r}")
         node[parts[-1]] = value
     return from_dict(type(cfg), data)
+
+
+def _reject_former_name(cfg: Any, parts: list[str]) -> None:
+    """Raises a :class:`ConfigError` naming the current field where ``parts`` ends in a former name: on the
+    command line an old name is an error, not a silent mapping (saved configs are mapped on load)."""
+    for key, former in renamed_fields(cfg).items():
+        path, leaf = key.rsplit(".", 1) if "." in key else ("", key)
+        names = (former,) if isinstance(former, str) else former
+        if ".".join(parts[:-1]) == path and parts[-1] in names:
+            at = f"{path}." if path else ""
+            item = "" if isinstance(former, str) else f" (item {names.index(parts[-1])} of the tuple)"
+            raise ConfigError(f"{at}{parts[-1]} was renamed to {at}{leaf}{item}")
 
 
 def describe(cls: type, indent: str = "") -> str:

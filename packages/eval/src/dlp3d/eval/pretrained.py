@@ -59,11 +59,12 @@ def _is_default_root(root: str) -> bool:
 
 def _check_match(rec: dict[str, Any], meta: dict[str, Any], result_file: Path, ckpt: Path) -> None:
     from dlp3d.core.config import config_diff
-    from dlp3d.core.train.config import RESULT_INVARIANT_FIELDS
+    from dlp3d.core.train.config import RESULT_INVARIANT_FIELDS, upgrade_run_dict
 
     problems = []
     if isinstance(rec.get("config"), dict):
-        diff = config_diff(rec["config"], meta["run_config"], RESULT_INVARIANT_FIELDS)
+        was, now = upgrade_run_dict(rec["config"]), upgrade_run_dict(meta["run_config"])
+        diff = config_diff(was, now, RESULT_INVARIANT_FIELDS)
         if diff:
             problems.append("config differs in " + ", ".join(list(diff)[:4]))
     steps = (rec.get("extra") or {}).get("train_steps")

@@ -12,7 +12,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from dlp3d.core.config import Config, ConfigError, _from_dict, config_hash, doc, to_dict
+from dlp3d.core.config import Config, ConfigError, _from_dict, config_hash, doc, to_dict, upgrade_dict
 
 __all__ = [
     "TrainConfig",
@@ -23,6 +23,8 @@ __all__ = [
     "EXECUTION_FIELDS",
     "RESULT_INVARIANT_FIELDS",
     "run_key",
+    "run_config_template",
+    "upgrade_run_dict",
 ]
 
 # RunConfig fields (dotted) that change how a run executes or logs, not the model it trains.
@@ -156,6 +158,27 @@ class RunConfig(Config):
             self.train = _from_dict(TrainConfig, self.train, "RunConfig.train")
         if isinstance(self.data, dict):
             self.data = _from_dict(DataConfig, self.data, "RunConfig.data")
+
+
+def run_config_template(data: Any) -> RunConfig | None:
+    """The default run config of the model a stored run-config dict names (its ``model_name``): the shape
+    its field names are read by (:func:`~dlp3d.core.config.upgrade_dict`,
+    :func:`~dlp3d.core.config.renamed_fields`); None where it names no registered model."""
+    name = data.get("model_name") if isinstance(data, dict) else None
+    if not isinstance(name, str) or not name:
+        return None
+    try:
+        return RunConfig(model_name=name)
+    except ConfigError:
+        return None
+
+
+def upgrade_run_dict(data: Any) -> Any:
+    """A stored run-config dict (a result's, checkpoint's or manifest's) with every former field name mapped
+    to the current one (:func:`~dlp3d.core.config.upgrade_dict` on :func:`run_config_template`), so it
+    compares with today's ``RunConfig.to_dict()``; unchanged where it names no registered model."""
+    template = run_config_template(data)
+    return data if template is None else upgrade_dict(template, data)
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, Sampler, default_collate
 
 from dlp3d.core.allocator import tune_malloc
-from dlp3d.core.config import ConfigError, compat_values, config_diff, to_dict
+from dlp3d.core.config import ConfigError, compat_values, config_diff, to_dict, upgrade_dict
 from dlp3d.core.io import CorruptFileError, atomic_write_json, atomic_write_text
 from dlp3d.core.train import ddp
 from dlp3d.core.train.checkpoint import (
@@ -314,7 +314,8 @@ def _check_resumable(
     saved: dict[str, Any], current: dict[str, Any], ckpt: Path, compat: dict[str, Any] | None = None
 ) -> None:
     """Refuses to resume under another config; a field added since the checkpoint (absent there) counts as
-    its ``compat`` value (:func:`dlp3d.core.config.doc`)."""
+    its ``compat`` value (:func:`dlp3d.core.config.doc`). ``saved`` has today's field names
+    (:func:`dlp3d.core.config.upgrade_dict`)."""
     changed = config_diff(saved, current, RESUMABLE_CHANGES, compat)
     diff = list(changed)
     if diff:
@@ -559,7 +560,7 @@ def _train(
         raise RuntimeError(f"rank 0 could not resume: {message}")
     if found is not None:
         ck = load_checkpoint(found)
-        _check_resumable(ck.meta["run_config"], run_dict, ck.path, compat_values(cfg))
+        _check_resumable(upgrade_dict(cfg, ck.meta["run_config"]), run_dict, ck.path, compat_values(cfg))
         st = ck.trainer_state
         was = ck.meta.get("dataset_info", {}).get("data_checksum")
         if was and info.data_checksum and was != info.data_checksum:

@@ -40,10 +40,10 @@ def default_results_dir() -> Path:
 
 def _same_config(a: dict[str, Any], b: dict[str, Any]) -> bool:
     from dlp3d.core.config import config_diff
-    from dlp3d.core.train.config import RESULT_INVARIANT_FIELDS
+    from dlp3d.core.train.config import RESULT_INVARIANT_FIELDS, upgrade_run_dict
 
     ignore = frozenset(RESULT_INVARIANT_FIELDS) | {"train.seed", "root"}  # "root": a bare data block
-    return not config_diff(a, b, ignore)
+    return not config_diff(upgrade_run_dict(a), upgrade_run_dict(b), ignore)
 
 
 def committed_reference(

@@ -35,13 +35,22 @@ __all__ = ["RUNTIME_KEYS", "config_key", "label_fields", "policy_label_fields", 
 RUNTIME_KEYS = RESULT_INVARIANT_FIELDS | {"train.seed"}
 
 
-def config_key(config: dict[str, Any], compat: dict[str, Any], ignore: frozenset[str], n: int = 12) -> str:
+def config_key(
+    config: dict[str, Any],
+    compat: dict[str, Any],
+    ignore: frozenset[str],
+    n: int = 12,
+    renamed: dict[str, str | tuple[str, ...]] | None = None,
+) -> str:
     """Short hash of a nested config dict's flattened fields, without the ``ignore`` keys and without fields
-    at their ``compat`` value (:func:`dlp3d.core.config.compat_values`)."""
-    from dlp3d.core.config import flatten_config
+    at their ``compat`` value (:func:`dlp3d.core.config.compat_values`); the ``renamed`` fields
+    (:func:`dlp3d.core.config.renamed_fields`; ``config`` has their current names) are keyed under their
+    former names, so a rename leaves every key alone."""
+    from dlp3d.core.config import flatten_config, former_names
 
     flat = flatten_config(json.loads(json.dumps(config)))
     kept = {k: v for k, v in flat.items() if k not in ignore and not (k in compat and v == compat[k])}
+    kept = former_names(kept, renamed or {})
     blob = json.dumps(kept, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:n]
 
@@ -71,10 +80,16 @@ def label_fields(
     config: dict[str, Any], *, protocol: str, dataset: str, preset: str, setting: str = ""
 ) -> dict[str, Any]:
     """``{"preset_drift", "config_key"}`` of a recon or ablation result whose run config is ``config`` (a
-    ``RunConfig.to_dict()``), compared with ``preset`` on ``dataset`` as this checkout builds it."""
-    from dlp3d.core.config import compat_values
+    ``RunConfig.to_dict()``, today's or a stored one with former field names), compared with ``preset`` on
+    ``dataset`` as this checkout builds it."""
+    from dlp3d.core.config import compat_values, renamed_fields, upgrade_dict
     from dlp3d.core.presets import get_run_config
+    from dlp3d.core.train.config import run_config_template
 
+    template = run_config_template(config)
+    renamed = renamed_fields(template) if template is not None else {}
+    if template is not None:
+        config = upgrade_dict(template, config)
     compat: dict[str, Any] = {}
     drift: list[str] | None = None
     try:
@@ -85,7 +100,7 @@ def label_fields(
     if now is not None:
         compat = compat_values(now)
         drift = _drift(config, now.to_dict(), RUNTIME_KEYS, compat)
-    return {"preset_drift": drift, "config_key": config_key(config, compat, RUNTIME_KEYS)}
+    return {"preset_drift": drift, "config_key": config_key(config, compat, RUNTIME_KEYS, renamed=renamed)}
 
 
 def policy_label_fields(config: dict[str, Any], *, method: str, preset: str, task: str) -> dict[str, Any]:

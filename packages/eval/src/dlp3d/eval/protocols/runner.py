@@ -206,7 +206,7 @@ def result_state(job: Job) -> tuple[str, str]:
     """``(state, detail)`` of the job's result file: ``"todo"`` (none), ``"done"`` (verifies and matches the
     job's config), ``"stale"`` (made with another config; detail: the first differing keys, ``key: was →
     now``) or ``"corrupt"`` (detail: why). A result without a recorded config counts as done."""
-    from dlp3d.core.config import compat_values, config_diff
+    from dlp3d.core.config import compat_values, config_diff, upgrade_dict
     from dlp3d.core.train.config import RESULT_INVARIANT_FIELDS
 
     from ..results import read_result
@@ -222,7 +222,7 @@ def result_state(job: Job) -> tuple[str, str]:
     if not isinstance(was, dict):
         return "done", ""
     cfg = run_config_for(job)
-    diff = config_diff(was, cfg.to_dict(), RESULT_INVARIANT_FIELDS, compat_values(cfg))
+    diff = config_diff(upgrade_dict(cfg, was), cfg.to_dict(), RESULT_INVARIANT_FIELDS, compat_values(cfg))
     if not diff:
         return "done", ""
     shown = [f"{k}: {a!r} → {b!r}" for k, (a, b) in list(diff.items())[:3]]

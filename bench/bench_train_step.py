@@ -59,7 +59,7 @@ def paper_config(res: int, particles: int = 24):
     from dlp3d.core.models.voxel.presets import paper_model_config
 
     cfg = paper_model_config("generic-shapes-rgb", "rgb")[0]
-    return cfg.replace(num_particles=particles, patch_size=16 if res >= 64 else 8)
+    return cfg.replace(n_particles=particles, patch_size=16 if res >= 64 else 8)
 
 
 def make_step(res: int, batch: int, bf16: bool, particles: int = 24, proposals: int = 64):
@@ -69,7 +69,7 @@ def make_step(res: int, batch: int, bf16: bool, particles: int = 24, proposals: 
     from dlp3d.core.models.voxel.model import DLP3DVoxel
 
     torch.manual_seed(0)
-    cfg = paper_config(res, particles).replace(num_proposals=proposals)
+    cfg = paper_config(res, particles).replace(n_proposals=proposals)
     model = DLP3DVoxel(cfg, (res, res, res)).train()
     data = scene(batch, res)
     opt = torch.optim.Adam(model.parameters(), lr=8e-5, eps=1e-6)

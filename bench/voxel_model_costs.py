@@ -84,13 +84,13 @@ def main() -> None:
     n = a.res
     what = set(a.what.split(","))
     cfg = paper_model_config("generic-shapes-rgb", "rgb")[0].replace(
-        num_particles=a.particles, patch_size=16 if n >= 64 else 8
+        n_particles=a.particles, patch_size=16 if n >= 64 else 8
     )
     model = DLP3DVoxel(cfg, (n, n, n))
     nparam = sum(p.numel() for p in model.parameters())
     print(
         f"config: paper preset (GenericShapes row, stem stride {cfg.glimpse_stem_stride}) {n}^3 "
-        f"batch {a.batch} K={cfg.num_proposals} M={cfg.num_particles} glimpse {model.g} "
+        f"batch {a.batch} K={cfg.n_proposals} M={cfg.n_particles} glimpse {model.g} "
         f"patch {cfg.patch_size} params {nparam / 1e6:.2f} M threads {a.threads}"
     )
     if "prior" in what:

@@ -184,13 +184,13 @@ def test_an_imported_dataset_named_like_a_robot_task_gets_the_generic_defaults(k
     generic = get_run_config("3d-dlp-d", "generic-shapes-rgbd", "paper").model
     robot = get_run_config("3d-dlp-d", "mimicgen-rgbd", "paper").model
     ours = get_run_config("3d-dlp-d", "kitchen-scenes", "paper").model
-    fields = ("n_particles", "beta_kl", "beta_obj", "fg_ch_mult")
+    fields = ("n_particles", "beta_kl", "beta_obj", "fg_mults")
     assert [getattr(ours, f) for f in fields] == [getattr(generic, f) for f in fields]
     assert [getattr(ours, f) for f in fields] != [getattr(robot, f) for f in fields]
     # the voxel presets: the generic column, and no robot-frame fields at the cpu preset
     vox = get_run_config("3d-dlp-vc", "kitchen-voxels", "paper").model
-    assert vox.num_particles == get_run_config("3d-dlp-vc", "generic-shapes-rgb", "paper").model.num_particles
-    assert vox.num_particles != get_run_config("3d-dlp-vc", "mimicgen", "paper").model.num_particles
+    assert vox.n_particles == get_run_config("3d-dlp-vc", "generic-shapes-rgb", "paper").model.n_particles
+    assert vox.n_particles != get_run_config("3d-dlp-vc", "mimicgen", "paper").model.n_particles
     cpu = get_run_config("3d-dlp-vc", "kitchen-voxels", "cpu").model
     assert get_run_config("3d-dlp-vc", "mimicgen", "cpu").model.static_background
     assert not cpu.static_background

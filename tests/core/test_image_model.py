@@ -67,7 +67,7 @@ def test_permuting_particles_leaves_the_reconstruction_unchanged():
     with torch.no_grad():
         p = model.encode(_batch()["x"])
         ref = model.decode(p)
-        perm = torch.randperm(p.num_particles)
+        perm = torch.randperm(p.n_particles)
         out = model.decode(p.permute(perm))
     assert torch.allclose(out["recon"], ref["recon"], atol=1e-5)
     assert torch.allclose(out["masks"], ref["masks"][:, perm], atol=1e-6)
@@ -212,10 +212,10 @@ def test_presets_follow_the_paper_table():
     assert get_model_entry("3d-dlp-d").kinds == ("rgbd",) and get_model_entry("2d-dlp").kinds == ("rgbd",)
     gs = get_run_config("3d-dlp-d", "generic-shapes-rgbd", "paper").model
     assert (gs.n_particles, gs.n_proposals, gs.beta_kl, gs.beta_f, gs.beta_obj) == (30, 64, 0.08, 0.005, 0.08)
-    assert gs.fg_ch_mult == (1, 4, 8) and gs.bg_ch_mult == (1, 1, 1, 2, 4) and gs.base_channels == 32
+    assert gs.fg_mults == (1, 4, 8) and gs.bg_mults == (1, 1, 1, 2, 4) and gs.base_channels == 32
     assert gs.encoding == "split" and gs.glimpse_size == 16
     mg = get_run_config("3d-dlp-d", "mimicgen-rgbd", "paper").model
-    assert (mg.n_particles, mg.beta_kl, mg.beta_obj, mg.fg_ch_mult) == (16, 0.02, 0.01, (1, 2, 4))
+    assert (mg.n_particles, mg.beta_kl, mg.beta_obj, mg.fg_mults) == (16, 0.02, 0.01, (1, 2, 4))
     from dlp3d.core.models.image.presets import paper_model_fields  # no RGB-D Scenes v2 RGB-D dataset yet
 
     uw = DLP3DDConfig(**paper_model_fields("rgbd-scenes-v2"))

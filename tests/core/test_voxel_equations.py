@@ -120,11 +120,10 @@ def test_kl_terms_hand_values():
         f_logvar=z[..., :2],
         bg_mu=torch.zeros(B, 4),
         bg_logvar=torch.zeros(B, 4),
-        prior_offset_std=s,
-        prior_scale_mu=logit(0.25),
-        prior_scale_std=0.3,
-        prior_t_a=0.01,
-        prior_t_b=0.01,
+        offset_prior_std=s,
+        scale_prior_mu=logit(0.25),
+        scale_prior_std=0.3,
+        transparency_prior=(0.01, 0.01),
     )
     assert out["kl_offset"].item() == pytest.approx(3 * g * 1.5 / 2, rel=1e-5)  # (1 + 0.5) * 3 dims / batch 2
     assert out["kl_scale"].item() == pytest.approx(0.0, abs=1e-5)  # posterior == prior
@@ -147,8 +146,8 @@ def test_occupancy_bias_init_takes_effect():
         assert torch.allclose(d.out_conv.bias, torch.full_like(d.out_conv.bias, logit(0.05)))
     cfg = DLP3DVoxelConfig(
         variant="occ",
-        num_proposals=8,
-        num_particles=4,
+        n_proposals=8,
+        n_particles=4,
         base_channels=4,
         fg_mults=(1, 2),
         bg_mults=(1, 2),
@@ -172,8 +171,8 @@ def test_occupancy_bias_init_takes_effect():
 
 def test_rgb_patches_start_nearly_transparent():
     cfg = DLP3DVoxelConfig(
-        num_proposals=8,
-        num_particles=4,
+        n_proposals=8,
+        n_particles=4,
         base_channels=4,
         fg_mults=(1, 2),
         bg_mults=(1, 2),

@@ -13,8 +13,8 @@ from dlp3d.core.tokens import pack_tokens, token_dim, unpack_tokens
 
 def tiny(**kw) -> DLP3DVoxelConfig:
     base = dict(
-        num_proposals=8,
-        num_particles=4,
+        n_proposals=8,
+        n_particles=4,
         base_channels=4,
         fg_mults=(1, 2),
         bg_mults=(1, 2),

@@ -21,7 +21,7 @@ def _fixed_prior(model, kp, cov):
 def test_selection_rule_order_on_a_hand_built_scene(w):
     # 8 proposals: traces 0.001 … 0.008 (proposal k has trace (k + 1) / 1000), offset variances chosen so that
     # the paper's score (w = 1) prefers the LARGE-trace proposals: exp(offset_logvar) summed = 1 − k / 10
-    cfg = tiny(num_proposals=8, num_particles=3, selection_offset_weight=w)
+    cfg = tiny(n_proposals=8, n_particles=3, selection_offset_weight=w)
     m = DLP3DVoxel(cfg, (16, 16, 16)).eval()
     B, K = 1, 8
     kp = torch.linspace(-0.5, 0.5, K)[None, :, None].expand(B, K, 3).contiguous()
@@ -189,7 +189,7 @@ def test_posterior_init_prior_starts_at_the_priors_log_variance():
     m = DLP3DVoxel(cfg, (16, 16, 16))
     att = m.attr_head(torch.zeros(3, cfg.hidden_dim))  # zero features: the final layer's biases
     lin = [mod for mod in m.attr_head.mlp.modules() if isinstance(mod, torch.nn.Linear)][-1]
-    want_off, want_sc = 2 * math.log(cfg.prior_offset_std), 2 * math.log(cfg.prior_scale_std)
+    want_off, want_sc = 2 * math.log(cfg.offset_prior_std), 2 * math.log(cfg.scale_prior_std)
     assert torch.allclose(lin.bias[3:6], torch.full((3,), want_off))
     assert torch.allclose(lin.bias[9:12], torch.full((3,), want_sc))
     assert att["offset_logvar"].mean().item() < want_off + 1.0
@@ -203,10 +203,10 @@ def test_cpu_preset_for_robot_frames_applies_the_robot_fields_over_the_defaults(
     rgb = presets("cpu", "mimicgen", "rgb").model
     occ = presets("cpu", "mimicgen-occ", "occ").model
     shapes = presets("cpu", "generic-shapes-rgb", "rgb").model
-    assert (rgb.num_particles, rgb.num_proposals, rgb.selection_offset_weight) == (12, 27, 0.0)
+    assert (rgb.n_particles, rgb.n_proposals, rgb.selection_offset_weight) == (12, 27, 0.0)
     assert rgb.static_background and rgb.occupied_weight == 20.0 and rgb.alpha_bias_init == 0.3
-    assert occ.num_particles == 12 and occ.static_background and occ.occupied_weight != 20.0
-    assert shapes.num_particles == 12 and not shapes.static_background
+    assert occ.n_particles == 12 and occ.static_background and occ.occupied_weight != 20.0
+    assert shapes.n_particles == 12 and not shapes.static_background
 
 
 def _slab_and_cube(R=16):
@@ -240,7 +240,7 @@ def test_residual_prior_moves_proposals_off_what_the_background_explains():
         on_cube(plain) <= 2 and on_cube(weighted) >= 5
     )  # unweighted, the slab's 512 voxels outweigh the cube's 27
     # the model computes the residual against its learned static background: one that paints the slab grey
-    cfg = tiny(static_background=True, prior_residual_floor=1e-3, num_proposals=8, num_particles=4)
+    cfg = tiny(static_background=True, prior_residual_floor=1e-3, n_proposals=8, n_particles=4)
     m = DLP3DVoxel(cfg, (16, 16, 16)).eval()
     with torch.no_grad():
         m.bg_dec.out_conv.weight.zero_()

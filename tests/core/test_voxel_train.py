@@ -54,7 +54,7 @@ def test_smoke_training_and_resume_is_exact(data_root, tmp_path):
     ds = load_dataset("generic-shapes-rgb", "test", root=data_root, resolution=16)
     item = ds[0]
     out = model.reconstruct({"x": item["x"][None], "occ": item["occ"][None]})
-    assert out.recon.shape == (1, 3, 16, 16, 16) and out.entity_masks.shape[1] == cfg.model.num_particles
+    assert out.recon.shape == (1, 3, 16, 16, 16) and out.entity_masks.shape[1] == cfg.model.n_particles
 
 
 @pytest.mark.slow
@@ -101,7 +101,7 @@ def test_edit_command_writes_before_after(data_root, tmp_path):
     z = np.load(out / "edit.npz")
     assert np.allclose(z["z_p_after"][0] - z["z_p_before"][0], [0.25, 0.0, 0.0], atol=1e-6)
     assert np.array_equal(z["z_p_after"][1:], z["z_p_before"][1:])
-    assert z["recon_before"].shape == (3, 16, 16, 16) and z["masks_after"].shape[0] == cfg.model.num_particles
+    assert z["recon_before"].shape == (3, 16, 16, 16) and z["masks_after"].shape[0] == cfg.model.n_particles
     assert (out / "before.ply").exists() and (out / "after.ply").exists() and (out / "edit.png").exists()
     info = json.loads((out / "edit.json").read_text())
     assert info["particle"] == 0 and info["edit"].startswith("move")
@@ -128,7 +128,7 @@ def test_training_logs_per_label_diagnostics_and_the_probe_scripts_read_them(
     rows = _rows(tmp_path / "run" / "metrics.jsonl")
     for k in ("diag/on", "diag/objects/fg", "diag/objects/m_bg", "diag/objects/sel", "diag/table/m_bg"):
         assert all(k in r for r in rows), k
-    assert all(0.0 <= r["diag/objects/m_bg"] <= 1.0 and r["diag/on"] <= cfg.model.num_particles for r in rows)
+    assert all(0.0 <= r["diag/objects/m_bg"] <= 1.0 and r["diag/on"] <= cfg.model.n_particles for r in rows)
     text = load_script("diag_summary").summary(tmp_path / "run")
     assert "objects:fg" in text and len(text.splitlines()) == 1 + len(rows)
     res = load_script("probe_eval").probe_eval(tmp_path / "run", frames=3, batch=2)

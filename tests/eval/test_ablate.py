@@ -29,10 +29,10 @@ def test_ablation_settings_are_overrides_and_share_the_default_checkpoint(tmp_pa
     assert by[("ablate/prior", "ssm")].model.prior == "ssm"
     assert by[("ablate/prior", "ssm_raw")].model.prior == "ssm-raw"
     assert by[("ablate/chroma", "no_chroma")].model.chroma is False
-    assert by[("ablate/glimpse", "glimpse_0.0625")].model.anchor_s == 0.0625
+    assert by[("ablate/glimpse", "glimpse_0.0625")].model.glimpse_ratio == 0.0625
     for m in (8, 16, 24, 40):
         cfg = by[("ablate/particles", f"M={m}")]
-        assert cfg.model.num_particles == m and cfg.model.num_proposals >= m
+        assert cfg.model.n_particles == m and cfg.model.n_proposals >= m
     assert {j.table for j in plan.jobs} == {"ablation_rgb_voxels", "ablation_num_particles"}
     # the default setting has the plain reconstruction run's config hash: one checkpoint serves both
     recon = plan_recon(["test-eval-blobs"], ["3d-dlp-vc"], 1, "smoke", str(tmp_path), **kw)

@@ -56,7 +56,8 @@ class Particles:
         return self.z_p.shape[0]
 
     @property
-    def num_particles(self) -> int:
+    def n_particles(self) -> int:
+        """M: particles per sample."""
         return self.z_p.shape[1]
 
     @property

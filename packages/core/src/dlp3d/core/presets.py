@@ -2,7 +2,7 @@
 
 Each registered model supplies ``presets(preset, dataset) -> RunConfig`` (see
 :mod:`dlp3d.core.models.registry`); this module validates the names, fills in ``model_name``/``preset``/
-``data.dataset`` and applies ``key=value`` overrides such as ``train.steps=100`` or ``model.num_particles=16``
+``data.dataset`` and applies ``key=value`` overrides such as ``train.steps=100`` or ``model.n_particles=16``
 (values parsed as JSON when possible). ``data.options.<key>=<value>`` adds or changes a ``load_dataset``
 option.
 """

@@ -114,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     model.eval()
     with torch.no_grad():
         p0 = model.encode(x, occ) if occ is not None and x.dim() == 5 else model.encode(x)
-    M = p0.num_particles
+    M = p0.n_particles
     if args.list or args.particle is None:
         print(f"{'i':>3} {'z_t':>6}  position (x, y[, z])          box side (fraction of grid)")
         for i in range(M):

@@ -75,7 +75,7 @@ def recon_rows() -> list[str]:
                 if not _accepts(model, cfg):
                     continue
                 t = cfg.train
-                m = _first(cfg.model, "num_particles", "n_particles", "num_slots")
+                m = _first(cfg.model, "n_particles", "num_slots")
                 cells = [model, ds, preset, _size(cfg), t.steps, t.batch_size, f"{t.lr:g}", m]
                 rows.append("| " + " | ".join(str(c) for c in cells) + " |")
     return rows

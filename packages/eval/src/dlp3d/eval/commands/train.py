@@ -90,7 +90,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override a config field, e.g. train.lr=1e-4, model.num_particles=16, "
+        help="override a config field, e.g. train.lr=1e-4, model.n_particles=16, "
         "data.options.verify=false (repeatable; values parsed as JSON when possible)",
     )
     parser.add_argument("--steps", type=int, help="shorthand for --set train.steps=N")

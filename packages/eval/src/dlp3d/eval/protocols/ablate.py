@@ -72,19 +72,19 @@ ABLATIONS: dict[str, Ablation] = {
             "3d-dlp-vc",
             "ablation_rgb_voxels",
             (
-                ("full", ("model.anchor_s=0.25",)),
-                ("glimpse_0.125", ("model.anchor_s=0.125",)),
-                ("glimpse_0.0625", ("model.anchor_s=0.0625",)),
+                ("full", ("model.glimpse_ratio=0.25",)),
+                ("glimpse_0.125", ("model.glimpse_ratio=0.125",)),
+                ("glimpse_0.0625", ("model.glimpse_ratio=0.0625",)),
             ),
             _RGB,
-            "glimpse ratio anchor_s 0.25 / 0.125 / 0.0625",
+            "glimpse ratio 0.25 / 0.125 / 0.0625",
             {"MimicGen": "MimicGen-stack"},
         ),
         Ablation(
             "particles",
             "3d-dlp-vc",
             "ablation_num_particles",
-            tuple((f"M={m}", (f"model.num_particles={m}",)) for m in (8, 16, 24, 40)),
+            tuple((f"M={m}", (f"model.n_particles={m}",)) for m in (8, 16, 24, 40)),
             _RGB,
             "number of particles M = 8 / 16 / 24 / 40",
         ),
@@ -134,8 +134,8 @@ def setting_overrides(
 
     m = int(ov[0].split("=", 1)[1])
     base = get_run_config(ab.method, dataset, preset, list(overrides))
-    k = getattr(base.model, "num_proposals", m)
-    return ov if k >= m else (*ov, f"model.num_proposals={m}")
+    k = getattr(base.model, "n_proposals", m)
+    return ov if k >= m else (*ov, f"model.n_proposals={m}")
 
 
 def _default_dataset(ab: Ablation, registered: set[str], data_root, skip_tags) -> list[str]:

@@ -30,15 +30,19 @@ class ImageDLPConfig(Config):
     image_size: int = doc(64, "input image side H = W in pixels (the dataset's resolution)")
     patch_size: int = doc(8, "prior patch side in pixels; K = (image_size / patch_size)² keypoint proposals")
     n_particles: int = doc(30, "M: number of foreground particles kept out of the K proposals")
-    glimpse_ratio: float = doc(0.25, "anchor_s: glimpse side / image side (also the scale prior's centre)")
+    glimpse_ratio: float = doc(0.25, "glimpse side / image side (the scale prior's centre is its logit)")
     d_obj: int = doc(4, "appearance latent size z_f per appearance branch")
     d_bg: int = doc(4, "background latent size z_bg per appearance branch")
     base_channels: int = doc(32, "base CNN width; stage widths are base_channels × the multipliers")
-    fg_ch_mult: tuple[int, ...] = doc(
-        (1, 4, 8), "glimpse CNN (attribute/appearance encoders, glimpse decoder) width multipliers"
+    fg_mults: tuple[int, ...] = doc(
+        (1, 4, 8),
+        "glimpse CNN (attribute/appearance encoders, glimpse decoder) width multipliers",
+        renamed_from="fg_ch_mult",
     )
-    bg_ch_mult: tuple[int, ...] = doc(
-        (1, 1, 1, 2, 4), "background CNN width multipliers; one stride-2 stage each (image_size / 2^len ≥ 1)"
+    bg_mults: tuple[int, ...] = doc(
+        (1, 1, 1, 2, 4),
+        "background CNN width multipliers; one stride-2 stage each (image_size / 2^len ≥ 1)",
+        renamed_from="bg_ch_mult",
     )
     prior_channels: int = doc(32, "width of the patch-wise prior CNN")
     mlp_hidden: int = doc(256, "hidden width of the MLP heads")
@@ -134,19 +138,19 @@ class ImageDLPConfig(Config):
         if not 0.0 < self.glimpse_ratio < 1.0:
             raise ConfigError(f"{name}.glimpse_ratio: must be in (0, 1), got {self.glimpse_ratio}")
         g = self.glimpse_size
-        n_down = len(self.fg_ch_mult)
+        n_down = len(self.fg_mults)
         if g < 4 or g % (2**n_down):
             raise ConfigError(
                 f"{name}.glimpse_ratio: glimpse side round({self.glimpse_ratio}·{self.image_size})={g} "
                 f"must be "
-                f">= 4 and divisible by 2^len(fg_ch_mult)={2**n_down} (one stride-2 stage per multiplier)"
+                f">= 4 and divisible by 2^len(fg_mults)={2**n_down} (one stride-2 stage per multiplier)"
             )
-        if not self.fg_ch_mult or not self.bg_ch_mult:
-            raise ConfigError(f"{name}.fg_ch_mult/bg_ch_mult: must be non-empty")
-        if self.image_size % (2 ** len(self.bg_ch_mult)):
+        if not self.fg_mults or not self.bg_mults:
+            raise ConfigError(f"{name}.fg_mults/bg_mults: must be non-empty")
+        if self.image_size % (2 ** len(self.bg_mults)):
             raise ConfigError(
-                f"{name}.bg_ch_mult: {len(self.bg_ch_mult)} stride-2 stages need image_size divisible by "
-                f"{2 ** len(self.bg_ch_mult)}, got {self.image_size}"
+                f"{name}.bg_mults: {len(self.bg_mults)} stride-2 stages need image_size divisible by "
+                f"{2 ** len(self.bg_mults)}, got {self.image_size}"
             )
         for f in (
             "d_obj",
@@ -191,8 +195,8 @@ class ImageDLPConfig(Config):
                 raise ConfigError(f"{name}.{f}: must be >= 0, got {getattr(self, f)}")
 
     def __post_init__(self) -> None:
-        self.fg_ch_mult = tuple(self.fg_ch_mult)
-        self.bg_ch_mult = tuple(self.bg_ch_mult)
+        self.fg_mults = tuple(self.fg_mults)
+        self.bg_mults = tuple(self.bg_mults)
         self.transparency_prior = tuple(self.transparency_prior)
 
     @property

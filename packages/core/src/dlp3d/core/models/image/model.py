@@ -84,8 +84,8 @@ class ImageDLP(nn.Module):
         self.in_channels = in_channels
         self.branches = branches
         g, s = cfg.glimpse_size, cfg.image_size
-        fg_w = [cfg.base_channels * m for m in cfg.fg_ch_mult]
-        bg_w = [cfg.base_channels * m for m in cfg.bg_ch_mult]
+        fg_w = [cfg.base_channels * m for m in cfg.fg_mults]
+        bg_w = [cfg.base_channels * m for m in cfg.bg_mults]
         h = cfg.mlp_hidden
         self.prior = PatchSSMPrior(in_channels, cfg.patch_size, cfg.prior_channels)
         self.attributes = AttributeEncoder(

@@ -29,7 +29,7 @@ def merge_view_particles(p: Particles, b: int, v: int) -> tuple[Particles, torch
     """Per-view particles (batch ``B · V``) → one set per sample: z_p/z_s/z_f ``[B, V·M, ·]``, z_t/z_c
     ``[B, V·M]``, z_bg ``[B, V·d_bg]`` (views' backgrounds concatenated), proposals ``[B, V·K, 2]``;
     plus ``view_ids [B, V·M]`` (int64)."""
-    m = p.num_particles
+    m = p.n_particles
 
     def cat(t: torch.Tensor | None) -> torch.Tensor | None:
         if t is None:

@@ -58,7 +58,7 @@ def paper_model_fields(dataset: str) -> dict:
         d_obj=4,
         d_bg=4,
         beta_f=0.005,
-        bg_ch_mult=(1, 1, 1, 2, 4),
+        bg_mults=(1, 1, 1, 2, 4),
         mlp_hidden=256,
         interaction_dim=256,
         prior_channels=32,
@@ -72,7 +72,7 @@ def paper_model_fields(dataset: str) -> dict:
             "beta_kl": 0.02,
             "beta_obj": 0.01,
             "glimpse_ratio": 0.25,
-            "fg_ch_mult": (1, 2, 4),
+            "fg_mults": (1, 2, 4),
         }
     if column == RGBD_SD_V2:
         return {
@@ -82,7 +82,7 @@ def paper_model_fields(dataset: str) -> dict:
             "beta_kl": 0.02,
             "beta_obj": 0.02,
             "glimpse_ratio": 0.125,
-            "fg_ch_mult": (2, 4, 8),
+            "fg_mults": (2, 4, 8),
             "offset_prior_std": 0.1,
             "scale_prior_std": 0.15,
         }
@@ -93,7 +93,7 @@ def paper_model_fields(dataset: str) -> dict:
         "beta_kl": 0.08,
         "beta_obj": 0.08,
         "glimpse_ratio": 0.25,
-        "fg_ch_mult": (1, 4, 8),
+        "fg_mults": (1, 4, 8),
     }
 
 
@@ -110,8 +110,8 @@ def _model_fields(preset: str, dataset: str) -> dict:
             "n_particles": 12,
             "glimpse_ratio": 0.25,
             "base_channels": 16,
-            "fg_ch_mult": (1, 2, 4),
-            "bg_ch_mult": (1, 1, 2, 2, 4),
+            "fg_mults": (1, 2, 4),
+            "bg_mults": (1, 1, 2, 2, 4),
             "prior_channels": 16,
             "mlp_hidden": 128,
             "interaction_dim": 64,
@@ -127,8 +127,8 @@ def _model_fields(preset: str, dataset: str) -> dict:
             "n_particles": 4,
             "glimpse_ratio": 0.25,
             "base_channels": 4,
-            "fg_ch_mult": (1, 2),
-            "bg_ch_mult": (1, 1),
+            "fg_mults": (1, 2),
+            "bg_mults": (1, 1),
             "prior_channels": 4,
             "mlp_hidden": 16,
             "interaction_dim": 16,

@@ -29,10 +29,14 @@ class DLP3DVoxelConfig(Config):
         "'ssm' (spatial softmax on a learned 3D heatmap per patch) or 'ssm-raw' (spatial softmax on the raw "
         "voxels per patch) — the two ablation priors",
     )
-    num_proposals: int = doc(
-        64, "K: number of keypoint proposals (exactly this many; SSM priors need a cube, e.g. 64)"
+    n_proposals: int = doc(
+        64,
+        "K: number of keypoint proposals (exactly this many; SSM priors need a cube, e.g. 64)",
+        renamed_from="num_proposals",
     )
-    num_particles: int = doc(16, "M: particles kept (the M most confident of the K proposals)")
+    n_particles: int = doc(
+        16, "M: particles kept (the M most confident of the K proposals)", renamed_from="num_particles"
+    )
     kmeans_iters: int = doc(5, "Lloyd iterations after k-means++ seeding (paper: 5)")
     kmeans_keep: int = doc(
         4000, "N_keep: voxels kept per sample (top by L* for rgb; a random subset for occ)"
@@ -48,10 +52,10 @@ class DLP3DVoxelConfig(Config):
     )
     fallback_var: float = doc(1.0, "isotropic variance of fallback proposals (empty clusters / empty grids)")
     # --- glimpses, scales, patches -----------------------------------------------------------------------
-    anchor_s: float = doc(
+    glimpse_ratio: float = doc(
         0.25,
-        "glimpse ratio: glimpse side as a fraction of the grid side; "
-        "the scale prior's mean is logit(anchor_s)",
+        "glimpse side as a fraction of the grid side; the scale prior's mean is logit(glimpse_ratio)",
+        renamed_from="anchor_s",
     )
     max_scale: float = doc(
         0.5,
@@ -64,9 +68,7 @@ class DLP3DVoxelConfig(Config):
     )
     # --- networks ----------------------------------------------------------------------------------------
     base_channels: int = doc(32, "base CNN channel count (paper: 32)")
-    fg_mults: tuple[int, ...] = doc(
-        (1, 2, 4), "glimpse/particle CNN channel multipliers per level", factory=False
-    )
+    fg_mults: tuple[int, ...] = doc((1, 2, 4), "glimpse/particle CNN channel multipliers per level")
     bg_mults: tuple[int, ...] = doc(
         (1, 1, 1, 2, 4), "background CNN channel multipliers per level (each level halves)"
     )
@@ -193,12 +195,26 @@ class DLP3DVoxelConfig(Config):
         compat=1.0,
     )
     beta_obj: float = doc(0.02, "β_obj: weight of the active-particle regulariser (Σ_m z_t)² (paper: 0.02)")
-    prior_offset_std: float = doc(0.2, "σ of the offset prior N(0, σ²) on Δz_p (0.2 at glimpse ratio 0.25)")
-    prior_scale_std: float = doc(
-        0.3, "σ of the scale prior N(logit(anchor_s), σ²) on z_s (0.3 at glimpse ratio 0.25)"
+    offset_prior_std: float = doc(
+        0.2,
+        "σ of the offset prior N(0, σ²) on Δz_p (0.2 at glimpse ratio 0.25)",
+        renamed_from="prior_offset_std",
     )
-    prior_t_a: float = doc(0.01, "a of the transparency prior Beta(a, b) (paper: 0.01)")
-    prior_t_b: float = doc(0.01, "b of the transparency prior Beta(a, b) (paper: 0.01)")
+    scale_prior_std: float = doc(
+        0.3,
+        "σ of the scale prior N(logit(glimpse_ratio), σ²) on z_s (0.3 at glimpse ratio 0.25)",
+        renamed_from="prior_scale_std",
+    )
+    transparency_prior: tuple[float, float] = doc(
+        (0.01, 0.01),
+        "(a, b) of the transparency prior Beta(a, b) on z_t (paper: 0.01, 0.01)",
+        renamed_from=("prior_t_a", "prior_t_b"),
+    )
+
+    def __post_init__(self) -> None:
+        self.fg_mults = tuple(self.fg_mults)
+        self.bg_mults = tuple(self.bg_mults)
+        self.transparency_prior = tuple(self.transparency_prior)
 
     @property
     def kl_bg_weight(self) -> float:
@@ -211,17 +227,17 @@ class DLP3DVoxelConfig(Config):
         return 3 if self.variant == "rgb" else 1
 
     def glimpse_size(self, spatial_shape: tuple[int, int, int]) -> int:
-        """Glimpse side in voxels: round(anchor_s · (S − 1)) with S the largest grid side (16 at 64³,
+        """Glimpse side in voxels: round(glimpse_ratio · (S − 1)) with S the largest grid side (16 at 64³,
         0.25)."""
-        return max(2, round(self.anchor_s * (max(spatial_shape) - 1)))
+        return max(2, round(self.glimpse_ratio * (max(spatial_shape) - 1)))
 
     def validate(self) -> None:
         def err(name: str, msg: str) -> None:
             raise ConfigError(f"DLP3DVoxelConfig.{name}: {msg}, got {getattr(self, name)!r}")
 
         for name in (
-            "num_proposals",
-            "num_particles",
+            "n_proposals",
+            "n_particles",
             "kmeans_keep",
             "kmeans_samples",
             "patch_size",
@@ -250,15 +266,15 @@ class DLP3DVoxelConfig(Config):
                     "needs variant='rgb', prior='kmeans' and static_background=true (the residual is taken "
                     "against the one learned background volume)",
                 )
-        if self.num_particles > self.num_proposals:
+        if self.n_particles > self.n_proposals:
             raise ConfigError(
-                f"DLP3DVoxelConfig.num_particles: M={self.num_particles} must be <= "
-                f"num_proposals K={self.num_proposals}"
+                f"DLP3DVoxelConfig.n_particles: M={self.n_particles} must be <= "
+                f"n_proposals K={self.n_proposals}"
             )
-        if not 0.0 < self.anchor_s < 1.0:
-            err("anchor_s", "must be in (0, 1)")
-        if not self.anchor_s <= self.max_scale <= 1.0:
-            err("max_scale", f"must be in [anchor_s={self.anchor_s}, 1]")
+        if not 0.0 < self.glimpse_ratio < 1.0:
+            err("glimpse_ratio", "must be in (0, 1)")
+        if not self.glimpse_ratio <= self.max_scale <= 1.0:
+            err("max_scale", f"must be in [glimpse_ratio={self.glimpse_ratio}, 1]")
         for name in ("occ_bias_init", "alpha_bias_init"):
             if not 0.0 < getattr(self, name) < 1.0:
                 err(name, "must be in (0, 1)")
@@ -269,22 +285,17 @@ class DLP3DVoxelConfig(Config):
         if self.hidden_dim % self.interaction_heads != 0:
             err("interaction_heads", f"must divide hidden_dim={self.hidden_dim}")
         if self.prior in ("ssm", "ssm-raw"):
-            k = round(self.num_proposals ** (1.0 / 3.0))
-            if k**3 != self.num_proposals:
+            k = round(self.n_proposals ** (1.0 / 3.0))
+            if k**3 != self.n_proposals:
                 err(
-                    "num_proposals",
+                    "n_proposals",
                     f"the '{self.prior}' prior tiles the grid into k³ patches, so K must be a cube",
                 )
-        for name in (
-            "prior_offset_std",
-            "prior_scale_std",
-            "prior_t_a",
-            "prior_t_b",
-            "fallback_var",
-            "dice_eps",
-        ):
+        for name in ("offset_prior_std", "scale_prior_std", "fallback_var", "dice_eps"):
             if not getattr(self, name) > 0:
                 err(name, "must be > 0")
+        if not min(self.transparency_prior) > 0:
+            err("transparency_prior", "Beta concentrations must be > 0")
         for name in (
             "lambda_chroma",
             "lambda_dice",

@@ -3,8 +3,8 @@
 * :class:`GlimpseCNN` — 3D CNN on ``g³`` glimpses → a feature vector (flattened, so it keeps where inside the
   glimpse things are, which the position offset needs).
 * :class:`AttributeHead` — per-proposal attributes: offset mean μ = tanh(·) (±1, normalised units) and
-  log-variance; scale mean in logit space around logit(anchor_s) and log-variance; one transparency logit ℓ
-  giving the tied Beta(exp ℓ, exp −ℓ).
+  log-variance; scale mean in logit space around logit(glimpse_ratio) and log-variance; one transparency
+  logit ℓ giving the tied Beta(exp ℓ, exp −ℓ).
 * :class:`VolumeCNN` — strided full-volume 3D CNN → vector (the masked background encoder).
 * :class:`InteractionEncoder` — a small pre-norm transformer (RMSNorm) over the M particle tokens and one
   background token; outputs residual (μ, log σ²) for z_f and z_bg. Voxels have no composition-order latent.
@@ -59,12 +59,12 @@ class AttributeHead(nn.Module):
         self,
         in_dim: int,
         hidden: int,
-        anchor_s: float,
+        glimpse_ratio: float,
         logvar_init: tuple[float, float] | None = None,
     ):
         super().__init__()
         self.mlp = MLP(in_dim, hidden, 13, layers=2)
-        self.scale_center = logit(anchor_s)
+        self.scale_center = logit(glimpse_ratio)
         if logvar_init is not None:  # (offset, scale) log-variance biases of the final layer
             last = [m for m in self.mlp.modules() if isinstance(m, nn.Linear)][-1]
             with torch.no_grad():

@@ -8,7 +8,7 @@ Reconstruction (summed over voxels and channels, averaged over the batch):
   log π_rec and log(1 − π_rec) (stable), plus λ_dice · soft Dice
   1 − (2⟨π, x⟩ + ε)/(‖π‖₁ + ‖x‖₁ + ε) per sample; or the MSE ablation Σ_u (π_rec − x)².
 KL (per sample, summed over the M particles, averaged over the batch; masks are the sampled z_t):
-  Σ z_t KL(Δz_p‖N(0, σ_off²)) + Σ z_t KL(z_s‖N(logit(anchor_s), σ_s²)) + Σ KL(z_t‖Beta(a₀, b₀))
+  Σ z_t KL(Δz_p‖N(0, σ_off²)) + Σ z_t KL(z_s‖N(logit(glimpse_ratio), σ_s²)) + Σ KL(z_t‖Beta(a₀, b₀))
   + β_f [Σ z_t KL(z_f‖N(0, 1)) + KL(z_bg‖N(0, 1))].
   The DLP keypoint term L_KL^kp is omitted: with the K-means prior both of its sides are fixed (no-gradient)
   K-means outputs, i.e. a constant (the authors' code computes exactly such a constant).
@@ -114,17 +114,16 @@ def kl_terms(
     f_logvar: torch.Tensor,
     bg_mu: torch.Tensor,
     bg_logvar: torch.Tensor,
-    prior_offset_std: float,
-    prior_scale_mu: float,
-    prior_scale_std: float,
-    prior_t_a: float,
-    prior_t_b: float,
+    offset_prior_std: float,
+    scale_prior_mu: float,
+    scale_prior_std: float,
+    transparency_prior: tuple[float, float],
 ) -> dict[str, torch.Tensor]:
     """Each KL term averaged over the batch (particle terms summed over M, masked by ``z_t [B, M]``)."""
     z_t = z_t.float()
-    kl_off = masked_sum(kl_gaussian(offset_mu, offset_logvar, 0.0, prior_offset_std), z_t).mean()
-    kl_scale = masked_sum(kl_gaussian(scale_mu, scale_logvar, prior_scale_mu, prior_scale_std), z_t).mean()
-    kl_t = kl_beta(t_a, t_b, prior_t_a, prior_t_b).sum(-1).mean()
+    kl_off = masked_sum(kl_gaussian(offset_mu, offset_logvar, 0.0, offset_prior_std), z_t).mean()
+    kl_scale = masked_sum(kl_gaussian(scale_mu, scale_logvar, scale_prior_mu, scale_prior_std), z_t).mean()
+    kl_t = kl_beta(t_a, t_b, *transparency_prior).sum(-1).mean()
     kl_f = masked_sum(kl_gaussian(f_mu, f_logvar, 0.0, 1.0), z_t).mean()
     kl_bg = kl_gaussian(bg_mu, bg_logvar, 0.0, 1.0).mean()
     return {"kl_offset": kl_off, "kl_scale": kl_scale, "kl_t": kl_t, "kl_f": kl_f, "kl_bg": kl_bg}

@@ -2,7 +2,7 @@
 
 Pipeline (paper, method section and appendix):
 1. prior → K proposals ``kp [B, K, 3]`` with covariances (K-means, or the SSM ablation priors);
-2. attribute encoder on a glimpse (side ``anchor_s``) at every proposal → offset, scale, transparency;
+2. attribute encoder on a glimpse (side ``glimpse_ratio``) at every proposal → offset, scale, transparency;
    the M most confident proposals (smallest trace of the proposal covariance + offset variance) are kept;
    z_p = kp + Δz_p;
 3. appearance encoder on a second glimpse at (z_p, sigmoid(z_s)) → z̄_f; background encoder on the volume with
@@ -62,16 +62,16 @@ class DLP3DVoxel(nn.Module):
         C, b, h = self.in_channels, cfg.base_channels, cfg.hidden_dim
         occ_init = cfg.occ_bias_init if cfg.variant == "occ" else None
         if cfg.prior == "ssm":
-            self.ssm = SSMPrior(C, cfg.num_proposals, raw=False, base_channels=b, ridge=cfg.kmeans_ridge)
+            self.ssm = SSMPrior(C, cfg.n_proposals, raw=False, base_channels=b, ridge=cfg.kmeans_ridge)
         elif cfg.prior == "ssm-raw":
-            self.ssm = SSMPrior(C, cfg.num_proposals, raw=True, ridge=cfg.kmeans_ridge)
+            self.ssm = SSMPrior(C, cfg.n_proposals, raw=True, ridge=cfg.kmeans_ridge)
         else:
             self.ssm = None
         self.attr_cnn = GlimpseCNN(C, self.g, b, cfg.fg_mults, h, cfg.glimpse_stem_stride)
         logvar_init = None
         if cfg.posterior_init == "prior":
-            logvar_init = (2.0 * math.log(cfg.prior_offset_std), 2.0 * math.log(cfg.prior_scale_std))
-        self.attr_head = AttributeHead(h, h, cfg.anchor_s, logvar_init)
+            logvar_init = (2.0 * math.log(cfg.offset_prior_std), 2.0 * math.log(cfg.scale_prior_std))
+        self.attr_head = AttributeHead(h, h, cfg.glimpse_ratio, logvar_init)
         self.app_cnn = GlimpseCNN(C, self.g, b, cfg.fg_mults, h, cfg.glimpse_stem_stride)
         self.app_head = nn.Linear(h, cfg.d_obj)
         self.bg_enc = VolumeCNN(C, self.spatial_shape, b, cfg.bg_mults, h, cfg.d_bg)
@@ -139,8 +139,8 @@ class DLP3DVoxel(nn.Module):
         if cfg.variant == "rgb":
             if cfg.prior_residual_floor is not None:
                 kw["voxel_weight"] = self.background_residual(x) + cfg.prior_residual_floor
-            return kmeans_prior_rgb(x, occ, cfg.num_proposals, **kw)
-        return kmeans_prior_occ(x, cfg.num_proposals, **kw)
+            return kmeans_prior_rgb(x, occ, cfg.n_proposals, **kw)
+        return kmeans_prior_occ(x, cfg.n_proposals, **kw)
 
     @torch.no_grad()
     def background_residual(self, x: torch.Tensor) -> torch.Tensor:
@@ -157,10 +157,10 @@ class DLP3DVoxel(nn.Module):
     def _encode(self, x: torch.Tensor, occ: torch.Tensor | None) -> dict[str, Any]:
         cfg = self.cfg
         sample = self.training
-        B, M, K = x.shape[0], cfg.num_particles, cfg.num_proposals
+        B, M, K = x.shape[0], cfg.n_particles, cfg.n_proposals
         prop = self.prior(x, occ)
         kp = prop.kp.float()
-        g0 = extract_glimpses(x, kp, cfg.anchor_s, self.g)  # [B, K, C, g, g, g]
+        g0 = extract_glimpses(x, kp, cfg.glimpse_ratio, self.g)  # [B, K, C, g, g, g]
         att = self.attr_head(self.attr_cnn(g0.flatten(0, 1)))
         att = {k: v.reshape(B, K, *v.shape[1:]) for k, v in att.items()}
         # select the M most confident proposals: proposal covariance trace + offset variance
@@ -335,11 +335,10 @@ class DLP3DVoxel(nn.Module):
                 f_logvar=out["f_logvar"],
                 bg_mu=out["bg_mu"],
                 bg_logvar=out["bg_logvar"],
-                prior_offset_std=cfg.prior_offset_std,
-                prior_scale_mu=logit(cfg.anchor_s),
-                prior_scale_std=cfg.prior_scale_std,
-                prior_t_a=cfg.prior_t_a,
-                prior_t_b=cfg.prior_t_b,
+                offset_prior_std=cfg.offset_prior_std,
+                scale_prior_mu=logit(cfg.glimpse_ratio),
+                scale_prior_std=cfg.scale_prior_std,
+                transparency_prior=cfg.transparency_prior,
             )
             kl_t = kls["kl_t"]
             if not cfg.transparency_warmup_kl and out.get("in_warmup") is not None:

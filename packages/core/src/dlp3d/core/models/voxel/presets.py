@@ -44,11 +44,11 @@ __all__ = ["PaperRow", "paper_model_config", "presets"]
 class PaperRow:
     """One row of the paper's 3D-DLP-VC / -V hyper-parameter table (appendix), per dataset family."""
 
-    num_particles: int  # M
+    n_particles: int  # M
     beta_kl: float  # β_KL
     beta_f: float  # β_f, the appearance / background KL factor
     beta_obj: float  # β_obj, the active-particle regulariser
-    glimpse_ratio: float  # anchor_s
+    glimpse_ratio: float  # glimpse side / grid side
     d_obj: int  # z_f size
     d_bg: int  # z_bg size
     fg_mults: tuple[int, ...]  # particle encoder / decoder width multipliers
@@ -94,12 +94,12 @@ def paper_model_config(dataset: str, variant: str) -> tuple[DLP3DVoxelConfig, in
     off_std, sc_std = _PRIOR_TABLE[gr]
     cfg = DLP3DVoxelConfig(
         variant=variant,
-        num_proposals=64,
-        num_particles=row.num_particles,
+        n_proposals=64,
+        n_particles=row.n_particles,
         kmeans_iters=5,
         kmeans_keep=4000,
         kmeans_samples=2048,
-        anchor_s=gr,
+        glimpse_ratio=gr,
         max_scale=min(1.0, 2 * gr),
         glimpse_stem_stride=2,
         patch_size=16,
@@ -112,8 +112,8 @@ def paper_model_config(dataset: str, variant: str) -> tuple[DLP3DVoxelConfig, in
         beta_kl=row.beta_kl,
         beta_f=row.beta_f,
         beta_obj=row.beta_obj,
-        prior_offset_std=off_std,
-        prior_scale_std=sc_std,
+        offset_prior_std=off_std,
+        scale_prior_std=sc_std,
     )
     steps = row.epochs * math.ceil(0.8 * row.dataset_size / 32)
     return cfg, steps
@@ -133,11 +133,11 @@ def presets(preset: str, dataset: str, variant: str):
     elif preset == "cpu":
         fields: dict[str, Any] = dict(
             variant=variant,
-            num_proposals=27,
-            num_particles=12,
+            n_proposals=27,
+            n_particles=12,
             kmeans_keep=4000,
             kmeans_samples=2048,
-            anchor_s=0.25,
+            glimpse_ratio=0.25,
             max_scale=1.0,
             beta_rec=1.0 / 32,
             glimpse_stem_stride=2,
@@ -168,8 +168,8 @@ def presets(preset: str, dataset: str, variant: str):
     elif preset == "smoke":
         model = DLP3DVoxelConfig(
             variant=variant,
-            num_proposals=8,
-            num_particles=4,
+            n_proposals=8,
+            n_particles=4,
             kmeans_keep=400,
             kmeans_samples=128,
             patch_size=4,

@@ -93,9 +93,9 @@ def extract_glimpses(
     ``centers [B, K, 3]`` with
     half-extents ``scales [B, K, 3]`` (or a float); zero outside the volume.
 
-    With a float scale (the attribute glimpses: side ``anchor_s`` for every proposal) each particle reads only
-    its window of ``ceil(s·(1 − 1/g)·N) + 2`` voxels per axis and the trilinear weights are applied separably
-    (:func:`interp_matrix`); per-particle scales use one ``grid_sample``
+    With a float scale (the attribute glimpses: side ``glimpse_ratio`` for every proposal) each particle reads
+    only its window of ``ceil(s·(1 − 1/g)·N) + 2`` voxels per axis and the trilinear weights are applied
+    separably (:func:`interp_matrix`); per-particle scales use one ``grid_sample``
     (:func:`extract_glimpses_grid_sample`, the same values; as fast here as the separable path over a window
     bounded by the largest scale).
     """

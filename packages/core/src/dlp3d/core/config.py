@@ -44,6 +44,7 @@ __all__ = [
     "flatten_config",
     "config_diff",
     "apply_overrides",
+    "upgrade_override",
     "describe",
 ]
 
@@ -424,6 +425,17 @@ def _reject_former_name(cfg: Any, parts: list[str]) -> None:
             at = f"{path}." if path else ""
             item = "" if isinstance(former, str) else f" (item {names.index(parts[-1])} of the tuple)"
             raise ConfigError(f"{at}{parts[-1]} was renamed to {at}{leaf}{item}")
+
+
+def upgrade_override(cfg: Any, item: str) -> str:
+    """A recorded ``key=value`` override (a result file's, written before a rename) with a field's former
+    name replaced by the current one, so the command it reproduces still runs; others are returned as they
+    are (so is one item of a merged tuple field: applying it names the new field)."""
+    key, sep, value = item.partition("=")
+    for current, former in renamed_fields(cfg).items():
+        if isinstance(former, str) and key == current[: current.rfind(".") + 1] + former:
+            return f"{current}{sep}{value}"
+    return item
 
 
 def describe(cls: type, indent: str = "") -> str:

@@ -20,7 +20,11 @@ __all__ = ["training_command", "result_provenance", "pack_run"]
 
 
 def training_command(rec: dict[str, Any]) -> str:
-    """The ``dlp3d-eval`` command that trains the checkpoint a result file scored (one seed)."""
+    """The ``dlp3d-eval`` command that trains the checkpoint a result file scored (one seed); recorded
+    overrides with a field's former name are given its current name."""
+    from dlp3d.core.config import upgrade_override
+    from dlp3d.core.train.config import run_config_template
+
     from .protocols.recon import dataset_overrides
 
     proto, ds, method, preset, seed = (
@@ -32,6 +36,8 @@ def training_command(rec: dict[str, Any]) -> str:
     )
     auto = set(dataset_overrides(ds, preset))  # the protocol adds these itself
     sets = [o for o in rec.get("overrides") or [] if o not in auto]
+    template = run_config_template({"model_name": method})  # None (no renames) for an unregistered method
+    sets = [upgrade_override(template, o) for o in sets]
     one_seed = ["--preset", preset, "--seeds", "1", "--seed-offset", str(seed)]
     if proto == "recon":
         cmd = ["dlp3d-eval", "recon", "--dataset", ds, "--methods", method, *one_seed]

@@ -119,13 +119,21 @@ def test_save_load_round_trip_and_resume_are_exact(name, tmp_path):
     assert torch.equal(a, b)
     # resume: half the steps, then a fresh (differently initialised) policy resumes to the end: bitwise equal
     torch.manual_seed(0)
-    train_policy(cls(mcfg), windows, tcfg.replace(steps=tcfg.steps // 2), tmp_path / "half", progress=False)
+    r_half = train_policy(
+        cls(mcfg), windows, tcfg.replace(steps=tcfg.steps // 2), tmp_path / "half", progress=False
+    )
     torch.manual_seed(123)
     resumed = cls(mcfg)
     r_res = train_policy(resumed, windows, tcfg, tmp_path / "half", progress=False)
     got = resumed.state_dict()
     assert all(torch.equal(want[k], got[k]) for k in want)
     assert r_res.history == r_full.history
+    # the optimisation time is counted over the resume: the half run's seconds plus the rest
+    from dlp3d.core.train.checkpoint import find_resume_checkpoint, load_checkpoint
+
+    last = load_checkpoint(find_resume_checkpoint(tmp_path / "half" / "checkpoints")).trainer_state
+    assert r_full.train_seconds > 0 and r_res.train_seconds > r_half.train_seconds > 0
+    assert last["train_seconds"] == r_res.train_seconds
     # another family's loader refuses the checkpoint with the suite's message
     other = next((n for n in list_policies() if n != name), None)
     if other is not None:

@@ -48,15 +48,17 @@ def save_policy(
     history: list[dict[str, float]] | None = None,
     optimizer: torch.optim.Optimizer | None = None,
     meta: dict[str, Any] | None = None,
+    train_seconds: float | None = None,
 ) -> Path:
-    """Writes ``<out_dir>/checkpoints/step_<step>/`` atomically (keeps the last two); returns its path."""
+    """Writes ``<out_dir>/checkpoints/step_<step>/`` atomically (keeps the last two); returns its path.
+    ``train_seconds``: the optimisation time up to ``step`` over every resume (kept in the trainer state)."""
     opt_state = optimizer.state_dict() if optimizer is not None else {"state": {}, "param_groups": []}
     return save_checkpoint(
         Path(out_dir) / "checkpoints",
         step,
         policy.state_dict(),
         opt_state,
-        {"history": history or []},
+        {"history": history or [], **({} if train_seconds is None else {"train_seconds": train_seconds})},
         run_config(policy, train_cfg),
         extra_meta={"meta": meta or {}},
         keep_last=2,

@@ -45,6 +45,9 @@ class PolicyTrainResult:
     seconds: float
     history: list[dict[str, float]] = field(default_factory=list)
     choice: dict[str, Any] = field(default_factory=lambda: {"rule": "last"})
+    #: optimisation time of the whole training, every resume included (None: resumed from a checkpoint
+    #: that predates the count)
+    train_seconds: float | None = None
 
 
 def _log_heldout_fit(policy: BasePolicy, heldout: PolicyWindows, step: int, history: list) -> None:
@@ -91,12 +94,18 @@ def train_policy(
         if resume
         else None
     )
-    step, history = resumed if resumed is not None else (0, [])
+    step, history, before = resumed if resumed is not None else (0, [], 0.0)
     if resumed is None:
         policy.fit_normalizer(windows)
         policy.update_ema(0.0)
     policy.to(dev)
     t0 = time.time()
+
+    def spent() -> float | None:
+        return None if before is None else before + time.time() - t0
+
+    counted = before  # the optimisation time recorded with the newest checkpoint (returned at the end)
+
     policy.train()
     bar = tqdm(total=cfg.steps, initial=step, desc=policy.name, disable=not progress, dynamic_ncols=True)
     running: dict[str, float] = {}
@@ -140,7 +149,17 @@ def train_policy(
                 _log_heldout_fit(policy, heldout, step, history)
                 if by_heldout and _best(history)[0] == step:  # before the main one: a resume redoes it
                     save_policy(policy, out / "best", train_cfg=cfg, step=step, history=history, meta=meta)
-            save_policy(policy, out, train_cfg=cfg, step=step, history=history, optimizer=opt, meta=meta)
+            counted = spent()
+            save_policy(
+                policy,
+                out,
+                train_cfg=cfg,
+                step=step,
+                history=history,
+                optimizer=opt,
+                meta=meta,
+                train_seconds=counted,
+            )
     bar.close()
     policy.eval()
     losses_logged = [h["loss"] for h in history if "loss" in h]
@@ -153,7 +172,7 @@ def train_policy(
         policy.load_state_dict(load_checkpoint(ckpt).model_state)
         policy.to(dev).eval()
         choice = {"rule": "heldout", "step": best, "heldout_ratio": ratio, "last_step": step}
-    return PolicyTrainResult(out, ckpt, step, last, time.time() - t0, history, choice)
+    return PolicyTrainResult(out, ckpt, step, last, time.time() - t0, history, choice, counted)
 
 
 def _best(history: list[dict[str, float]]) -> tuple[int | None, float | None]:

@@ -546,12 +546,13 @@ def resume_module_state(
     module: torch.nn.Module,
     optimizer: torch.optim.Optimizer,
     model_config: dict[str, Any],
-) -> tuple[int, list[dict[str, Any]]] | None:
+) -> tuple[int, list[dict[str, Any]], float | None] | None:
     """Restores ``module`` and ``optimizer`` from the newest valid checkpoint under ``ckpt_root``.
 
     For training loops outside :func:`dlp3d.core.train.train` (the policies). The checkpoint must be of
-    ``kind`` (see :func:`check_checkpoint_kind`) and hold the same model config; returns ``(step, history)``
-    from its trainer state, or None when there is nothing to resume.
+    ``kind`` (see :func:`check_checkpoint_kind`) and hold the same model config; returns ``(step, history,
+    train_seconds)`` from its trainer state (``train_seconds``: the optimisation time of every run before,
+    None for a checkpoint that predates it), or None when there is nothing to resume.
     """
     found = find_resume_checkpoint(Path(ckpt_root))
     if found is None:
@@ -564,4 +565,5 @@ def resume_module_state(
         )
     module.load_state_dict(ckpt.model_state)
     optimizer.load_state_dict(unflatten_optimizer(ckpt.optim_tensors, ckpt.trainer_state["optimizer"]))
-    return ckpt.step, list(ckpt.trainer_state.get("history", []))
+    seconds = ckpt.trainer_state.get("train_seconds")
+    return ckpt.step, list(ckpt.trainer_state.get("history", [])), None if seconds is None else float(seconds)

@@ -790,7 +790,12 @@ def run_task_method(
             **policy_label_fields(cfg_dict, method=method, preset=preset, task=task),
             checkpoint=os.path.relpath(res.checkpoint, out),
             train_git_revision=train_rev,
-            wall_time_s={"train": t_train, "eval": r.seconds, "total": t_train + r.seconds},
+            wall_time_s={
+                "train": t_train,
+                "eval": r.seconds,
+                "total": t_train + r.seconds,
+                **({} if res.train_seconds is None else {"train_cumulative": res.train_seconds}),
+            },
             extra=extra,
             **fields,
         )

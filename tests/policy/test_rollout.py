@@ -116,6 +116,9 @@ def test_live_rollout_equidiff_and_seeded_protocol(env):
     agent = VoxelAgent(pol, resolution=16)
     obs, ctx = agent.observe(env)
     assert obs["voxels"].shape == (1, 3, 16, 16, 16) and ctx["grid"][3].sum() > 50  # the table and cubes
+    # the recorder sees the cameras the grid was fused from (recordings and PNG strips of voxel methods)
+    assert set(ctx["images"]) == {"agentview", "sideview"}
+    assert all(im.ndim == 3 and im.shape[-1] == 3 for im in ctx["images"].values())
     cfg = RolloutConfig(seeds=[42, 123], n_rollouts=1, max_steps=2)
     res = evaluate_seeds(env, agent, cfg, progress=False)
     assert [r.seed for r in res] == [42, 123] and all(r.steps == [2] for r in res)

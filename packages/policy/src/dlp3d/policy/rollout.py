@@ -194,8 +194,8 @@ def _capture(env, resolution: int, images: bool, workspace=None):
             env, resolutions=(resolution,), with_labels=False, pmin=ctx["pmin"], pmax=ctx["pmax"]
         )
         grid = fr.grids[resolution].grid  # RGBO [4, N, N, N]
-        ctx["grid"] = grid
-        imgs = {n: c.rgb for n, c in fr.cameras.items()}
+        imgs = {n: c.rgb for n, c in fr.cameras.items()}  # the fused cameras, for a recording's frames
+        ctx.update(grid=grid, images=imgs)
         return grid, fr.proprio, imgs, ctx
     cams = capture_cameras(env)
     imgs = {n: c.rgb for n, c in cams.items()}

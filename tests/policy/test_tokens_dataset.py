@@ -80,6 +80,8 @@ def test_token_episodes_3d(store):
     # imagined-plan decoding: tokens of 5 slots back to voxel grids
     dec = rep.decode_tokens(eps[0]["particles"][:5], eps[0]["bg"][:5])
     assert dec["recon"].shape == (5, 3, 8, 8, 8) and torch.isfinite(dec["recon"]).all()
+    # with the particles' summed alphas, which a recording draws the imagined objects from
+    assert dec["fg_cover"].shape == (5, 1, 8, 8, 8) and (dec["fg_cover"] >= 0).all()
 
 
 def test_representation_load_reads_the_trained_run(store, tmp_path):

@@ -142,13 +142,17 @@ class RolloutRecorder:
         bg = plan_bg if plan_bg is not None else torch.zeros(h, 0)
         dec = rep.decode_tokens(plan_particles, bg)
         recon = dec["recon"].float().cpu().numpy()
+        cover = dec["fg_cover"][:, 0].float().cpu().numpy() if "fg_cover" in dec else None
         k = self.plan_index
         self.plan_index += 1
         for s in range(h):
             rec.set_time("env_step", sequence=env_step + s)
             base = f"imagined/plan_{k:04d}"
             if rep.method == "3d-dlp":
-                occ = (recon[s].max(0) > 0.05).astype(np.float32)  # decoded RGB: empty voxels are black
+                # the voxels the plan's particles paint (the background, the same in every plan, left out);
+                # without a coverage: every decoded voxel that is not black
+                occ = (cover[s] > 0.5) if cover is not None else (recon[s].max(0) > 0.05)
+                occ = occ.astype(np.float32)
                 xyz, rgb = self._grid_points(recon[s], occ, obs_ctx["pmin"], obs_ctx["pmax"])
                 rec.log(f"{base}/voxels", rr.Points3D(xyz, colors=rgb, radii=0.004))
                 pos = plan_particles[s, :, :3].cpu().numpy()

@@ -204,7 +204,8 @@ class Representation:
     @torch.no_grad()
     def decode_tokens(self, tokens: torch.Tensor, bg: torch.Tensor) -> dict[str, torch.Tensor]:
         """Decodes (denoised) tokens ``[B, M, F]`` + ``bg [B, G]`` with the representation's decoder:
-        ``recon`` ``[B, 3, D, H, W]`` (3d-dlp, 4 at a time), ``[B, 3, S, S]`` or ``[B, V, 3, S, S]`` (2d)."""
+        ``recon`` ``[B, 3, D, H, W]`` (3d-dlp, 4 at a time; with ``fg_cover [B, 1, D, H, W]``, the particles'
+        summed alphas, for RGB models), ``[B, 3, S, S]`` or ``[B, V, 3, S, S]`` (2d)."""
         dev = next(self.model.parameters()).device
         if self.method == "2d-dlp-mv":
             v = self.n_views
@@ -215,11 +216,14 @@ class Representation:
             dec["recon"] = dec["recon"].reshape(b, v, *dec["recon"].shape[1:])  # [B, V, C, S, S]
             return dec
         if self.method == "3d-dlp":  # only the composite: per-particle volumes are [B, M, C, D, H, W]
-            recon = [
-                self.model.decode(tokens_to_particles(t, g, 3).to(dev), per_particle=False)["recon"]
+            decs = [
+                self.model.decode(tokens_to_particles(t, g, 3).to(dev), per_particle=False)
                 for t, g in zip(tokens.split(4), bg.split(4))
             ]
-            return {"recon": torch.cat(recon)}
+            out = {"recon": torch.cat([d["recon"] for d in decs])}
+            if all("fg_cover" in d for d in decs):  # Σ of the particles' alphas [B, 1, D, H, W]
+                out["fg_cover"] = torch.cat([d["fg_cover"] for d in decs])
+            return out
         return self.model.decode(tokens_to_particles(tokens, bg, self.dims).to(dev))
 
     def fingerprint(self) -> dict[str, Any]:

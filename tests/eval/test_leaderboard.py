@@ -345,3 +345,28 @@ def test_policy_table_shows_the_token_probe_only_where_results_have_one(tmp_path
     assert "| 0.012 ± 0.001 |" in row  # mean ± std of the seeds' 0.011, 0.013
     row2 = next(line for line in md.splitlines() if line.startswith("| stack | 2D-DLP single-view | stack"))
     assert row2.count("—") >= 1
+
+
+def test_policy_table_shows_the_heldout_action_fit_where_results_have_one(tmp_path):
+    for seed, ratio in ((42, 0.50), (123, 0.54)):
+        r = make_result(
+            protocol="policy",
+            table="policy_mimicgen12",
+            dataset="stack",
+            paper_dataset="stack",
+            method="3d-dlp",
+            paper_method="3D-DLP",
+            setting="",
+            seed=seed,
+            preset="smoke",
+            per_sample={"success_rate_pct": [100.0], "episode_steps": [120]},
+            higher_is_better={"episode_steps": False},
+            config={},
+            extra={"action_fit_heldout": {"ratio": ratio, "action_l1": 0.3}},
+        )
+        write_result(result_path(tmp_path / "runs", "policy", "stack", "3d-dlp", "", seed, "smoke"), r)
+    build_leaderboard(tmp_path / "runs", tmp_path / "lb")
+    md = (tmp_path / "lb" / "policy_mimicgen12.md").read_text()
+    assert "| held-out action_fit ↓ (ours) |" in md
+    row = next(line for line in md.splitlines() if line.startswith("| stack | 3D-DLP | stack / smoke"))
+    assert "| 0.520 ± 0.028 |" in row  # mean ± std of 0.50 and 0.54

@@ -69,22 +69,34 @@ METRIC_LABEL = {
     "success_rate_pct": "success % ↑",
     "episode_steps": "episode steps ↓",
     "probe_position_rmse_m": "token probe position RMSE m ↓",
+    "heldout_action_fit": "held-out action_fit ↓",
 }
 #: a policy result's token probe (its ``probe`` block, ``dlp3d.policy.probe``) as a column: the worst
 #: object's held-out position RMSE of the learned read-out (results without a probe have no such column)
 PROBE_METRIC = "probe_position_rmse_m"
+#: a policy result's offline imitation check as a column: the ratio of the planned actions' L1 error to the
+#: mean action's on the held-out demos' windows (``extra.action_fit_heldout.ratio``; 1 = no better than the
+#: mean action); results trained without held-out demos have none
+FIT_METRIC = "heldout_action_fit"
 
 
 def _metrics(r: dict[str, Any]) -> dict[str, Any]:
-    """The record's metrics, plus :data:`PROBE_METRIC` from its ``probe`` block when it has one."""
+    """The record's metrics, plus :data:`PROBE_METRIC` from its ``probe`` block and :data:`FIT_METRIC` from
+    its held-out action fit when it has them."""
+    out = dict(r["metrics"])
     probe = r.get("probe")
-    if not isinstance(probe, dict) or probe.get("max_position_rmse_m") is None:
-        return r["metrics"]
-    return {**r["metrics"], PROBE_METRIC: {"mean": float(probe["max_position_rmse_m"])}}
+    if isinstance(probe, dict) and probe.get("max_position_rmse_m") is not None:
+        out[PROBE_METRIC] = {"mean": float(probe["max_position_rmse_m"])}
+    fit = (r.get("extra") or {}).get("action_fit_heldout")
+    if isinstance(fit, dict) and fit.get("ratio") is not None:
+        out[FIT_METRIC] = {"mean": float(fit["ratio"])}
+    return out
 
 
 def _higher_is_better(r: dict[str, Any], metric: str) -> bool:
-    return False if metric == PROBE_METRIC else r.get("higher_is_better", {}).get(metric, True)
+    if metric in (PROBE_METRIC, FIT_METRIC):
+        return False
+    return r.get("higher_is_better", {}).get(metric, True)
 
 
 def _label(metric: str) -> str:

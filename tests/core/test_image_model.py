@@ -362,3 +362,35 @@ def test_image_models_log_per_label_diagnostics(cls, model_cls):
     assert d["diag/table/sel"] + d["diag/object1/sel"] == pytest.approx(1.0)  # every pixel is labelled
     assert m.diagnostics({"x": b["x"]}, out) == {}
     assert m.diagnostics({**b, "labels": labels[:, :8, :8]}, out) == {}  # labels at another size
+
+
+def test_contrast_favours_the_glimpse_that_stands_out():
+    """glimpse_contrast: squared distance to the image's median colour (hand-computed); with a contrast
+    weight the selection keeps the salient proposal the uncertainty rule alone would drop."""
+    from dlp3d.core.models.image.encoder import glimpse_contrast, select_particles
+
+    x = torch.ones(1, 3, 8, 8)  # a white image with one red 2×2 square
+    x[0, 1:, :2, :2] = 0.0
+    white = torch.ones(3, 2, 2)
+    red = torch.zeros(3, 2, 2)
+    red[0] = 1.0
+    c = glimpse_contrast(torch.stack([white, red])[None], x)
+    assert c[0].tolist() == pytest.approx([1e-4, 2.0 + 1e-4])
+    var = torch.full((1, 3, 2), 0.1)
+    var[0, 0] = 0.09  # proposal 0 is the most certain
+    zero = torch.full((1, 3, 2), -30.0)  # offset term ≈ 0
+    contrast = torch.tensor([[1.0, 4.0, 2.0]])
+    assert select_particles(var, zero, 1, offset_weight=0.0)[0].tolist() == [0]
+    picked = select_particles(var, zero, 3, offset_weight=0.0, contrast=contrast, contrast_weight=1.0)
+    assert picked[0].tolist() == [1, 2, 0]
+    assert select_particles(var, zero, 3, offset_weight=0.0, contrast=contrast)[0].tolist() == [0, 1, 2]
+
+
+def test_contrast_weight_default_keeps_the_hash_and_the_forward():
+    from dlp3d.core.config import config_hash
+
+    assert config_hash(_cfg()) == config_hash(_cfg(selection_contrast_weight=0.0))
+    assert config_hash(_cfg(selection_contrast_weight=1.0)) != config_hash(_cfg())
+    m = DLP3DD(_cfg(selection_contrast_weight=1.0)).eval()
+    out = m(_batch())
+    assert out["selected"].shape == (2, m.cfg.n_particles) and torch.isfinite(out["recon"]).all()

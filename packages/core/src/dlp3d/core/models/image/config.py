@@ -62,6 +62,14 @@ class ImageDLPConfig(Config):
         "not decide which proposals are kept (the voxel models' field of the same name)",
         compat=1.0,
     )
+    selection_contrast_weight: float = doc(
+        0.0,
+        "c ≥ 0: the M-of-K selection also favours proposals whose glimpse differs from the image's median "
+        "colour (score −log u + c·log relative contrast, encoder.glimpse_contrast), so a small object on a "
+        "uniform table is kept; 0 = the paper's uncertainty-only rule. On robot frames the uncertainty "
+        "rule keeps particles in proportion to each region's area and none lands on the cubes",
+        compat=0.0,
+    )
     bg_mask_threshold: float = doc(
         0.2, "particles with z_t above this are masked out of the background input"
     )
@@ -190,6 +198,7 @@ class ImageDLPConfig(Config):
             "beta_obj",
             "selection_temperature",
             "selection_offset_weight",
+            "selection_contrast_weight",
         ):
             if getattr(self, f) < 0:
                 raise ConfigError(f"{name}.{f}: must be >= 0, got {getattr(self, f)}")

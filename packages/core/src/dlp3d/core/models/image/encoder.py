@@ -22,6 +22,7 @@ from torch import nn
 from .nets import DownCNN, mlp
 
 __all__ = [
+    "glimpse_contrast",
     "AttributeEncoder",
     "select_particles",
     "GlimpseEncoder",
@@ -74,6 +75,15 @@ class AttributeEncoder(nn.Module):
         }
 
 
+def glimpse_contrast(glimpses: torch.Tensor, x: torch.Tensor, channels: int = 3) -> torch.Tensor:
+    """``[B, K]``: mean squared distance of each proposal's glimpse ``[B, K, C, g, g]`` to the median colour
+    of its image ``x [B, C, H, W]`` over the first ``channels`` (RGB) channels, plus 1e-4 — how much a
+    glimpse stands out from what most of the image is (the table on robot frames)."""
+    ref = x[:, :channels].flatten(2).median(-1).values  # [B, c]
+    d = glimpses[:, :, :channels].float() - ref[:, None, :, None, None].float()
+    return d.pow(2).sum(2).mean((-2, -1)) + 1e-4
+
+
 def select_particles(
     proposal_var: torch.Tensor,
     offset_logvar: torch.Tensor,
@@ -81,9 +91,14 @@ def select_particles(
     temperature: float = 0.0,
     generator: torch.Generator | None = None,
     offset_weight: float = 1.0,
+    contrast: torch.Tensor | None = None,
+    contrast_weight: float = 0.0,
 ) -> torch.Tensor:
     """Indices ``[B, M]`` of the M proposals with the smallest uncertainty
     u = Σ_axes (var_prop + w·exp(offset_logvar)), w = ``offset_weight``.
+
+    ``contrast [B, K]`` (> 0) with ``contrast_weight`` c > 0: the score −log u gains c·log(contrast_k / mean_k
+    contrast), so a proposal is kept as if its uncertainty were u / (relative contrast)^c.
 
     proposal_var, offset_logvar ``[B, K, 2]``. Hard selection (no gradient); ties broken by proposal index,
     and the selected indices are returned in increasing uncertainty (most certain first).
@@ -97,6 +112,9 @@ def select_particles(
     if offset_weight:
         u = u + offset_weight * offset_logvar.detach().float().exp().sum(-1)
     score = -torch.log(u.clamp_min(1e-12))
+    if contrast is not None and contrast_weight > 0:
+        rel = contrast.detach().float() / contrast.detach().float().mean(1, keepdim=True).clamp_min(1e-12)
+        score = score + contrast_weight * torch.log(rel.clamp_min(1e-6))
     if temperature > 0:
         e = torch.empty_like(score).exponential_(generator=generator)  # −log(Exp(1)) ~ Gumbel(0, 1)
         score = score - temperature * torch.log(e)

@@ -36,7 +36,14 @@ from dlp3d.core.particles import Particles
 from .compositing import composite
 from .config import DLP2DConfig, DLP3DDConfig, ImageDLPConfig
 from .decoder import BackgroundDecoder, GlimpseDecoder
-from .encoder import AttributeEncoder, BackgroundEncoder, GlimpseEncoder, InteractionEncoder, select_particles
+from .encoder import (
+    AttributeEncoder,
+    BackgroundEncoder,
+    GlimpseEncoder,
+    InteractionEncoder,
+    glimpse_contrast,
+    select_particles,
+)
 from .losses import image_dlp_losses
 from .prior import PatchSSMPrior
 from .stn2d import box_masks, extract_glimpses, place_glimpses
@@ -171,12 +178,20 @@ class ImageDLP(nn.Module):
         proposals, proposal_var = self.prior(x)  # [B, K, 2]
         k = proposals.shape[1]
         anchor = torch.full_like(proposals, cfg.glimpse_ratio)
-        att = self.attributes(extract_glimpses(x, proposals, anchor, g).flatten(0, 1))
+        glimpses = extract_glimpses(x, proposals, anchor, g)  # [B, K, C, g, g]
+        att = self.attributes(glimpses.flatten(0, 1))
         att = {key: v.reshape(b, k, *v.shape[1:]) for key, v in att.items()}
         tau = cfg.selection_temperature if self.training else 0.0
         offset_logvar_all = att["offset_logvar"]  # [B, K, 2]: the selection's offset part, every proposal
+        contrast = glimpse_contrast(glimpses, x) if cfg.selection_contrast_weight > 0 else None
         idx = select_particles(
-            proposal_var, offset_logvar_all, m, tau, offset_weight=cfg.selection_offset_weight
+            proposal_var,
+            offset_logvar_all,
+            m,
+            tau,
+            offset_weight=cfg.selection_offset_weight,
+            contrast=contrast,
+            contrast_weight=cfg.selection_contrast_weight,
         )  # [B, M]
         att = {key: _gather(v, idx) for key, v in att.items()}
         base = _gather(proposals, idx)

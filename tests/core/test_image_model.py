@@ -365,17 +365,21 @@ def test_image_models_log_per_label_diagnostics(cls, model_cls):
 
 
 def test_contrast_favours_the_glimpse_that_stands_out():
-    """glimpse_contrast: squared distance to the image's median colour (hand-computed); with a contrast
-    weight the selection keeps the salient proposal the uncertainty rule alone would drop."""
+    """glimpse_contrast: centre pixels against the mean colour of the ring around them (hand-computed); with
+    a contrast weight the selection keeps the salient proposal the uncertainty rule alone would drop."""
     from dlp3d.core.models.image.encoder import glimpse_contrast, select_particles
 
-    x = torch.ones(1, 3, 8, 8)  # a white image with one red 2×2 square
-    x[0, 1:, :2, :2] = 0.0
-    white = torch.ones(3, 2, 2)
-    red = torch.zeros(3, 2, 2)
-    red[0] = 1.0
-    c = glimpse_contrast(torch.stack([white, red])[None], x)
-    assert c[0].tolist() == pytest.approx([1e-4, 2.0 + 1e-4])
+    uniform_dark = torch.full((3, 8, 8), 0.2)  # no contrast, however dark
+    cube = torch.ones(3, 8, 8)  # a white table with a red 4×4 cube in the centre
+    cube[1:, 2:6, 2:6] = 0.0
+    edge = torch.ones(3, 8, 8)  # a vertical edge: left half black
+    edge[:, :, :4] = 0.0
+    c = glimpse_contrast(torch.stack([uniform_dark, cube, edge])[None])[0]
+    assert c[0].item() == pytest.approx(1e-4)
+    assert c[1].item() == pytest.approx(2.0 + 1e-4)  # red vs the white ring: 0² + 1² + 1²
+    # edge: the ring is half black, half white (mean 0.5 per channel); every centre pixel is 0.5 away in
+    # each of 3 channels
+    assert c[2].item() == pytest.approx(3 * 0.25 + 1e-4)
     var = torch.full((1, 3, 2), 0.1)
     var[0, 0] = 0.09  # proposal 0 is the most certain
     zero = torch.full((1, 3, 2), -30.0)  # offset term ≈ 0

@@ -64,9 +64,9 @@ class ImageDLPConfig(Config):
     )
     selection_contrast_weight: float = doc(
         0.0,
-        "c ≥ 0: the M-of-K selection also favours proposals whose glimpse differs from the image's median "
-        "colour (score −log u + c·log relative contrast, encoder.glimpse_contrast), so a small object on a "
-        "uniform table is kept; 0 = the paper's uncertainty-only rule. On robot frames the uncertainty "
+        "c ≥ 0: the M-of-K selection also favours proposals whose glimpse centre stands out from its "
+        "surround (score −log u + c·log relative contrast, encoder.glimpse_contrast), so a small object on "
+        "a uniform table is kept; 0 = the paper's uncertainty-only rule. On robot frames the uncertainty "
         "rule keeps particles in proportion to each region's area and none lands on the cubes",
         compat=0.0,
     )

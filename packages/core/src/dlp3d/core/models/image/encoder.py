@@ -75,13 +75,19 @@ class AttributeEncoder(nn.Module):
         }
 
 
-def glimpse_contrast(glimpses: torch.Tensor, x: torch.Tensor, channels: int = 3) -> torch.Tensor:
-    """``[B, K]``: mean squared distance of each proposal's glimpse ``[B, K, C, g, g]`` to the median colour
-    of its image ``x [B, C, H, W]`` over the first ``channels`` (RGB) channels, plus 1e-4 — how much a
-    glimpse stands out from what most of the image is (the table on robot frames)."""
-    ref = x[:, :channels].flatten(2).median(-1).values  # [B, c]
-    d = glimpses[:, :, :channels].float() - ref[:, None, :, None, None].float()
-    return d.pow(2).sum(2).mean((-2, -1)) + 1e-4
+def glimpse_contrast(glimpses: torch.Tensor, channels: int = 3) -> torch.Tensor:
+    """``[B, K]``: centre-surround contrast of each proposal's glimpse ``[B, K, C, g, g]`` over its first
+    ``channels`` (RGB) channels — the mean squared distance of the central (g/2)² pixels to the mean colour of
+    the ring around them, plus 1e-4. A small object at the proposal stands out (a cube on the table); a
+    uniform region does not, however dark or large (the wall, the floor)."""
+    g = glimpses.shape[-1]
+    lo, hi = g // 4, g - g // 4
+    rgb = glimpses[:, :, :channels].float()
+    centre = torch.zeros_like(rgb[:, :, :1])
+    centre[..., lo:hi, lo:hi] = 1.0
+    ring = (rgb * (1.0 - centre)).sum((-2, -1)) / (1.0 - centre).sum((-2, -1)).clamp_min(1.0)  # [B, K, c]
+    d = (rgb[..., lo:hi, lo:hi] - ring[..., None, None]).pow(2).sum(2)
+    return d.mean((-2, -1)) + 1e-4
 
 
 def select_particles(

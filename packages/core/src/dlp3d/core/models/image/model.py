@@ -183,7 +183,7 @@ class ImageDLP(nn.Module):
         att = {key: v.reshape(b, k, *v.shape[1:]) for key, v in att.items()}
         tau = cfg.selection_temperature if self.training else 0.0
         offset_logvar_all = att["offset_logvar"]  # [B, K, 2]: the selection's offset part, every proposal
-        contrast = glimpse_contrast(glimpses, x) if cfg.selection_contrast_weight > 0 else None
+        contrast = glimpse_contrast(glimpses) if cfg.selection_contrast_weight > 0 else None
         idx = select_particles(
             proposal_var,
             offset_logvar_all,

@@ -398,3 +398,27 @@ def test_contrast_weight_default_keeps_the_hash_and_the_forward():
     m = DLP3DD(_cfg(selection_contrast_weight=1.0)).eval()
     out = m(_batch())
     assert out["selected"].shape == (2, m.cfg.n_particles) and torch.isfinite(out["recon"]).all()
+
+
+def test_residual_selection_scores_what_the_background_does_not_paint():
+    """background_residual is Σ_c (x − bg)² against the background of the whole image (hand check against
+    the model's own encoder and decoder); with a residual weight the forward runs and keeps M particles; the
+    two saliency terms are exclusive."""
+    from dlp3d.core.config import ConfigError
+
+    m = DLP3DD(_cfg(selection_residual_weight=1.0)).eval()
+    x = _batch()["x"]
+    keep = torch.ones_like(x[:, :1])
+    bg = torch.cat(
+        [
+            torch.sigmoid(m.bg_dec[br.name](m.bg_enc[br.name](x[:, list(br.in_channels)], keep)))
+            for br in m.branches
+        ],
+        1,
+    )
+    xs = torch.cat([x[:, list(br.in_channels)] for br in m.branches], 1)
+    assert torch.allclose(m.background_residual(x), (xs - bg).pow(2).sum(1, keepdim=True), atol=1e-6)
+    out = m(_batch())
+    assert out["selected"].shape == (2, m.cfg.n_particles) and torch.isfinite(out["recon"]).all()
+    with pytest.raises(ConfigError, match="one saliency term"):
+        _cfg(selection_residual_weight=1.0, selection_contrast_weight=1.0)

@@ -70,6 +70,14 @@ class ImageDLPConfig(Config):
         "rule keeps particles in proportion to each region's area and none lands on the cubes",
         compat=0.0,
     )
+    selection_residual_weight: float = doc(
+        0.0,
+        "r ≥ 0: the M-of-K selection also favours proposals where the model's own background (encoded from "
+        "the whole image, no particle masked) fails to reproduce the input: score −log u + r·log relative "
+        "residual over the glimpse centre. The background paints the static scene, edges included, so the "
+        "residual is left on what moves (the cubes, the arm); 0 = the paper's rule",
+        compat=0.0,
+    )
     bg_mask_threshold: float = doc(
         0.2, "particles with z_t above this are masked out of the background input"
     )
@@ -183,6 +191,11 @@ class ImageDLPConfig(Config):
         ):
             if not getattr(self, f) > 0:
                 raise ConfigError(f"{name}.{f}: must be > 0, got {getattr(self, f)}")
+        if self.selection_contrast_weight > 0 and self.selection_residual_weight > 0:
+            raise ConfigError(
+                f"{name}.selection_residual_weight: one saliency term at a time "
+                f"(selection_contrast_weight is {self.selection_contrast_weight}); set the other to 0"
+            )
         if self.transparency_warmup < 0:
             raise ConfigError(f"{name}.transparency_warmup: must be >= 0, got {self.transparency_warmup}")
         if self.alpha_bias_init is not None and not 0.0 < self.alpha_bias_init < 1.0:
@@ -199,6 +212,7 @@ class ImageDLPConfig(Config):
             "selection_temperature",
             "selection_offset_weight",
             "selection_contrast_weight",
+            "selection_residual_weight",
         ):
             if getattr(self, f) < 0:
                 raise ConfigError(f"{name}.{f}: must be >= 0, got {getattr(self, f)}")

@@ -23,6 +23,7 @@ from .nets import DownCNN, mlp
 
 __all__ = [
     "glimpse_contrast",
+    "centre_mean",
     "AttributeEncoder",
     "select_particles",
     "GlimpseEncoder",
@@ -88,6 +89,13 @@ def glimpse_contrast(glimpses: torch.Tensor, channels: int = 3) -> torch.Tensor:
     ring = (rgb * (1.0 - centre)).sum((-2, -1)) / (1.0 - centre).sum((-2, -1)).clamp_min(1.0)  # [B, K, c]
     d = (rgb[..., lo:hi, lo:hi] - ring[..., None, None]).pow(2).sum(2)
     return d.mean((-2, -1)) + 1e-4
+
+
+def centre_mean(glimpses: torch.Tensor) -> torch.Tensor:
+    """``[B, K]``: mean over the channels and the central (g/2)² pixels of glimpses ``[B, K, C, g, g]``."""
+    g = glimpses.shape[-1]
+    lo, hi = g // 4, g - g // 4
+    return glimpses[..., lo:hi, lo:hi].float().mean((-3, -2, -1))
 
 
 def select_particles(

@@ -41,6 +41,7 @@ from .encoder import (
     BackgroundEncoder,
     GlimpseEncoder,
     InteractionEncoder,
+    centre_mean,
     glimpse_contrast,
     select_particles,
 )
@@ -183,15 +184,20 @@ class ImageDLP(nn.Module):
         att = {key: v.reshape(b, k, *v.shape[1:]) for key, v in att.items()}
         tau = cfg.selection_temperature if self.training else 0.0
         offset_logvar_all = att["offset_logvar"]  # [B, K, 2]: the selection's offset part, every proposal
-        contrast = glimpse_contrast(glimpses) if cfg.selection_contrast_weight > 0 else None
+        saliency, weight = None, 0.0
+        if cfg.selection_contrast_weight > 0:
+            saliency, weight = glimpse_contrast(glimpses), cfg.selection_contrast_weight
+        elif cfg.selection_residual_weight > 0:
+            res = extract_glimpses(self.background_residual(x), proposals, anchor, g)  # [B, K, 1, g, g]
+            saliency, weight = centre_mean(res) + 1e-4, cfg.selection_residual_weight
         idx = select_particles(
             proposal_var,
             offset_logvar_all,
             m,
             tau,
             offset_weight=cfg.selection_offset_weight,
-            contrast=contrast,
-            contrast_weight=cfg.selection_contrast_weight,
+            contrast=saliency,
+            contrast_weight=weight,
         )  # [B, M]
         att = {key: _gather(v, idx) for key, v in att.items()}
         base = _gather(proposals, idx)
@@ -267,6 +273,19 @@ class ImageDLP(nn.Module):
             "feature_posteriors": feat_post,
             "bg_posteriors": bg_post,
         }
+
+    @torch.no_grad()
+    def background_residual(self, x: torch.Tensor) -> torch.Tensor:
+        """``[B, 1, H, W]``: Σ_c (x − bg)² against the background the model paints for the whole image
+        ``x [B, C, H, W]`` (every pixel kept for the background encoder, its mean latent decoded), without
+        gradients."""
+        keep = torch.ones_like(x[:, :1])
+        bgs, xs = [], []
+        for br in self.branches:
+            xi = x[:, list(br.in_channels)]
+            bgs.append(torch.sigmoid(self.bg_dec[br.name](self.bg_enc[br.name](xi, keep).float()).float()))
+            xs.append(xi.float())
+        return (torch.cat(xs, 1) - torch.cat(bgs, 1)).pow(2).sum(1, keepdim=True)
 
     # ------------------------------------------------------------------ decoder
     def _decode(self, z_p, z_s, z_t, z_c, z_f, z_bg) -> dict[str, torch.Tensor]:

@@ -344,6 +344,17 @@ def test_label_diagnostics_hand_computed_on_an_image():
     assert d["diag/object1/fg"] == pytest.approx(0.25) and d["diag/table/fg"] == pytest.approx(0.75)
     assert d["diag/object1/sel"] == pytest.approx(1 / 3) and d["diag/table/sel"] == pytest.approx(2 / 3)
     assert "diag/robot/m_bg" not in d and d["diag/robot/sel"] == 0.0 and "diag/empty/fg" not in d
+    # a particle one pixel beside the object: background on its own pixel, the object with prefer_objects
+    beside = torch.tensor([[[1.0 / 3.0, -1.0]]])  # x = column 2 of 0..3 (the object: columns 0-1)
+    one = torch.tensor([[0.9]])
+    strict = label_diagnostics(m_bg, cover, beside, one, labels, {"object1": [1]}, near=1.5)
+    assert strict["diag/object1/sel"] == 0.0
+    loose = label_diagnostics(
+        m_bg, cover, beside, one, labels, {"object1": [1]}, near=1.5, prefer_objects=True
+    )
+    assert loose["diag/object1/sel"] == 1.0
+    far = label_diagnostics(m_bg, cover, beside, one, labels, {"object1": [1]}, near=0.5, prefer_objects=True)
+    assert far["diag/object1/sel"] == 0.0
 
 
 @pytest.mark.parametrize("cls, model_cls", [(DLP3DDConfig, DLP3DD), (DLP2DConfig, DLP2D)])

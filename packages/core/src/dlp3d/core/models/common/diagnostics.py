@@ -8,9 +8,11 @@ empty voxels, images ``[B, H, W]`` with 0 for the background), for each label gr
 * ``diag/<group>/m_bg``  — mean background mask over the group's cells (1 = the background paints it all);
 * ``diag/<group>/fg``    — mean particle coverage there (Σ_m of the particles' masks; can exceed 1 for voxel
   RGB models, whose alphas are not normalised);
-* ``diag/<group>/sel``   — share of the M kept particles whose mean position lies on the group (the label of
-  the nearest labelled cell within ``near`` cells), so a selection that keeps only table proposals shows at
-  step 0;
+* ``diag/<group>/sel``   — share of the M kept particles whose mean position lies on the group, so a
+  selection that keeps only table proposals shows at step 0. A particle takes the label of the nearest
+  labelled cell within ``near`` cells (voxels: empty cells are unlabelled), or, with ``prefer_objects``, the
+  label of the nearest object cell (label ≥ 1) within ``near`` when there is one (images: every pixel is
+  labelled, so without it a particle a pixel beside a 4-pixel cube counts as background);
 * ``diag/empty/fg``      — the same coverage over empty cells (labels < 0: paint where nothing is);
 * ``diag/on``            — particles with z_t > 0.5 per sample.
 
@@ -46,6 +48,7 @@ def label_diagnostics(
     groups: dict[str, list[int] | None] | None = None,
     *,
     near: float = 2.0,
+    prefer_objects: bool = False,
 ) -> dict[str, float]:
     """Diagnostics (module docstring). ``m_bg``, ``cover``: background mask and summed particle coverage,
     ``[B, *S]`` (any shape with ``B · prod(S)`` elements); ``z_p [B, M, d]``: the particles' mean positions in
@@ -70,7 +73,12 @@ def label_diagnostics(
             continue
         dmin, j = torch.cdist(pos[b], idx.flip(-1).float()).min(1)
         lab = labels[b][tuple(idx[j].T)]
-        near_label[b] = torch.where(dmin <= near, lab, torch.full_like(lab, -1))
+        lab = torch.where(dmin <= near, lab, torch.full_like(lab, -1))
+        obj = (labels[b] >= 1).nonzero()
+        if prefer_objects and obj.numel():
+            omin, oj = torch.cdist(pos[b], obj.flip(-1).float()).min(1)
+            lab = torch.where(omin <= near, labels[b][tuple(obj[oj].T)], lab)
+        near_label[b] = lab
     for name, ids in groups.items():
         g = _group_mask(labels, ids)
         if g.any():

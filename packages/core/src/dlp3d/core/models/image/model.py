@@ -331,8 +331,9 @@ class ImageDLP(nn.Module):
     ) -> dict[str, float]:
         """Per-label diagnostics of a training forward (:mod:`dlp3d.core.models.common.diagnostics`: per
         label group the background mask, the particles' summed masks and the share of particles whose mean
-        position lies on it); ``{}`` when the batch has no instance labels at the model's image size. The
-        trainer logs them with every train row. Multi-view labels ``[B, V, H, W]`` fold like the images."""
+        position lies on it or within 3 pixels of it, objects first); ``{}`` when the batch has no instance
+        labels at the model's image size. The trainer logs them with every train row. Multi-view labels
+        ``[B, V, H, W]`` fold like the images."""
         labels = batch.get("labels") if isinstance(batch, dict) else None
         s = self.cfg.image_size
         if labels is None or tuple(labels.shape[-2:]) != (s, s):
@@ -341,7 +342,10 @@ class ImageDLP(nn.Module):
         if labels.shape[0] != out["masks"].shape[0]:
             return {}
         cover = out["masks"].sum(1)
-        return label_diagnostics(out["bg_mask"], cover, out["z_p_mu"], out["z_t"], labels, groups)
+        # a particle counts for an object within 3 pixels of it (5 % of a 64-pixel side: the cubes are 3–5)
+        return label_diagnostics(
+            out["bg_mask"], cover, out["z_p_mu"], out["z_t"], labels, groups, near=3.0, prefer_objects=True
+        )
 
     def loss(self, batch: dict, out: dict) -> dict[str, torch.Tensor]:
         """All loss terms (``loss`` = total). See :mod:`.losses`."""

@@ -396,9 +396,9 @@ def test_contrast_favours_the_glimpse_that_stands_out():
     zero = torch.full((1, 3, 2), -30.0)  # offset term ≈ 0
     contrast = torch.tensor([[1.0, 4.0, 2.0]])
     assert select_particles(var, zero, 1, offset_weight=0.0)[0].tolist() == [0]
-    picked = select_particles(var, zero, 3, offset_weight=0.0, contrast=contrast, contrast_weight=1.0)
+    picked = select_particles(var, zero, 3, offset_weight=0.0, saliency=contrast, saliency_weight=1.0)
     assert picked[0].tolist() == [1, 2, 0]
-    assert select_particles(var, zero, 3, offset_weight=0.0, contrast=contrast)[0].tolist() == [0, 1, 2]
+    assert select_particles(var, zero, 3, offset_weight=0.0, saliency=contrast)[0].tolist() == [0, 1, 2]
 
 
 def test_contrast_weight_default_keeps_the_hash_and_the_forward():

@@ -841,17 +841,17 @@ def _rerecord(
     from dlp3d.policy.rollout import evaluate_seeds
 
     t0 = time.time()
-    was = {s: [v >= 50.0 for v in read_result(f)["per_sample"]["success_rate_pct"]] for s, f in files.items()}
+    per_sample = {s: read_result(f)["per_sample"] for s, f in files.items()}  # each file read once
+    was = {s: [v >= 50.0 for v in per["success_rate_pct"]] for s, per in per_sample.items()}
     episodes = _outcome_episodes(was) if which == "outcomes" else None
     runs = evaluate_seeds(
         env, agent, rcfg, recorder=recorder, progress=progress, record_all=True, episodes=episodes
     )
     summary: dict[str, Any] = {"recording": rec_path.name, "seeds": {}, "seconds": round(time.time() - t0, 1)}
     for r in runs:
-        per = read_result(files[r.seed])["per_sample"]
         idx = [i for i, _ in r.indexed()]
-        was_ok = [per["success_rate_pct"][i] >= 50.0 for i in idx]
-        was_steps = [int(per["episode_steps"][i]) for i in idx]
+        was_ok = [was[r.seed][i] for i in idx]
+        was_steps = [int(per_sample[r.seed]["episode_steps"][i]) for i in idx]
         summary["seeds"][str(r.seed)] = {
             "episodes": idx,
             "success": [bool(v) for v in r.successes],

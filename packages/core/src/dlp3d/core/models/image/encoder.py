@@ -81,21 +81,23 @@ def glimpse_contrast(glimpses: torch.Tensor, channels: int = 3) -> torch.Tensor:
     ``channels`` (RGB) channels — the mean squared distance of the central (g/2)² pixels to the mean colour of
     the ring around them, plus 1e-4. A small object at the proposal stands out (a cube on the table); a
     uniform region does not, however dark or large (the wall, the floor)."""
-    g = glimpses.shape[-1]
-    lo, hi = g // 4, g - g // 4
     rgb = glimpses[:, :, :channels].float()
     centre = torch.zeros_like(rgb[:, :, :1])
-    centre[..., lo:hi, lo:hi] = 1.0
+    centre[_centre(glimpses)] = 1.0
     ring = (rgb * (1.0 - centre)).sum((-2, -1)) / (1.0 - centre).sum((-2, -1)).clamp_min(1.0)  # [B, K, c]
-    d = (rgb[..., lo:hi, lo:hi] - ring[..., None, None]).pow(2).sum(2)
+    d = (rgb[_centre(glimpses)] - ring[..., None, None]).pow(2).sum(2)
     return d.mean((-2, -1)) + 1e-4
+
+
+def _centre(glimpses: torch.Tensor) -> tuple:
+    """Index of the central (g/2)² pixels of glimpses ``[..., g, g]``."""
+    g = glimpses.shape[-1]
+    return (..., slice(g // 4, g - g // 4), slice(g // 4, g - g // 4))
 
 
 def centre_mean(glimpses: torch.Tensor) -> torch.Tensor:
     """``[B, K]``: mean over the channels and the central (g/2)² pixels of glimpses ``[B, K, C, g, g]``."""
-    g = glimpses.shape[-1]
-    lo, hi = g // 4, g - g // 4
-    return glimpses[..., lo:hi, lo:hi].float().mean((-3, -2, -1))
+    return glimpses[_centre(glimpses)].float().mean((-3, -2, -1))
 
 
 def select_particles(
@@ -105,14 +107,15 @@ def select_particles(
     temperature: float = 0.0,
     generator: torch.Generator | None = None,
     offset_weight: float = 1.0,
-    contrast: torch.Tensor | None = None,
-    contrast_weight: float = 0.0,
+    saliency: torch.Tensor | None = None,
+    saliency_weight: float = 0.0,
 ) -> torch.Tensor:
     """Indices ``[B, M]`` of the M proposals with the smallest uncertainty
     u = Σ_axes (var_prop + w·exp(offset_logvar)), w = ``offset_weight``.
 
-    ``contrast [B, K]`` (> 0) with ``contrast_weight`` c > 0: the score −log u gains c·log(contrast_k / mean_k
-    contrast), so a proposal is kept as if its uncertainty were u / (relative contrast)^c.
+    ``saliency [B, K]`` (> 0: a glimpse contrast or a background residual) with ``saliency_weight`` c > 0: the
+    score −log u gains c·log(saliency_k / mean_k saliency), so a proposal is kept as if its uncertainty were
+    u / (relative saliency)^c.
 
     proposal_var, offset_logvar ``[B, K, 2]``. Hard selection (no gradient); ties broken by proposal index,
     and the selected indices are returned in increasing uncertainty (most certain first).
@@ -126,9 +129,10 @@ def select_particles(
     if offset_weight:
         u = u + offset_weight * offset_logvar.detach().float().exp().sum(-1)
     score = -torch.log(u.clamp_min(1e-12))
-    if contrast is not None and contrast_weight > 0:
-        rel = contrast.detach().float() / contrast.detach().float().mean(1, keepdim=True).clamp_min(1e-12)
-        score = score + contrast_weight * torch.log(rel.clamp_min(1e-6))
+    if saliency is not None and saliency_weight > 0:
+        sal = saliency.detach().float()
+        rel = sal / sal.mean(1, keepdim=True).clamp_min(1e-12)
+        score = score + saliency_weight * torch.log(rel.clamp_min(1e-6))
     if temperature > 0:
         e = torch.empty_like(score).exponential_(generator=generator)  # −log(Exp(1)) ~ Gumbel(0, 1)
         score = score - temperature * torch.log(e)

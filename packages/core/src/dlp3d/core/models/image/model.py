@@ -196,8 +196,8 @@ class ImageDLP(nn.Module):
             m,
             tau,
             offset_weight=cfg.selection_offset_weight,
-            contrast=saliency,
-            contrast_weight=weight,
+            saliency=saliency,
+            saliency_weight=weight,
         )  # [B, M]
         att = {key: _gather(v, idx) for key, v in att.items()}
         base = _gather(proposals, idx)

@@ -288,24 +288,34 @@ def test_the_committed_tables_are_rebuilt_from_the_result_files_alone(tmp_path):
         assert (out / p.name).read_bytes() == p.read_bytes(), p.name
 
 
+_PAPER_POLICY_NAMES = {"3d-dlp": "3D-DLP", "2d-dlp": "2D-DLP single-view"}
+
+
+def _write_policy_record(root, seed, method="3d-dlp", *, per_sample, **fields):
+    """One smoke-preset stack policy result under ``root`` (the shape ``dlp3d-eval policy`` writes)."""
+    rec = make_result(
+        protocol="policy",
+        table="policy_mimicgen12",
+        dataset="stack",
+        paper_dataset="stack",
+        method=method,
+        paper_method=_PAPER_POLICY_NAMES[method],
+        setting="",
+        seed=seed,
+        preset="smoke",
+        per_sample=per_sample,
+        higher_is_better={"episode_steps": False},
+        config={},
+        **fields,
+    )
+    write_result(result_path(root, "policy", "stack", method, "", seed, "smoke"), rec)
+
+
 def test_policy_table_shows_stage_progress_columns(tmp_path):
     # two seeds of stack: success 0 %, reach+grasp stage maxima 0.3 / 0.5 (mean of seeds 0.400 ± 0.141)
     for seed, rg in ((42, [0.2, 0.4]), (123, [0.5, 0.5])):
-        rec = make_result(
-            protocol="policy",
-            table="policy_mimicgen12",
-            dataset="stack",
-            paper_dataset="stack",
-            method="3d-dlp",
-            paper_method="3D-DLP",
-            setting="",
-            seed=seed,
-            preset="smoke",
-            per_sample={"success_rate_pct": [0.0, 0.0], "episode_steps": [500, 500], "stage_reach_grasp": rg},
-            higher_is_better={"episode_steps": False},
-            config={},
-        )
-        write_result(result_path(tmp_path / "runs", "policy", "stack", "3d-dlp", "", seed, "smoke"), rec)
+        per_sample = {"success_rate_pct": [0.0, 0.0], "episode_steps": [500, 500], "stage_reach_grasp": rg}
+        _write_policy_record(tmp_path / "runs", seed, per_sample=per_sample)
     build_leaderboard(tmp_path / "runs", tmp_path / "lb")
     md = (tmp_path / "lb" / "policy_mimicgen12.md").read_text()
     assert "| reach_grasp stage max ↑ (ours) |" in md
@@ -315,22 +325,13 @@ def test_policy_table_shows_stage_progress_columns(tmp_path):
 
 def test_policy_table_shows_the_token_probe_only_where_results_have_one(tmp_path):
     def rec(seed, method, probe):
-        r = make_result(
-            protocol="policy",
-            table="policy_mimicgen12",
-            dataset="stack",
-            paper_dataset="stack",
-            method=method,
-            paper_method={"3d-dlp": "3D-DLP", "2d-dlp": "2D-DLP single-view"}[method],
-            setting="",
-            seed=seed,
-            preset="smoke",
+        _write_policy_record(
+            tmp_path / "runs",
+            seed,
+            method,
             per_sample={"success_rate_pct": [0.0], "episode_steps": [500]},
-            higher_is_better={"episode_steps": False},
-            config={},
             **({"probe": {"max_position_rmse_m": probe}} if probe is not None else {}),
         )
-        write_result(result_path(tmp_path / "runs", "policy", "stack", method, "", seed, "smoke"), r)
 
     rec(42, "2d-dlp", None)
     build_leaderboard(tmp_path / "runs", tmp_path / "lb")
@@ -349,22 +350,12 @@ def test_policy_table_shows_the_token_probe_only_where_results_have_one(tmp_path
 
 def test_policy_table_shows_the_heldout_action_fit_where_results_have_one(tmp_path):
     for seed, ratio in ((42, 0.50), (123, 0.54)):
-        r = make_result(
-            protocol="policy",
-            table="policy_mimicgen12",
-            dataset="stack",
-            paper_dataset="stack",
-            method="3d-dlp",
-            paper_method="3D-DLP",
-            setting="",
-            seed=seed,
-            preset="smoke",
+        _write_policy_record(
+            tmp_path / "runs",
+            seed,
             per_sample={"success_rate_pct": [100.0], "episode_steps": [120]},
-            higher_is_better={"episode_steps": False},
-            config={},
             extra={"action_fit_heldout": {"ratio": ratio, "action_l1": 0.3}},
         )
-        write_result(result_path(tmp_path / "runs", "policy", "stack", "3d-dlp", "", seed, "smoke"), r)
     build_leaderboard(tmp_path / "runs", tmp_path / "lb")
     md = (tmp_path / "lb" / "policy_mimicgen12.md").read_text()
     assert "| held-out action_fit ↓ (ours) |" in md

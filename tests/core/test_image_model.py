@@ -355,6 +355,11 @@ def test_label_diagnostics_hand_computed_on_an_image():
     assert loose["diag/object1/sel"] == 1.0
     far = label_diagnostics(m_bg, cover, beside, one, labels, {"object1": [1]}, near=0.5, prefer_objects=True)
     assert far["diag/object1/sel"] == 0.0
+    # box side: the median over the on particles (0 and 2) of their mean side; the off particle's is ignored
+    side = torch.tensor([[[0.1, 0.3], [0.9, 0.9], [0.5, 0.5]]])
+    sized = label_diagnostics(m_bg, cover, z_p, z_t, labels, box_side=side)
+    assert sized["diag/box_side"] == pytest.approx(0.2)  # lower median of {0.2, 0.5}
+    assert "diag/box_side" not in d  # only with box_side
 
 
 @pytest.mark.parametrize("cls, model_cls", [(DLP3DDConfig, DLP3DD), (DLP2DConfig, DLP2D)])
@@ -371,6 +376,9 @@ def test_image_models_log_per_label_diagnostics(cls, model_cls):
     manual = out["masks"].sum(1)[labels == 1].mean().item()
     assert d["diag/object1/fg"] == pytest.approx(manual)
     assert d["diag/table/sel"] + d["diag/object1/sel"] == pytest.approx(1.0)  # every pixel is labelled
+    on = out["z_t"] > 0.5
+    if on.any():
+        assert d["diag/box_side"] == pytest.approx(out["z_s"].mean(-1)[on].median().item())
     assert m.diagnostics({"x": b["x"]}, out) == {}
     assert m.diagnostics({**b, "labels": labels[:, :8, :8]}, out) == {}  # labels at another size
 

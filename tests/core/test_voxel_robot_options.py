@@ -179,6 +179,10 @@ def test_label_diagnostics_per_group():
     manual = out["fg_cover"][0, 0][lab[0] == 1].mean().item()
     assert d["diag/object1/fg"] == pytest.approx(manual)
     assert 0.0 <= d["diag/table/sel"] + d["diag/object1/sel"] <= 1.0
+    on = out["particles"].z_t > 0.5
+    if on.any():  # the box side is the placement half-extent (normalised units: the grid spans 2)
+        side = torch.sigmoid(out["particles"].z_s).clamp(1e-3, m.cfg.max_scale).mean(-1)[on].median()
+        assert d["diag/box_side"] == pytest.approx(side.item())
     assert m.diagnostics({"x": b["x"]}, out) == {}
 
 

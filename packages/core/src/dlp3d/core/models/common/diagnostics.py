@@ -14,7 +14,9 @@ empty voxels, images ``[B, H, W]`` with 0 for the background), for each label gr
   label of the nearest object cell (label ≥ 1) within ``near`` when there is one (images: every pixel is
   labelled, so without it a particle a pixel beside a 4-pixel cube counts as background);
 * ``diag/empty/fg``      — the same coverage over empty cells (labels < 0: paint where nothing is);
-* ``diag/on``            — particles with z_t > 0.5 per sample.
+* ``diag/on``            — particles with z_t > 0.5 per sample;
+* ``diag/box_side``      — with ``box_side``: the median side of the on particles' boxes as a fraction of the
+  scene's side (a particle drawn over half the image cannot draw a 3-pixel cube crisply).
 
 Groups absent from a batch are left out of that row (never NaN). Used by 3D-DLP-V/-VC (voxels) and by
 2D-DLP / 3D-DLP-D (images) alike.
@@ -49,17 +51,22 @@ def label_diagnostics(
     *,
     near: float = 2.0,
     prefer_objects: bool = False,
+    box_side: torch.Tensor | None = None,
 ) -> dict[str, float]:
     """Diagnostics (module docstring). ``m_bg``, ``cover``: background mask and summed particle coverage,
     ``[B, *S]`` (any shape with ``B · prod(S)`` elements); ``z_p [B, M, d]``: the particles' mean positions in
     normalised coordinates ([-1, 1]; x indexes the last spatial axis, y the one before, z the first of three);
-    ``z_t [B, M]``; ``labels [B, *S]``."""
+    ``z_t [B, M]``; ``labels [B, *S]``; ``box_side [B, M, d]``: each particle's box side per axis as a
+    fraction of the scene's side."""
     groups = groups or DEFAULT_GROUPS
     labels = labels.long()
     B, spatial = labels.shape[0], tuple(labels.shape[1:])
     m_bg = m_bg.float().reshape(B, *spatial)
     cover = cover.float().reshape(B, *spatial)
-    res: dict[str, float] = {"diag/on": float((z_t.float() > 0.5).sum(-1).float().mean())}
+    on = z_t.float() > 0.5
+    res: dict[str, float] = {"diag/on": float(on.sum(-1).float().mean())}
+    if box_side is not None and on.any():
+        res["diag/box_side"] = float(box_side.float().mean(-1)[on].median())
     empty = labels < 0
     if empty.any():
         res["diag/empty/fg"] = float(cover[empty].mean())

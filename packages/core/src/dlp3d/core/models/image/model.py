@@ -344,7 +344,15 @@ class ImageDLP(nn.Module):
         cover = out["masks"].sum(1)
         # a particle counts for an object within 3 pixels of it (5 % of a 64-pixel side: the cubes are 3–5)
         return label_diagnostics(
-            out["bg_mask"], cover, out["z_p_mu"], out["z_t"], labels, groups, near=3.0, prefer_objects=True
+            out["bg_mask"],
+            cover,
+            out["z_p_mu"],
+            out["z_t"],
+            labels,
+            groups,
+            near=3.0,
+            prefer_objects=True,
+            box_side=out["z_s"],
         )
 
     def loss(self, batch: dict, out: dict) -> dict[str, torch.Tensor]:

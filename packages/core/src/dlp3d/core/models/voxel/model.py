@@ -377,7 +377,7 @@ class DLP3DVoxel(nn.Module):
         labels = batch.get("labels") if isinstance(batch, dict) else None
         if labels is None or labels.shape[1:] != self.spatial_shape:
             return {}
-        return label_diagnostics(out, labels, groups)
+        return label_diagnostics(out, labels, groups, box_side=self._place_scale(out["particles"].z_s))
 
     @torch.no_grad()
     def encode(self, x: torch.Tensor, occ: torch.Tensor | None = None) -> Particles:

@@ -44,6 +44,42 @@ def test_selection_rule_order_on_a_hand_built_scene(w):
     assert got == ([0, 1, 2] if w == 0.0 else [5, 6, 7])
 
 
+def test_spread_selection_hand_computed():
+    from dlp3d.core.models.common.selection import select_spread
+
+    # five proposals on a line; the three best scores sit within 0.2 of each other
+    pos = torch.tensor([[[0.0], [0.1], [0.2], [1.0], [1.5]]])
+    score = torch.tensor([[0.1, 0.2, 0.3, 0.5, 0.4]])
+    assert select_spread(score, pos, 3, 0.0).tolist() == [[0, 1, 2]]  # the plain rule: 3 smallest scores
+    # radius 0.25: after 0, proposals 1 and 2 are suppressed, so 4 (0.4) and 3 (0.5) come next
+    assert select_spread(score, pos, 3, 0.25).tolist() == [[0, 4, 3]]
+    # fewer than M unsuppressed: the suppressed ones fill up in score order
+    assert select_spread(score, pos, 5, 0.25).tolist() == [[0, 4, 3, 1, 2]]
+    with pytest.raises(ValueError, match="6 of 5"):
+        select_spread(score, pos, 6, 0.25)
+
+
+def test_spread_selection_keeps_the_model_particles_apart():
+    # 8 proposals, traces rising with k; 0..3 sit at one point (one "cube"), 4..7 spread out: the plain rule
+    # keeps 0, 1, 2 (all on the cube); with a radius, one particle on the cube and then the next best others
+    K = 8
+    kp = torch.tensor(
+        [[0.0, 0.0, 0.0]] * 4 + [[0.6, 0.0, 0.0], [-0.6, 0.0, 0.0], [0.0, 0.6, 0.0], [0.0, -0.6, 0.0]]
+    )
+    tr = torch.arange(1, K + 1, dtype=torch.float32) / 1000.0
+    cov = torch.diag_embed((tr / 3.0)[:, None].expand(K, 3))[None]
+    got = {}
+    for r in (0.0, 0.25):
+        cfg = tiny(n_proposals=K, n_particles=3, selection_offset_weight=0.0, selection_min_distance=r)
+        m = DLP3DVoxel(cfg, (16, 16, 16)).eval()
+        _fixed_prior(m, kp[None], cov)
+        got[r] = m._encode(scene(B=1)["x"], None)["selected"][0].tolist()
+    assert got[0.0] == [0, 1, 2] and got[0.25] == [0, 4, 5]
+    assert config_hash(tiny(selection_min_distance=0.25)) != config_hash(tiny())
+    with pytest.raises(ConfigError, match="selection_min_distance"):
+        tiny(selection_min_distance=-1.0).validate()
+
+
 def test_static_background_zeroes_z_bg_and_its_kl():
     m = DLP3DVoxel(tiny(static_background=True), (16, 16, 16))
     b = scene()

@@ -91,6 +91,14 @@ class DLP3DVoxelConfig(Config):
         "is the head's noise and small objects are rarely kept",
         compat=1.0,
     )
+    selection_min_distance: float = doc(
+        0.0,
+        "suppression radius (normalised units: the grid spans 2) of the M-of-K selection: after each kept "
+        "proposal, those closer than this go behind every other one (models/common/selection.py); 0 = the "
+        "paper's plain M smallest scores. On robot frames the prior puts 2-3 compact clusters on one cube "
+        "and the plain rule keeps them all, so the cube is split between particles",
+        compat=0.0,
+    )
     posterior_init: Literal["default", "prior"] = doc(
         "default",
         "initial log-variances of the offset and scale posteriors: 'default' ≈ 0 (std 1: a sampled offset "
@@ -315,6 +323,7 @@ class DLP3DVoxelConfig(Config):
             "kmeans_ridge",
             "kmeans_min_weight",
             "selection_offset_weight",
+            "selection_min_distance",
             "occupied_weight",
         ):
             if getattr(self, name) < 0:

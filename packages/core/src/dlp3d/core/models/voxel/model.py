@@ -26,6 +26,7 @@ from torch import nn
 
 from dlp3d.core.models.base import ReconOutput
 from dlp3d.core.models.common.blocks import beta_from_logit, logit, reparameterize, sample_beta
+from dlp3d.core.models.common.selection import select_spread
 from dlp3d.core.models.voxel.compositing import (
     composite_occ_from_logsum,
     composite_rgb_from_sums,
@@ -176,7 +177,7 @@ class DLP3DVoxel(nn.Module):
             score = prop.cov.diagonal(dim1=-2, dim2=-1).sum(-1)
             if cfg.selection_offset_weight:
                 score = score + cfg.selection_offset_weight * att["offset_logvar"].exp().sum(-1)
-            idx = torch.topk(-score, M, dim=1).indices  # [B, M]
+            idx = select_spread(score, kp, M, cfg.selection_min_distance)  # [B, M]
 
         def pick(t: torch.Tensor) -> torch.Tensor:
             return torch.gather(t, 1, idx.reshape(B, M, *([1] * (t.dim() - 2))).expand(B, M, *t.shape[2:]))

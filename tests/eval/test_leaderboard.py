@@ -218,6 +218,11 @@ def test_a_policy_result_of_an_older_policy_preset_is_labelled():
     assert policy_label_fields(old, **kw)["preset_drift"] == [f"train.steps={train.steps // 2}"]
     fewer = {**now, "suite_preset": {**suite, "n_demos": 3}}
     assert policy_label_fields(fewer, **kw)["preset_drift"] == ["suite_preset.n_demos=3"]
+    # a representation trained with its own --set fields is its own row, and its label says so
+    warm = {**now, "representation": {"overrides": ["model.transparency_warmup=200"]}}
+    labels = policy_label_fields(warm, **kw)
+    assert labels["preset_drift"] == ["representation.model.transparency_warmup=200"]
+    assert labels["config_key"] != plain["config_key"]
 
 
 def test_labels_and_groups_come_from_the_result_files(tmp_path):

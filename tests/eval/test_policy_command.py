@@ -117,6 +117,14 @@ def test_a_policy_result_of_another_config_or_representation_is_stale():
     mine = {**rec, "config": {**rec["config"], "suite_preset": small.to_dict()}}
     assert policy_result_drift(mine, "cpu", "stack", "3d-dlp", small, None) == []
     assert policy_result_drift(mine, "cpu", "stack", "3d-dlp", sp, None) == ["suite_preset.n_rollouts=1"]
+    # a representation trained in the run with its own --set fields: stale for another run, labelled
+    warm = ["model.transparency_warmup=200", "model.transparency_warmup_kl=false"]
+    rep = {**rec, "config": {**rec["config"], "representation": {"overrides": warm}}}
+    assert policy_result_drift(rep, "cpu", "stack", "3d-dlp", sp, None, rep_overrides=warm) == []
+    assert policy_result_drift(rep, "cpu", "stack", "3d-dlp", sp, None) == [f"representation.{o}" for o in warm]
+    assert policy_result_drift(rec, "cpu", "stack", "3d-dlp", sp, None, rep_overrides=warm) == [
+        "representation.overrides=none"
+    ]
 
 
 @pytest.mark.slow

@@ -663,7 +663,9 @@ def run_task_method(
     ws = policy_workspace(method, task, preset, given_rep, ov["representation"])
     for s, f in files.items():
         if f.exists():
-            why = policy_result_drift(read_result(f), preset, task, method, sp, given_rep, mcfg, tcfg, ws)
+            why = policy_result_drift(
+                read_result(f), preset, task, method, sp, given_rep, mcfg, tcfg, ws, ov["representation"]
+            )
             if not why:
                 done.append(s)
                 continue
@@ -755,6 +757,8 @@ def run_task_method(
             recorder.close()
     written: list[Path] = [files[s] for s in done]
     cfg_dict = {"suite_preset": sp.to_dict(), "policy": mcfg.to_dict(), "train": tcfg.to_dict()}
+    if ov["representation"]:  # the representation's own --set fields (absent: its preset): labels and keys
+        cfg_dict["representation"] = {"overrides": list(ov["representation"])}
     train_rev = checkpoint_revision(res.checkpoint)
 
     def on_seed(r) -> None:
@@ -874,14 +878,17 @@ def policy_config_drift(
     suite: PolicySuitePreset | None = None,
     model=None,
     train=None,
+    representation_overrides: list[str] | None = None,
 ) -> list[str] | None:
     """``key=value`` (the result's values) where a policy result's model or training config or suite preset
     differs from what ``preset`` gives today (execution-only fields such as ``ckpt_every`` and the token
     widths set from the data ignored; fields added later compared at their ``compat`` value), or None when
     today's preset cannot be built. ``suite`` / ``model`` / ``train``: the configs to compare with (default:
-    ``preset``'s; the protocol passes its run's, ``--set`` overrides applied). Used by the protocol (stale
-    results) and the leaderboard (row labels: a result made with overrides reads
-    ``cpu + train.steps=...``)."""
+    ``preset``'s; the protocol passes its run's, ``--set`` overrides applied). A representation trained in
+    the run with ``--set`` fields of its own (recorded as ``config.representation.overrides``) adds
+    ``representation.<field>=<value>`` for each, unless they equal ``representation_overrides`` (the
+    protocol's run; default none). Used by the protocol (stale results) and the leaderboard (row labels: a
+    result made with overrides reads ``cpu + train.steps=...``)."""
     from dlp3d.core.config import config_diff
     from dlp3d.core.train.config import EXECUTION_FIELDS
 
@@ -910,7 +917,11 @@ def policy_config_drift(
         now.pop("policy")
     ignore = EXECUTION_FIELDS | data_fields(method) | _GATE_FIELDS
     changed = config_diff(json.loads(json.dumps(was)), json.loads(json.dumps(now)), ignore, compat)
-    return [f"{k}={json.dumps(v)}" for k, (v, _) in changed.items()]
+    drift = [f"{k}={json.dumps(v)}" for k, (v, _) in changed.items()]
+    was_rep = list((cfg.get("representation") or {}).get("overrides") or [])
+    if was_rep != list(representation_overrides or []):
+        drift += [f"representation.{o}" for o in was_rep] or ["representation.overrides=none"]
+    return drift
 
 
 #: suite-preset fields that decide whether rollouts run, not what they measure
@@ -927,13 +938,15 @@ def policy_result_drift(
     model=None,
     train=None,
     workspace=None,
+    rep_overrides: list[str] | None = None,
 ) -> list[str]:
     """Why an existing policy result is not this run's (empty: it is): another model or training config or
     suite preset (:func:`policy_config_drift`, compared with this run's configs: a run with a custom
-    ``suite_preset`` or ``--set`` overrides compares with those), another representation checkpoint than
+    ``suite_preset`` or ``--set`` overrides compares with those; ``rep_overrides``: this run's
+    representation ``--set`` fields), another representation checkpoint than
     the one given with ``--representation``, or (``workspace``: this run's, :func:`policy_workspace`)
     another workspace box than the result's (recorded in ``extra.workspace``; none recorded: the task's)."""
-    why = list(policy_config_drift(rec, preset, task, sp, model, train) or [])
+    why = list(policy_config_drift(rec, preset, task, sp, model, train, rep_overrides) or [])
     was_rep = (rec.get("extra") or {}).get("representation_checkpoint")
     if given_rep is not None and get_method(method).tokens == "particles" and was_rep != str(given_rep):
         why.append(f"representation {was_rep}")

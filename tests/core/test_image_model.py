@@ -441,3 +441,24 @@ def test_residual_selection_scores_what_the_background_does_not_paint():
     assert out["selected"].shape == (2, m.cfg.n_particles) and torch.isfinite(out["recon"]).all()
     with pytest.raises(ConfigError, match="one saliency term"):
         _cfg(selection_residual_weight=1.0, selection_contrast_weight=1.0)
+
+
+def test_max_scale_caps_the_box_side_for_glimpses_and_placement():
+    """max_scale = 1 leaves sigmoid(z_s) alone (the paper's form, the old config hash); below 1 every box
+    side, in the forward and when decoding given particles, is min(sigmoid(z_s), max_scale)."""
+    assert _cfg().hash() == _cfg(max_scale=1.0).hash() != _cfg(max_scale=0.3).hash()
+    torch.manual_seed(0)
+    free = DLP3DD(_cfg()).eval()
+    with torch.no_grad():  # open every box wide: scale logit centre + 2 → sigmoid ≈ 0.63
+        free.attributes.head[-1].bias[4:6] = 2.0
+    capped = DLP3DD(_cfg(max_scale=0.3)).eval()
+    capped.load_state_dict(free.state_dict())
+    b = _batch()
+    out, out_c = free(b), capped(b)
+    assert float(out["z_s"].min()) > 0.3  # the cap is active everywhere
+    assert torch.allclose(out_c["z_s"], out["z_s"].clamp(max=0.3))
+    # decoding given particles (their z_s in logit space) applies the same cap
+    dec = capped.decode(capped.encode(b["x"]))
+    assert torch.allclose(dec["recon"], out_c["recon"], atol=1e-5)
+    with pytest.raises(Exception, match="max_scale"):
+        _cfg(max_scale=0.1).validate()  # below glimpse_ratio 0.25

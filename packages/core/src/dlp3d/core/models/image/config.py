@@ -31,6 +31,14 @@ class ImageDLPConfig(Config):
     patch_size: int = doc(8, "prior patch side in pixels; K = (image_size / patch_size)² keypoint proposals")
     n_particles: int = doc(30, "M: number of foreground particles kept out of the K proposals")
     glimpse_ratio: float = doc(0.25, "glimpse side / image side (the scale prior's centre is its logit)")
+    max_scale: float = doc(
+        1.0,
+        "largest particle box side (fraction of the image side): z_s = min(sigmoid(logit), max_scale) for "
+        "glimpses and placement (1 = no cap, the paper's form). On robot frames the reconstruction otherwise "
+        "grows the boxes to most of the image, whatever the scale prior's σ, and each particle paints a "
+        "blurred part of the scene instead of an object",
+        compat=1.0,
+    )
     d_obj: int = doc(4, "appearance latent size z_f per appearance branch")
     d_bg: int = doc(4, "background latent size z_bg per appearance branch")
     base_channels: int = doc(32, "base CNN width; stage widths are base_channels × the multipliers")
@@ -153,6 +161,11 @@ class ImageDLPConfig(Config):
             )
         if not 0.0 < self.glimpse_ratio < 1.0:
             raise ConfigError(f"{name}.glimpse_ratio: must be in (0, 1), got {self.glimpse_ratio}")
+        if not self.glimpse_ratio <= self.max_scale <= 1.0:
+            raise ConfigError(
+                f"{name}.max_scale: must be in [glimpse_ratio, 1] = [{self.glimpse_ratio}, 1], "
+                f"got {self.max_scale}"
+            )
         g = self.glimpse_size
         n_down = len(self.fg_mults)
         if g < 4 or g % (2**n_down):

@@ -205,7 +205,7 @@ class ImageDLP(nn.Module):
         offset = _rsample_normal(att["offset_mu"], att["offset_logvar"], sample)
         z_p = base + offset
         z_s_logit = _rsample_normal(att["scale_mu"], att["scale_logvar"], sample)
-        z_s = torch.sigmoid(z_s_logit)
+        z_s = self._box_side(torch.sigmoid(z_s_logit))
         if sample:
             z_t = torch.distributions.Beta(att["t_a"], att["t_b"]).rsample()
         else:
@@ -409,8 +409,17 @@ class ImageDLP(nn.Module):
         if particles.z_c is None:
             raise ValueError("particles.z_c: image models need the composition order z_c (got None)")
         return self._decode(
-            particles.z_p, particles.scale, particles.z_t, particles.z_c, particles.z_f, particles.z_bg
+            particles.z_p,
+            self._box_side(particles.scale),
+            particles.z_t,
+            particles.z_c,
+            particles.z_f,
+            particles.z_bg,
         )
+
+    def _box_side(self, side: torch.Tensor) -> torch.Tensor:
+        """Box side fractions ``sigmoid(z_s)`` capped at ``max_scale`` (unchanged at the default 1)."""
+        return side if self.cfg.max_scale >= 1.0 else side.clamp(max=self.cfg.max_scale)
 
 
 class DLP2D(ImageDLP):

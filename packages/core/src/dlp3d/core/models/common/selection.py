@@ -29,12 +29,13 @@ def select_spread(score: torch.Tensor, pos: torch.Tensor, m: int, min_distance: 
     suppressed = torch.zeros_like(picked)
     # the rank of each score stands in for the score, so the suppression offset K always dominates it
     rank = torch.argsort(torch.argsort(score, dim=1), dim=1).float()
+    rows = torch.arange(B, device=score.device)
     out = []
     for _ in range(m):
         key = rank + K * suppressed.float()
         key = key.masked_fill(picked, float("inf"))
         j = key.argmin(1)  # [B]
         out.append(j)
-        picked[torch.arange(B), j] = True
-        suppressed |= dist[torch.arange(B), j] < min_distance
+        picked[rows, j] = True
+        suppressed |= dist[rows, j] < min_distance
     return torch.stack(out, 1)

@@ -458,7 +458,11 @@ def test_max_scale_caps_the_box_side_for_glimpses_and_placement():
     assert float(out["z_s"].min()) > 0.3  # the cap is active everywhere
     assert torch.allclose(out_c["z_s"], out["z_s"].clamp(max=0.3))
     # decoding given particles (their z_s in logit space) applies the same cap
-    dec = capped.decode(capped.encode(b["x"]))
+    particles = capped.encode(b["x"])
+    assert float(particles.scale.max()) <= 0.3 + 1e-6  # the encoded particles carry the capped box
+    dec = capped.decode(particles)
     assert torch.allclose(dec["recon"], out_c["recon"], atol=1e-5)
+    wide = particles.replace(z_s=particles.z_s + 5.0)  # particles from elsewhere (an edit, a plan)
+    assert torch.allclose(capped.decode(wide)["recon"], dec["recon"], atol=1e-5)
     with pytest.raises(Exception, match="max_scale"):
         _cfg(max_scale=0.1).validate()  # below glimpse_ratio 0.25

@@ -204,8 +204,8 @@ class ImageDLP(nn.Module):
 
         offset = _rsample_normal(att["offset_mu"], att["offset_logvar"], sample)
         z_p = base + offset
-        z_s_logit = _rsample_normal(att["scale_mu"], att["scale_logvar"], sample)
-        z_s = self._box_side(torch.sigmoid(z_s_logit))
+        z_s_logit = self._cap_scale(_rsample_normal(att["scale_mu"], att["scale_logvar"], sample))
+        z_s = torch.sigmoid(z_s_logit)
         if sample:
             z_t = torch.distributions.Beta(att["t_a"], att["t_b"]).rsample()
         else:
@@ -410,16 +410,19 @@ class ImageDLP(nn.Module):
             raise ValueError("particles.z_c: image models need the composition order z_c (got None)")
         return self._decode(
             particles.z_p,
-            self._box_side(particles.scale),
+            torch.sigmoid(self._cap_scale(particles.z_s)),
             particles.z_t,
             particles.z_c,
             particles.z_f,
             particles.z_bg,
         )
 
-    def _box_side(self, side: torch.Tensor) -> torch.Tensor:
-        """Box side fractions ``sigmoid(z_s)`` capped at ``max_scale`` (unchanged at the default 1)."""
-        return side if self.cfg.max_scale >= 1.0 else side.clamp(max=self.cfg.max_scale)
+    def _cap_scale(self, z_s_logit: torch.Tensor) -> torch.Tensor:
+        """Scale logits capped at ``logit(max_scale)``, so every box side ``sigmoid(z_s)`` (in the forward, in
+        the encoded particles, and for particles decoded from elsewhere) is at most ``max_scale``; unchanged
+        at the default 1."""
+        m = self.cfg.max_scale
+        return z_s_logit if m >= 1.0 else z_s_logit.clamp(max=logit(m))
 
 
 class DLP2D(ImageDLP):

@@ -84,6 +84,28 @@ def test_denoiser_is_permutation_equivariant_over_particles():
     assert not torch.allclose(net(x2, t)["action"], y["action"], atol=1e-4)
 
 
+def test_block_broadcast_conditioning_equals_per_token_conditioning():
+    # the timestep-major path ([B, H, S, D] tokens, one conditioning vector per timestep broadcast over its
+    # S tokens) is the same function as the flat path with each token's unit gathered
+    from dlp3d.policy.ec_diffuser.modeling_ec_diffuser import AdaLNZeroBlock
+
+    torch.manual_seed(0)
+    blk = AdaLNZeroBlock(16, 4, 2.0, 0.0).eval()
+    _randomise(blk)
+    b, h, s = 2, 3, 5
+    x = torch.randn(b, h, s, 16)
+    c = torch.randn(b, h, 16)
+    index = torch.arange(h).repeat_interleave(s)
+    flat = blk(x.reshape(b, h * s, 16), c, None, index)
+    grouped = blk(x, c[:, :, None])
+    assert grouped.shape == (b, h, s, 16)
+    assert torch.allclose(grouped.reshape(b, h * s, 16), flat, atol=1e-6)
+    # the conditioning is used: another vector for timestep 1 changes that timestep's tokens
+    c2 = c.clone()
+    c2[:, 1] += 1.0
+    assert not torch.allclose(blk(x, c2[:, :, None])[:, 1], grouped[:, 1], atol=1e-4)
+
+
 def test_language_padding_does_not_change_outputs():
     net = PINTDenoiser(_cfg(language_dim=16)).eval()
     _randomise(net)

@@ -77,8 +77,11 @@ def _modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torc
 class AdaLNZeroBlock(nn.Module):
     """DiT block with adaptive LayerNorm-Zero: per-token shift/scale/gate from a conditioning vector.
 
-    ``x [B, N, D]``, ``c [B, N, D]`` (one conditioning vector per token), ``key_mask [B, N]`` bool (True =
-    may be attended to) or None. The modulation layer is zero-initialised: each block starts as the identity.
+    ``x [B, N, D]`` with ``c [B, N, D]`` (one conditioning vector per token), or ``x [B, H, S, D]`` with
+    ``c [B, H, 1, D]`` (one vector per timestep, broadcast over its S tokens: the modulation is computed once
+    per timestep and never materialised per token); ``key_mask [B, N]`` bool (True = may be attended to) or
+    None. Attention is over all tokens either way. The modulation layer is zero-initialised: each block starts
+    as the identity.
     """
 
     def __init__(self, d: int, n_heads: int, mlp_ratio: float, dropout: float):
@@ -98,13 +101,17 @@ class AdaLNZeroBlock(nn.Module):
         nn.init.zeros_(self.ada[-1].bias)
 
     def attention(self, x: torch.Tensor, key_mask: torch.Tensor | None) -> torch.Tensor:
-        b, n, d = x.shape
+        """Full self-attention over all tokens of ``x [B, ..., D]`` (leading token axes flattened)."""
+        shape = x.shape
+        b, d = shape[0], shape[-1]
+        x = x.reshape(b, -1, d)
+        n = x.shape[1]
         q, k, v = self.qkv(x).view(b, n, 3, self.n_heads, d // self.n_heads).permute(2, 0, 3, 1, 4)
         mask = None if key_mask is None else key_mask[:, None, None, :]
         y = F.scaled_dot_product_attention(
             q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0
         )
-        return self.proj(y.transpose(1, 2).reshape(b, n, d))
+        return self.proj(y.transpose(1, 2).reshape(b, n, d)).view(shape)
 
     def forward(
         self,
@@ -113,8 +120,9 @@ class AdaLNZeroBlock(nn.Module):
         key_mask: torch.Tensor | None = None,
         index: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """``c`` is ``[B, N, D]`` (one vector per token) or, with ``index [N]``, ``[B, U, D]`` distinct
-        conditioning vectors and the unit of each token (the modulation is computed once per unit)."""
+        """``c`` is ``[B, N, D]`` / ``[B, H, 1, D]`` (see the class) or, with ``index [N]``, ``[B, U, D]``
+        distinct conditioning vectors and the unit of each token of ``x [B, N, D]`` (the modulation is
+        computed once per unit, then gathered per token)."""
         mod = self.ada(c)
         if index is not None:
             mod = mod[:, index]
@@ -187,7 +195,7 @@ class PINTDenoiser(nn.Module):
         s = seq.shape[2]
         seq = seq + self.temporal_emb[:h][None, :, None] + temb[:, None, None]
         # conditioning: the timestep's action-token embedding + the diffusion-time embedding, shared by all S
-        # tokens of the timestep -> computed per timestep ("unit") and indexed per token
+        # tokens of the timestep -> computed per timestep ("unit") and broadcast over its tokens
         cond = self.proj["action"](x["action"]) + temb[:, None]  # [B, H, D]
         index = torch.arange(h, device=seq.device).repeat_interleave(s)  # [H * S]
         seq = seq.reshape(b, h * s, -1)
@@ -212,10 +220,18 @@ class PINTDenoiser(nn.Module):
             )
         elif lang is not None:
             raise ValueError("PINTDenoiser: got language tokens but the policy has language_dim=0")
-        for blk in self.blocks:
-            seq = blk(seq, cond, key_mask, index)
-        shift, scale = self.final_ada(cond)[:, index].chunk(2, dim=-1)
-        out = _modulate(self.final_norm(seq), shift, scale)[:, n_lang:].reshape(b, h, s, -1)
+        if n_lang:  # language tokens form their own unit: gather each token's unit
+            for blk in self.blocks:
+                seq = blk(seq, cond, key_mask, index)
+            shift, scale = self.final_ada(cond)[:, index].chunk(2, dim=-1)
+            out = _modulate(self.final_norm(seq), shift, scale)[:, n_lang:].reshape(b, h, s, -1)
+        else:  # one unit per timestep: [B, H, S, D] tokens, [B, H, 1, D] conditioning broadcast over S
+            seq = seq.view(b, h, s, -1)
+            cond = cond[:, :, None]
+            for blk in self.blocks:
+                seq = blk(seq, cond)
+            shift, scale = self.final_ada(cond).chunk(2, dim=-1)
+            out = _modulate(self.final_norm(seq), shift, scale)
         res = {k: self.heads[k](out[:, :, i]) for i, k in enumerate(self.streams)}
         res["particles"] = self.heads["particles"](out[:, :, len(self.streams) :])
         return res

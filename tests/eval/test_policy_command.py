@@ -121,7 +121,9 @@ def test_a_policy_result_of_another_config_or_representation_is_stale():
     warm = ["model.transparency_warmup=200", "model.transparency_warmup_kl=false"]
     rep = {**rec, "config": {**rec["config"], "representation": {"overrides": warm}}}
     assert policy_result_drift(rep, "cpu", "stack", "3d-dlp", sp, None, rep_overrides=warm) == []
-    assert policy_result_drift(rep, "cpu", "stack", "3d-dlp", sp, None) == [f"representation.{o}" for o in warm]
+    assert policy_result_drift(rep, "cpu", "stack", "3d-dlp", sp, None) == [
+        f"representation.{o}" for o in warm
+    ]
     assert policy_result_drift(rec, "cpu", "stack", "3d-dlp", sp, None, rep_overrides=warm) == [
         "representation.overrides=none"
     ]
@@ -365,3 +367,25 @@ def test_one_workspace_box_per_representation():
     # the probe's gate decides whether rollouts run, not what they measure: not a drift
     rec["config"]["suite_preset"] = sp.replace(probe_max_error=0.05).to_dict()
     assert policy_result_drift(rec, "cpu", "stack", "3d-dlp", sp, None, workspace=ws) == []
+
+
+def test_a_constant_background_stream_gets_no_token():
+    import torch
+
+    from dlp3d.eval.protocols.policy import _token_widths
+
+    def ep(bg):
+        t = bg.shape[0]
+        return {
+            "particles": torch.zeros(t, 3, 12),
+            "bg": bg,
+            "action": torch.zeros(t, 7),
+            "proprio": torch.zeros(t, 10),
+        }
+
+    const = [ep(torch.full((5, 4), 0.3)), ep(torch.full((4, 4), 0.3))]
+    assert _token_widths(const) == {"particle_dim": 12, "bg_dim": 0, "action_dim": 7, "proprio_dim": 10}
+    # one frame of one episode differs: the stream carries something and keeps its token
+    varied = [const[0], ep(torch.full((4, 4), 0.3))]
+    varied[1]["bg"][2, 1] = 0.31
+    assert _token_widths(varied)["bg_dim"] == 4

@@ -313,14 +313,11 @@ def run_episode(
         if recorder is not None:
             recorder.log_executed(steps, episode, ctx)
             if plan is not None and agent.rep is not None:
-                recorder.log_plan(
-                    steps,
-                    agent.rep,
-                    plan.particles[0],
-                    None if plan.bg is None else plan.bg[0],
-                    ctx,
-                    agent.n_exe,
-                )
+                # a policy without a background stream (z_bg constant in its training frames) plans none:
+                # its plan is decoded with the observed z_bg
+                h = plan.particles.shape[1]
+                plan_bg = plan.bg[0] if plan.bg is not None else obs["bg"][0].expand(h, -1)
+                recorder.log_plan(steps, agent.rep, plan.particles[0], plan_bg, ctx, agent.n_exe)
         plans += 1
         for a in actions[: agent.n_exe]:
             t3 = time.perf_counter()

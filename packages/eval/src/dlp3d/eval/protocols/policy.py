@@ -543,10 +543,19 @@ class PolicyData:
     probe: dict[str, Any] | None = None
 
 
+def _varies(eps: list[dict[str, Any]], key: str) -> bool:
+    """Whether stream ``key`` takes more than one value over all frames of ``eps``."""
+    first = eps[0][key][:1]
+    return any(bool((e[key] != first).any()) for e in eps)
+
+
 def _token_widths(eps: list[dict[str, Any]]) -> dict[str, int]:
+    """The policy's token widths from its training episodes. The background stream is left out (``bg_dim =
+    0``) when ``z_bg`` is the same in every frame (a representation with a static background encodes it as
+    a constant): a constant token carries nothing and would cost one token per timestep."""
     return {
         "particle_dim": int(eps[0]["particles"].shape[-1]),
-        "bg_dim": int(eps[0]["bg"].shape[-1]) if "bg" in eps[0] else 0,
+        "bg_dim": int(eps[0]["bg"].shape[-1]) if "bg" in eps[0] and _varies(eps, "bg") else 0,
         "action_dim": int(eps[0]["action"].shape[-1]),
         "proprio_dim": int(eps[0]["proprio"].shape[-1]),
     }

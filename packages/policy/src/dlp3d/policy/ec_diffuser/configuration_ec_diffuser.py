@@ -77,7 +77,10 @@ class ECDiffuserConfig(Config):
     proprio_dim: int = doc(
         10, "P: proprio width (eef position 3, 6-D rotation 6, gripper opening 1); 0 = none"
     )
-    bg_dim: int = doc(0, "G: background-latent (z_bg) width; 0 = no background token")
+    bg_dim: int = doc(
+        0,
+        "G: background-latent (z_bg) width; 0 = no background token (set when z_bg is constant in the data)",
+    )
     language_dim: int = doc(
         0, "width of the frozen text encoder's token states; 0 = not language conditioned"
     )

@@ -151,6 +151,12 @@ def test_policy_protocol_end_to_end_smoke_resumes_and_supersedes(tmp_path):
     assert rec["train_git_revision"] == rec["git_revision"]  # trained and evaluated by this process
     assert rec["extra"]["workspace"]["crop"] is None  # smoke: the task's box
     assert rec["probe"]["workspace"] == rec["extra"]["workspace"] and rec["probe"]["n_heldout_demos"] == 1
+    # the row's cost: the representation's training and the token encoding as recorded, and their sum with
+    # the policy's optimisation and the rollouts
+    wt = rec["wall_time_s"]
+    assert wt["representation_train"] > 0 and wt["tokens_encode"] > 0 and wt["train_cumulative"] > 0
+    parts = wt["representation_train"] + wt["tokens_encode"] + wt["train_cumulative"] + wt["eval"]
+    assert wt["row"] == pytest.approx(parts)
     before = {p: p.read_bytes() for p in files}
     assert run_policy_protocol("mimicgen12", ["stack"], ["3d-dlp"], "smoke", **kw) == 0
     assert {p: p.read_bytes() for p in files} == before  # all seeds done: nothing rerun
@@ -389,3 +395,21 @@ def test_a_constant_background_stream_gets_no_token():
     varied = [const[0], ep(torch.full((4, 4), 0.3))]
     varied[1]["bg"][2, 1] = 0.31
     assert _token_widths(varied)["bg_dim"] == 4
+
+
+def test_wall_times_sum_the_row_only_when_every_part_is_known():
+    from dlp3d.eval.protocols.policy import _wall_times
+
+    full = _wall_times(10.0, 2.0, 30.0, {"representation_train": 100.0, "tokens_encode": 5.0})
+    assert full == {
+        "train": 10.0,
+        "eval": 2.0,
+        "total": 12.0,
+        "train_cumulative": 30.0,
+        "representation_train": 100.0,
+        "tokens_encode": 5.0,
+        "row": 137.0,
+    }
+    # a token cache written before the encode time was recorded: no row total
+    assert "row" not in _wall_times(10.0, 2.0, 30.0, {"representation_train": 100.0})
+    assert _wall_times(0.0, 2.0, None, {}) == {"train": 0.0, "eval": 2.0, "total": 2.0}

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,6 +51,7 @@ __all__ = [
     "particle_tokens",
     "tokens_to_particles",
     "build_token_episodes",
+    "token_encode_seconds",
     "voxel_episodes",
     "TOKENS_FORMAT",
     "check_store_box",
@@ -312,6 +314,7 @@ def build_token_episodes(
         if hit is not None and len(hit) == len(demos):
             return hit
     episodes = []
+    t_start = time.perf_counter()
     total = sum(len(range(0, store.num_frames(d), stride)) for d in demos)
     bar = tqdm(total=total, desc=f"tokens {rep.method}", disable=not progress, dynamic_ncols=True)
     for demo in demos:
@@ -352,9 +355,22 @@ def build_token_episodes(
                 "lengths": [int(e["action"].shape[0]) for e in episodes],
                 "demos": demos,
                 "representation": rep.fingerprint(),
+                "encode_seconds": time.perf_counter() - t_start,
             },
         )
     return episodes
+
+
+def token_encode_seconds(
+    rep: Representation, store, cache_dir: str | os.PathLike, stride: int = 1
+) -> float | None:
+    """Wall seconds the cached tokens of ``rep`` on ``store`` took to encode (recorded in the cache's sidecar
+    by :func:`build_token_episodes`); None without a cache or for a cache written before it was recorded."""
+    meta_path = _cache_paths(Path(cache_dir), rep, store, stride)[1]
+    if not meta_path.exists():
+        return None
+    value = read_json(meta_path).get("encode_seconds")
+    return float(value) if value is not None else None
 
 
 def voxel_episodes(

@@ -43,7 +43,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -541,12 +541,30 @@ class PolicyData:
     agent: Any
     rep_ckpt: str | None = None
     probe: dict[str, Any] | None = None
+    cost_s: dict[str, float] = field(default_factory=dict)
 
 
 def _varies(eps: list[dict[str, Any]], key: str) -> bool:
     """Whether stream ``key`` takes more than one value over all frames of ``eps``."""
     first = eps[0][key][:1]
     return any(bool((e[key] != first).any()) for e in eps)
+
+
+def _wall_times(
+    t_train: float, t_eval: float, train_cumulative: float | None, cost: dict[str, float]
+) -> dict[str, float]:
+    """A result's ``wall_time_s``: this run's ``train`` (0 when the policy was loaded) and ``eval`` (its
+    rollouts) and their ``total``; ``train_cumulative``, the policy's optimisation over all resumes; the
+    representation's training and the token encoding as their checkpoint and cache recorded them
+    (``representation_train``, ``tokens_encode``); and, when every part is known, ``row`` — what the whole
+    row cost: representation + tokens + policy optimisation + these rollouts."""
+    out = {"train": t_train, "eval": t_eval, "total": t_train + t_eval}
+    if train_cumulative is not None:
+        out["train_cumulative"] = train_cumulative
+    out.update(cost)
+    if train_cumulative is not None and {"representation_train", "tokens_encode"} <= set(cost):
+        out["row"] = cost["representation_train"] + cost["tokens_encode"] + train_cumulative + t_eval
+    return out
 
 
 def _token_widths(eps: list[dict[str, Any]]) -> dict[str, int]:
@@ -563,8 +581,10 @@ def _token_widths(eps: list[dict[str, Any]]) -> dict[str, int]:
 
 def _particle_data(x: _StageInputs) -> PolicyData:
     """Tokens of a frozen particle representation (trained here unless given) on the task's frames."""
+    from dlp3d.core.io import read_json
+    from dlp3d.core.train.checkpoint import resolve_checkpoint
     from dlp3d.policy.rollout import ParticleAgent
-    from dlp3d.policy.tokens_dataset import build_token_episodes
+    from dlp3d.policy.tokens_dataset import build_token_episodes, token_encode_seconds
 
     rep, rep_ckpt = _representation(
         x.method,
@@ -579,8 +599,16 @@ def _particle_data(x: _StageInputs) -> PolicyData:
         x.progress,
         x.workspace,
     )
-    eps = build_token_episodes(rep, x.store, cache_dir=x.out / "cache" / "tokens", progress=x.progress)
+    cache = x.out / "cache" / "tokens"
+    eps = build_token_episodes(rep, x.store, cache_dir=cache, progress=x.progress)
     x.meta.update(representation=rep_ckpt, text_encoder=TEXT_ENCODER_NONE)
+    cost = {}  # what the row cost before the policy: the representation's training, the token encoding
+    rep_train = read_json(resolve_checkpoint(rep_ckpt) / "trainer_state.json").get("train_time_s")
+    if rep_train is not None:
+        cost["representation_train"] = float(rep_train)
+    encode = token_encode_seconds(rep, x.store, cache)
+    if encode is not None:
+        cost["tokens_encode"] = encode
     probe = None
     if x.workspace is not None:
         src = Path(x.store.manifest["source"]["file"])
@@ -594,6 +622,7 @@ def _particle_data(x: _StageInputs) -> PolicyData:
         lambda pol: ParticleAgent(rep, pol),
         rep_ckpt=rep_ckpt,
         probe=probe,
+        cost_s=cost,
     )
 
 
@@ -803,12 +832,7 @@ def run_task_method(
             **policy_label_fields(cfg_dict, method=method, preset=preset, task=task),
             checkpoint=os.path.relpath(res.checkpoint, out),
             train_git_revision=train_rev,
-            wall_time_s={
-                "train": t_train,
-                "eval": r.seconds,
-                "total": t_train + r.seconds,
-                **({} if res.train_seconds is None else {"train_cumulative": res.train_seconds}),
-            },
+            wall_time_s=_wall_times(t_train, r.seconds, res.train_seconds, data.cost_s),
             extra=extra,
             **fields,
         )

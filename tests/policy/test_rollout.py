@@ -43,32 +43,33 @@ def _rep_2d(method):
     return Representation(method, model, image_size=s)
 
 
-def _policy_for(obs, horizon=4, exe=2):
+def _policy_for(obs, horizon=4, exe=2, with_bg=True):
+    """A smoke policy for ``obs``'s token widths; ``with_bg=False``: no background stream (``bg_dim = 0``,
+    what the protocol sets when ``z_bg`` is constant)."""
     mcfg, _ = get_policy_preset("smoke", "stack")
+    bg_dim = obs["bg"].shape[-1] if with_bg else 0
     mcfg = mcfg.replace(
-        particle_dim=obs["particles"].shape[-1], bg_dim=obs["bg"].shape[-1], horizon=horizon, n_exe_steps=exe
+        particle_dim=obs["particles"].shape[-1], bg_dim=bg_dim, horizon=horizon, n_exe_steps=exe
     )
     pol = ECDiffuserPolicy(mcfg)
     g = torch.Generator().manual_seed(0)
     t = 10
-    pol.normalizer.fit(
-        [
-            {
-                "particles": obs["particles"][0].expand(t, -1, -1)
-                + 0.1 * torch.randn(t, *obs["particles"].shape[1:], generator=g),
-                "bg": obs["bg"].expand(t, -1),
-                "proprio": obs["proprio"].expand(t, -1) + 0.01,
-                "action": 0.3 * torch.randn(t, 7, generator=g),
-            }
-        ]
-    )
+    ep = {
+        "particles": obs["particles"][0].expand(t, -1, -1)
+        + 0.1 * torch.randn(t, *obs["particles"].shape[1:], generator=g),
+        "proprio": obs["proprio"].expand(t, -1) + 0.01,
+        "action": 0.3 * torch.randn(t, 7, generator=g),
+    }
+    if with_bg:
+        ep["bg"] = obs["bg"].expand(t, -1)
+    pol.normalizer.fit([ep])
     pol.update_ema(0.0)
     return pol.eval()
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["2d-dlp", "2d-dlp-mv"])
-def test_live_rollout_2d(env, method, tmp_path):
+@pytest.mark.parametrize(("method", "with_bg"), [("2d-dlp", True), ("2d-dlp-mv", True), ("2d-dlp", False)])
+def test_live_rollout_2d(env, method, with_bg, tmp_path):
     rep = _rep_2d(method)
     agent = ParticleAgent(rep, ECDiffuserPolicy(get_policy_preset("smoke")[0]))
     obs, ctx = agent.observe(env)
@@ -76,7 +77,8 @@ def test_live_rollout_2d(env, method, tmp_path):
     assert obs["particles"].shape[:2] == (1, m) and obs["proprio"].shape == (1, 10)
     if method == "2d-dlp-mv":
         assert torch.all(obs["particles"][0, :, -2:].sum(-1) == 1)  # camera one-hot
-    agent = ParticleAgent(rep, _policy_for(obs))
+    # without a background stream the plans carry no z_bg: the recorder decodes them with the observed one
+    agent = ParticleAgent(rep, _policy_for(obs, with_bg=with_bg))
     rec = RolloutRecorder(tmp_path / "r.rrd")
     q0 = env.sim.data.qpos.copy()
     out = run_episode(env, agent, seed=42 * 10_000, max_steps=5, recorder=rec)

@@ -131,6 +131,20 @@ def test_language_padding_does_not_change_outputs():
         net(x, t)
 
 
+def test_language_policy_without_language_tokens_equals_all_padding():
+    # L = 0 instruction tokens: the language unit is still there (conditioned on the time embedding only),
+    # and the outputs are those of an instruction that is all padding
+    net = PINTDenoiser(_cfg(language_dim=16)).eval()
+    _randomise(net)
+    x = _window()
+    t = torch.tensor([1, 4])
+    empty = net(x, t, torch.zeros(2, 0, 16), torch.zeros(2, 0, dtype=torch.bool))
+    padded = net(x, t, torch.randn(2, 3, 16), torch.zeros(2, 3, dtype=torch.bool))
+    for k in empty:
+        assert empty[k].shape == x[k].shape
+        assert torch.allclose(empty[k], padded[k], atol=1e-5), k
+
+
 def _fitted_policy(cfg, m=5):
     pol = ECDiffuserPolicy(cfg)
     eps = [

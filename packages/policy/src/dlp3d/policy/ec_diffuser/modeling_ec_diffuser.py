@@ -197,11 +197,7 @@ class PINTDenoiser(nn.Module):
         # conditioning: the timestep's action-token embedding + the diffusion-time embedding, shared by all S
         # tokens of the timestep -> computed per timestep ("unit") and broadcast over its tokens
         cond = self.proj["action"](x["action"]) + temb[:, None]  # [B, H, D]
-        index = torch.arange(h, device=seq.device).repeat_interleave(s)  # [H * S]
-        seq = seq.reshape(b, h * s, -1)
-        key_mask = None
-        n_lang = 0
-        if cfg.language_dim:
+        if cfg.language_dim:  # the language tokens form unit 0: each token's unit is gathered
             if lang is None:
                 raise ValueError("PINTDenoiser: this policy is language conditioned; pass lang and lang_mask")
             if lang.shape[-1] != cfg.language_dim:
@@ -212,21 +208,20 @@ class PINTDenoiser(nn.Module):
             if lang_mask is None:
                 lang_mask = torch.ones(b, n_lang, dtype=torch.bool, device=lang.device)
             ltok = self.lang_proj(lang) + self.lang_type_emb + temb[:, None]
-            seq = torch.cat([ltok, seq], dim=1)
+            seq = torch.cat([ltok, seq.reshape(b, h * s, -1)], dim=1)
             cond = torch.cat([temb[:, None], cond], dim=1)  # unit 0: language tokens (time embedding only)
-            index = torch.cat([torch.zeros(n_lang, dtype=torch.long, device=seq.device), index + 1])
+            index = torch.arange(1, h + 1, device=seq.device).repeat_interleave(s)  # [H * S]
+            index = torch.cat([torch.zeros(n_lang, dtype=torch.long, device=seq.device), index])
             key_mask = torch.cat(
                 [lang_mask.bool(), torch.ones(b, h * s, dtype=torch.bool, device=seq.device)], 1
             )
-        elif lang is not None:
-            raise ValueError("PINTDenoiser: got language tokens but the policy has language_dim=0")
-        if n_lang:  # language tokens form their own unit: gather each token's unit
             for blk in self.blocks:
                 seq = blk(seq, cond, key_mask, index)
             shift, scale = self.final_ada(cond)[:, index].chunk(2, dim=-1)
             out = _modulate(self.final_norm(seq), shift, scale)[:, n_lang:].reshape(b, h, s, -1)
         else:  # one unit per timestep: [B, H, S, D] tokens, [B, H, 1, D] conditioning broadcast over S
-            seq = seq.view(b, h, s, -1)
+            if lang is not None:
+                raise ValueError("PINTDenoiser: got language tokens but the policy has language_dim=0")
             cond = cond[:, :, None]
             for blk in self.blocks:
                 seq = blk(seq, cond)

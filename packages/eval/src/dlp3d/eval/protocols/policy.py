@@ -582,7 +582,7 @@ def _token_widths(eps: list[dict[str, Any]]) -> dict[str, int]:
 def _particle_data(x: _StageInputs) -> PolicyData:
     """Tokens of a frozen particle representation (trained here unless given) on the task's frames."""
     from dlp3d.core.io import read_json
-    from dlp3d.core.train.checkpoint import resolve_checkpoint
+    from dlp3d.core.train.checkpoint import STATE_FILE, resolve_checkpoint
     from dlp3d.policy.rollout import ParticleAgent
     from dlp3d.policy.tokens_dataset import build_token_episodes, token_encode_seconds
 
@@ -603,7 +603,7 @@ def _particle_data(x: _StageInputs) -> PolicyData:
     eps = build_token_episodes(rep, x.store, cache_dir=cache, progress=x.progress)
     x.meta.update(representation=rep_ckpt, text_encoder=TEXT_ENCODER_NONE)
     cost = {}  # what the row cost before the policy: the representation's training, the token encoding
-    rep_train = read_json(resolve_checkpoint(rep_ckpt) / "trainer_state.json").get("train_time_s")
+    rep_train = read_json(resolve_checkpoint(rep_ckpt) / STATE_FILE).get("train_time_s")
     if rep_train is not None:
         cost["representation_train"] = float(rep_train)
     encode = token_encode_seconds(rep, x.store, cache)

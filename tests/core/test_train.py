@@ -352,10 +352,10 @@ def test_fields_added_later_keep_hashes_diffs_and_resume():
     assert config_diff(old, New().to_dict(), compat=cv) == {}
     assert config_diff(old, New(gate=False).to_dict(), compat=cv) == {"gate": (True, False)}
     assert config_diff(old, New().to_dict()) == {"gate": (None, True)}  # without compat: a difference
-    _check_resumable({"model": old}, {"model": New().to_dict()}, Path("ck"), {"model.gate": True})
+    _check_resumable({"model": old}, {"model": New().to_dict()}, Path("ck"), 0, {"model.gate": True})
     with pytest.raises(ResumeMismatchError, match="gate"):
         _check_resumable(
-            {"model": old}, {"model": New(gate=False).to_dict()}, Path("ck"), {"model.gate": True}
+            {"model": old}, {"model": New(gate=False).to_dict()}, Path("ck"), 0, {"model.gate": True}
         )
 
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from dlp3d.core.config import Config, ConfigError, _from_dict, config_hash, doc, to_dict, upgrade_dict
+from dlp3d.core.train.schedule import LR_SCHEDULES, lr_at
 
 __all__ = [
     "TrainConfig",
@@ -57,6 +58,16 @@ class TrainConfig(Config):
     steps: int = doc(1000, "number of optimiser steps (the run ends after this many)")
     batch_size: int = doc(4, "GLOBAL batch size: under DDP it is split evenly over the processes")
     lr: float = doc(8e-5, "Adam learning rate (paper: 8e-5)")
+    lr_schedule: str = doc(
+        "constant",
+        "'constant' (the paper: a fixed rate), 'cosine' (to lr_min at the last step) or 'wsd' (constant, "
+        "then a linear decay to lr_min over the last lr_decay_steps steps); after the warm-up "
+        "(train/schedule.py)",
+        compat="constant",
+    )
+    warmup_steps: int = doc(0, "linear learning-rate warm-up steps (0: none)", compat=0)
+    lr_min: float = doc(0.0, "final learning rate of the 'cosine' and 'wsd' schedules", compat=0.0)
+    lr_decay_steps: int = doc(0, "length of the 'wsd' schedule's final linear decay (steps)", compat=0)
     adam_eps: float = doc(1e-6, "Adam epsilon (paper code: 1e-6)")
     adam_betas: tuple[float, float] = doc((0.9, 0.999), "Adam (beta1, beta2)")
     grad_clip: float = doc(0.0, "clip the global gradient L2 norm to this value; 0 disables clipping")
@@ -87,6 +98,15 @@ class TrainConfig(Config):
             raise ConfigError(f"TrainConfig.log_every: must be >= 1, got {self.log_every}")
         if not self.lr > 0:
             raise ConfigError(f"TrainConfig.lr: must be > 0, got {self.lr}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(f"TrainConfig.lr_schedule: {self.lr_schedule!r} not in {list(LR_SCHEDULES)}")
+        for name in ("warmup_steps", "lr_decay_steps"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"TrainConfig.{name}: must be >= 0, got {getattr(self, name)}")
+        if not 0 <= self.lr_min <= self.lr:
+            raise ConfigError(f"TrainConfig.lr_min: must be in [0, lr = {self.lr}], got {self.lr_min}")
+        if self.lr_schedule == "wsd" and self.lr_decay_steps < 1:
+            raise ConfigError("TrainConfig.lr_decay_steps: the 'wsd' schedule needs lr_decay_steps >= 1")
         if not self.adam_eps > 0:
             raise ConfigError(f"TrainConfig.adam_eps: must be > 0, got {self.adam_eps}")
         if self.grad_clip < 0:
@@ -95,6 +115,21 @@ class TrainConfig(Config):
             raise ConfigError(
                 f"TrainConfig.device: expected 'auto', 'cpu', 'cuda' or 'cuda:N', got {self.device!r}"
             )
+
+    def schedule(self) -> dict[str, Any]:
+        """This run's learning-rate schedule as keywords of :func:`dlp3d.core.train.schedule.lr_at`."""
+        return {
+            "lr": self.lr,
+            "steps": self.steps,
+            "schedule": self.lr_schedule,
+            "warmup_steps": self.warmup_steps,
+            "lr_min": self.lr_min,
+            "decay_steps": self.lr_decay_steps,
+        }
+
+    def lr_at(self, step: int) -> float:
+        """The learning rate of optimisation step ``step`` (0-based)."""
+        return lr_at(step, **self.schedule())
 
 
 @dataclass

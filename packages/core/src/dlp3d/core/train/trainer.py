@@ -42,7 +42,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, Sampler, default_collate
 
 from dlp3d.core.allocator import tune_malloc
-from dlp3d.core.config import ConfigError, compat_values, config_diff, to_dict, upgrade_dict
+from dlp3d.core.config import ConfigError, compat_values, config_diff, flatten_config, to_dict, upgrade_dict
 from dlp3d.core.io import CorruptFileError, atomic_write_json, atomic_write_text
 from dlp3d.core.train import ddp
 from dlp3d.core.train.checkpoint import (
@@ -57,6 +57,7 @@ from dlp3d.core.train.checkpoint import (
     unflatten_optimizer,
 )
 from dlp3d.core.train.config import RESULT_INVARIANT_FIELDS, DatasetInfo, RunConfig
+from dlp3d.core.train.schedule import lr_at, same_lr_history
 
 __all__ = [
     "train",
@@ -79,6 +80,17 @@ RESUMABLE_CHANGES = RESULT_INVARIANT_FIELDS | {
     "train.steps",
     "train.eval_every",
     "train.val_batches",
+}
+# Fields that change a run only through its learning-rate schedule: a resume under changed values is accepted
+# where every step before the checkpoint had the same rate (so the run is the one a fresh start would give),
+# e.g. a constant-rate run finished with a 'wsd' decay, or a longer constant run.
+SCHEDULE_FIELDS = {
+    "train.lr": "lr",
+    "train.steps": "steps",
+    "train.lr_schedule": "schedule",
+    "train.warmup_steps": "warmup_steps",
+    "train.lr_min": "lr_min",
+    "train.lr_decay_steps": "decay_steps",
 }
 
 
@@ -311,12 +323,17 @@ def dataset_info_of(name: str, dataset: Dataset) -> DatasetInfo:
 
 
 def _check_resumable(
-    saved: dict[str, Any], current: dict[str, Any], ckpt: Path, compat: dict[str, Any] | None = None
+    saved: dict[str, Any],
+    current: dict[str, Any],
+    ckpt: Path,
+    step: int,
+    compat: dict[str, Any] | None = None,
 ) -> None:
-    """Refuses to resume under another config; a field added since the checkpoint (absent there) counts as
-    its ``compat`` value (:func:`dlp3d.core.config.doc`). ``saved`` has today's field names
-    (:func:`dlp3d.core.config.upgrade_dict`)."""
-    changed = config_diff(saved, current, RESUMABLE_CHANGES, compat)
+    """Refuses to resume from the step-``step`` checkpoint under another config; a field added since the
+    checkpoint (absent there) counts as its ``compat`` value (:func:`dlp3d.core.config.doc`). ``saved`` has
+    today's field names (:func:`dlp3d.core.config.upgrade_dict`). Schedule fields (:data:`SCHEDULE_FIELDS`)
+    may change where the steps before ``step`` keep their learning rates."""
+    changed = config_diff(saved, current, RESUMABLE_CHANGES | set(SCHEDULE_FIELDS), compat)
     diff = list(changed)
     if diff:
         shown = "; ".join(f"{k}: checkpoint {a!r} vs now {b!r}" for k, (a, b) in list(changed.items())[:8])
@@ -324,6 +341,22 @@ def _check_resumable(
             f"cannot resume from {ckpt}: the run config differs in {diff} ({shown}). Use a new output "
             "directory, or --no-resume (resume=False) to discard the old checkpoints and start over"
         )
+    flat_saved, flat_now, compat = flatten_config(saved), flatten_config(current), compat or {}
+
+    def schedule(flat: dict[str, Any]) -> dict[str, Any]:
+        return {arg: flat.get(key, compat.get(key)) for key, arg in SCHEDULE_FIELDS.items()}
+
+    was, now = schedule(flat_saved), schedule(flat_now)
+    if was != now:
+        t = same_lr_history(was, now, step)
+        if t is not None:
+            fields = [key for key, arg in SCHEDULE_FIELDS.items() if was[arg] != now[arg]]
+            raise ResumeMismatchError(
+                f"cannot resume from {ckpt}: with the changed {fields}, step {t} would have had learning "
+                f"rate {lr_at(t, **now):.6g}, the checkpoint was trained with {lr_at(t, **was):.6g} "
+                f"(schedule {was} vs now {now}). Use a new output directory (to branch, copy a checkpoint "
+                f"from before step {t} into it), or --no-resume"
+            )
 
 
 def _loss_terms(losses: Any, model: nn.Module) -> dict[str, torch.Tensor]:
@@ -560,7 +593,9 @@ def _train(
         raise RuntimeError(f"rank 0 could not resume: {message}")
     if found is not None:
         ck = load_checkpoint(found)
-        _check_resumable(upgrade_dict(cfg, ck.meta["run_config"]), run_dict, ck.path, compat_values(cfg))
+        _check_resumable(
+            upgrade_dict(cfg, ck.meta["run_config"]), run_dict, ck.path, ck.step, compat_values(cfg)
+        )
         st = ck.trainer_state
         was = ck.meta.get("dataset_info", {}).get("data_checksum")
         if was and info.data_checksum and was != info.data_checksum:
@@ -719,6 +754,8 @@ def _train(
                         },
                     )
                 raise NonFiniteError(step, train_terms, grad_norm, last_ckpt, report)
+            for group in optimizer.param_groups:
+                group["lr"] = tc.lr_at(step - 1)
             optimizer.step()
 
             if step % tc.log_every == 0 or step == tc.steps:

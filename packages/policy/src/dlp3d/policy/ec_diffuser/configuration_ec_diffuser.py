@@ -16,11 +16,11 @@ EC-Diffuser on 3D-DLP-VC").
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import ClassVar
 
 from dlp3d.core.config import Config, ConfigError, doc
+from dlp3d.core.train.schedule import lr_at as schedule_lr_at
 
 __all__ = [
     "ECDiffuserConfig",
@@ -234,15 +234,16 @@ def lr_at(cfg: PolicyTrainConfig, step: int) -> float:
     """Learning rate of optimisation step ``step`` (0-based: the step that is about to be taken).
 
     Linear warm-up from ``lr / warmup_steps`` to ``lr`` over the first ``warmup_steps`` steps, then
-    ``constant`` (``lr``) or ``cosine`` (from ``lr`` at the end of the warm-up to ``lr_min`` at ``steps``).
-    A pure function of the step, so a resumed run follows the same schedule."""
-    if cfg.warmup_steps > 0 and step < cfg.warmup_steps:
-        return cfg.lr * (step + 1) / cfg.warmup_steps
-    if cfg.lr_schedule == "constant":
-        return cfg.lr
-    span = max(1, cfg.steps - cfg.warmup_steps)
-    p = min(1.0, (step - cfg.warmup_steps) / span)
-    return cfg.lr_min + 0.5 * (cfg.lr - cfg.lr_min) * (1.0 + math.cos(math.pi * p))
+    ``constant`` (``lr``) or ``cosine`` (from ``lr`` at the end of the warm-up to ``lr_min`` at ``steps``):
+    the representation trainer's schedules (:func:`dlp3d.core.train.schedule.lr_at`)."""
+    return schedule_lr_at(
+        step,
+        lr=cfg.lr,
+        steps=cfg.steps,
+        schedule=cfg.lr_schedule,
+        warmup_steps=cfg.warmup_steps,
+        lr_min=cfg.lr_min,
+    )
 
 
 def get_policy_preset(preset: str, task: str = "stack") -> tuple[ECDiffuserConfig, PolicyTrainConfig]:

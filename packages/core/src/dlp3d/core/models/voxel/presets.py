@@ -21,7 +21,7 @@
   the authors' code does; with the paper's plain sum the KL terms are ignored) and ``max_scale`` 1.0 (tall
   objects span most of the normalised z range of a flat workspace). Robot frames (the ``mimicgen`` family)
   also get :data:`_ROBOT_CPU`, the fields that let the particles take the cubes and the arm instead of
-  leaving the scene to the background. Every choice's measurement: docs/VOXEL_MODELS.md and
+  leaving the scene to the background, and 3D-DLP-VC trains 8000 steps there (:data:`_ROBOT_CPU_STEPS`). Every choice's measurement: docs/VOXEL_MODELS.md and
   docs/results/2026-12-20-mimicgen-particles.md.
 * ``smoke`` — seconds: 16³, K = 8, M = 4, 4 base channels, 4 steps (tests and CI).
 """
@@ -76,6 +76,13 @@ _ROBOT_CPU: dict[str, Any] = {
     "posterior_init": "prior",  # start the offset / scale posteriors at the priors' width, not std 1
     "alpha_bias_init": 0.3,  # with a static background the particles must paint the arm: start less faint
 }
+
+
+# cpu preset, robot frames: training steps per variant (3000 elsewhere). 3D-DLP-VC's particles keep taking
+# over the cubes to about 8000 steps and gain nothing more by 15 000 (3 seeds, constant rate; a linear decay
+# over the last 2000 steps did not help: docs/results/2026-12-21-vc-budget.md). 8000 steps at batch 4 fit
+# the cpu preset's 45 minutes on one thread.
+_ROBOT_CPU_STEPS: dict[str, int] = {"rgb": 8000}
 
 
 def _robot_cpu(variant: str) -> dict[str, Any]:
@@ -151,11 +158,12 @@ def presets(preset: str, dataset: str, variant: str):
             bg_mults=(1, 1, 2, 4),
             hidden_dim=128,
         )
-        if dataset_family(dataset) == MIMICGEN:
+        robot = dataset_family(dataset) == MIMICGEN
+        if robot:
             fields.update(_robot_cpu(variant))
         model = DLP3DVoxelConfig(**fields)
         train = TrainConfig(
-            steps=3000,
+            steps=_ROBOT_CPU_STEPS.get(variant, 3000) if robot else 3000,
             batch_size=4,
             lr=3e-4,
             adam_eps=1e-6,

@@ -78,12 +78,18 @@ def test_registered_with_presets():
         assert (
             cfg.model_name == "vae" and cfg.data.resolution == {"smoke": 16, "cpu": 32, "paper": 64}[preset]
         )
-    # the baselines train on the same budget as the 3D-DLP model of their modality
+    # the baselines train on the same budget as the 3D-DLP model of their modality on the same dataset (the
+    # robot frames' 8000 cpu steps, the paper's 72 000 MimicGen steps against 18 000 on GenericShapes)
     assert get_run_config("ae", "generic-shapes-rgb", "paper").train.steps == 18000
+    assert get_run_config("ae", "mimicgen", "paper").train.steps == 72000
+    assert get_run_config("vae", "mimicgen", "cpu").train.steps == 8000
     for preset in ("cpu", "paper"):
         for base, ours, dataset in [
             ("savi", "3d-dlp-d", "generic-shapes-rgbd"),
-            ("ae", "3d-dlp-vc", "generic-shapes-occ"),
+            ("slate", "3d-dlp-d", "mimicgen-rgbd"),
+            ("ae", "3d-dlp-v", "generic-shapes-occ"),
+            ("ae", "3d-dlp-vc", "mimicgen"),
+            ("vae", "3d-dlp-v", "mimicgen-occ"),
         ]:
             b, o = get_run_config(base, dataset, preset).train, get_run_config(ours, dataset, preset).train
             assert (b.steps, b.batch_size) == (o.steps, o.batch_size)

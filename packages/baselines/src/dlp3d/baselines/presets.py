@@ -7,7 +7,8 @@ Choices (see docs/BASELINES.md for the measured costs):
   RGB-D size, networks about a quarter of the paper width.
 * ``paper`` — 64³ grids / 64×64 images, widths comparable to the 3D-DLP paper models (base CNN channels 32).
 
-Step counts and batch sizes are those of the 3D-DLP model of the same modality at the same preset.
+Step counts and batch sizes are those of the 3D-DLP model of the same modality at the same preset on the same
+dataset.
 
 Optimiser settings match the 3D-DLP models (Adam, lr 8e-5 at ``paper``) for AE/VAE; SAVi and SLATE use the
 learning rates of their papers (2e-4, 1e-4; the trainer has no per-module rates, so SLATE's dVAE shares the
@@ -33,24 +34,34 @@ def _check(preset: str) -> None:
         raise ConfigError(f"unknown preset {preset!r}; available: {', '.join(VOXEL_RESOLUTION)}")
 
 
-# Training budgets (steps, batch size): read from the 3D-DLP model of the same modality at the same preset
-# (3D-DLP-VC for voxels, 3D-DLP-D for RGB-D), so a baseline sees exactly as many training samples as ours.
+# Training budgets (steps, batch size): those of the 3D-DLP model of the same modality at the same preset ON
+# THE SAME DATASET (3D-DLP-VC for RGB voxels, 3D-DLP-V for occupancy, 3D-DLP-D for RGB-D), so a baseline sees
+# exactly as many training samples as ours (e.g. the robot frames' longer cpu budget, the paper's per-family
+# epochs). A dataset no registry knows is budgeted like the GenericShapes dataset of its modality.
 _REFERENCE_MODEL = {
     "voxels": ("3d-dlp-vc", "generic-shapes-rgb"),
+    "occupancy": ("3d-dlp-v", "generic-shapes-occ"),
     "rgbd": ("3d-dlp-d", "generic-shapes-rgbd"),
 }
 
 
-def _budget(preset: str, kind: str) -> tuple[int, int]:
+def _budget(preset: str, kind: str, dataset: str) -> tuple[int, int]:
+    from dlp3d.core.data.registry import get_dataset_spec
     from dlp3d.core.models.registry import get_model_entry
 
-    name, dataset = _REFERENCE_MODEL[kind]
-    train = get_model_entry(name).presets(preset, dataset).train
+    try:
+        spec = get_dataset_spec(dataset)
+    except KeyError:
+        spec = None
+    if kind == "voxels" and spec is not None and spec.channels == 1:
+        kind = "occupancy"
+    name, fallback = _REFERENCE_MODEL[kind]
+    train = get_model_entry(name).presets(preset, dataset if spec is not None else fallback).train
     return train.steps, train.batch_size
 
 
-def _train(preset: str, kind: str, lr: dict[str, float]) -> TrainConfig:
-    steps, batch = _budget(preset, kind)
+def _train(preset: str, kind: str, dataset: str, lr: dict[str, float]) -> TrainConfig:
+    steps, batch = _budget(preset, kind, dataset)
     if preset == "smoke":
         return TrainConfig(
             steps=steps,
@@ -122,7 +133,7 @@ def ae_presets(preset: str, dataset: str) -> RunConfig:
     vox = _is_voxel_dataset(dataset)
     return RunConfig(
         model=AEConfig(**_AE_NETS["voxels" if vox else "rgbd"][preset]),
-        train=_train(preset, "voxels" if vox else "rgbd", _AE_LR),
+        train=_train(preset, "voxels" if vox else "rgbd", dataset, _AE_LR),
         data=_data(preset, dataset, vox),
         model_name="ae",
         preset=preset,
@@ -146,7 +157,7 @@ def vae_presets(preset: str, dataset: str) -> RunConfig:
         beta = VAEConfig.beta
     return RunConfig(
         model=VAEConfig(**_AE_NETS["voxels" if vox else "rgbd"][preset], beta=beta),
-        train=_train(preset, "voxels" if vox else "rgbd", _AE_LR),
+        train=_train(preset, "voxels" if vox else "rgbd", dataset, _AE_LR),
         data=_data(preset, dataset, vox),
         model_name="vae",
         preset=preset,
@@ -166,7 +177,7 @@ def savi_presets(preset: str, dataset: str) -> RunConfig:
     _check(preset)
     return RunConfig(
         model=SAViConfig(**_SAVI_NETS[preset]),
-        train=_train(preset, "rgbd", {"smoke": 1e-3, "cpu": 4e-4, "paper": 2e-4}),
+        train=_train(preset, "rgbd", dataset, {"smoke": 1e-3, "cpu": 4e-4, "paper": 2e-4}),
         data=_data(preset, dataset, False),
         model_name="savi",
         preset=preset,
@@ -204,7 +215,7 @@ def slate_presets(preset: str, dataset: str) -> RunConfig:
     _check(preset)
     return RunConfig(
         model=SLATEConfig(**_SLATE_NETS[preset]),
-        train=_train(preset, "rgbd", {"smoke": 1e-3, "cpu": 3e-4, "paper": 1e-4}),
+        train=_train(preset, "rgbd", dataset, {"smoke": 1e-3, "cpu": 3e-4, "paper": 1e-4}),
         data=_data(preset, dataset, False),
         model_name="slate",
         preset=preset,

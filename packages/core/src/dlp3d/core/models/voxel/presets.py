@@ -21,8 +21,9 @@
   the authors' code does; with the paper's plain sum the KL terms are ignored) and ``max_scale`` 1.0 (tall
   objects span most of the normalised z range of a flat workspace). Robot frames (the ``mimicgen`` family)
   also get :data:`_ROBOT_CPU`, the fields that let the particles take the cubes and the arm instead of
-  leaving the scene to the background, and 3D-DLP-VC trains 8000 steps there (:data:`_ROBOT_CPU_STEPS`). Every choice's measurement: docs/VOXEL_MODELS.md and
-  docs/results/2026-12-20-mimicgen-particles.md.
+  leaving the scene to the background, and 3D-DLP-VC trains 8000 steps there (:data:`_ROBOT_CPU_STEPS`).
+  Every choice's measurement: docs/VOXEL_MODELS.md, docs/results/2026-12-20-mimicgen-particles.md and
+  docs/results/2026-12-21-vc-budget.md.
 * ``smoke`` — seconds: 16³, K = 8, M = 4, 4 base channels, 4 steps (tests and CI).
 """
 

@@ -11,7 +11,14 @@ there), so the labels stay what the tables show; without it, this checkout's pre
 new checksum (``dlp3d.eval.results.write_result``); files that already carry both fields, or have no config
 to label, are left as they are.
 
+``--relabel`` is for a preset that changed: it recomputes the drift of every file under the given folder
+against this checkout's presets even where the file carries one, so the rows trained under the old preset
+show what now differs (e.g. ``cpu + train.steps=3000`` once the preset trains 8000 steps) instead of
+sitting beside the new rows under one label. Only the label moves; the config key must stay what the file
+recorded (it is checked), and the metrics are untouched.
+
     python scripts/migrate_result_labels.py leaderboard/results --presets-at 9a3e18d [--dry-run]
+    python scripts/migrate_result_labels.py leaderboard/results/recon/cpu-robot-3000 --relabel
 """
 
 from __future__ import annotations
@@ -78,14 +85,17 @@ def _drift_at(rev: str, results: str) -> dict[str, list[str] | None]:
     return {str(Path(p).relative_to(Path(results).resolve())): d for p, d in by_abs.items()}
 
 
-def migrate(results: str, *, presets_at: str | None = None, dry_run: bool = False) -> list[str]:
-    """Adds the fields to every result file under ``results`` that lacks one; returns the paths changed."""
+def migrate(
+    results: str, *, presets_at: str | None = None, dry_run: bool = False, relabel: bool = False
+) -> list[str]:
+    """Adds the fields to every result file under ``results`` that lacks one (with ``relabel``: recomputes
+    them for every file); returns the paths changed."""
     from dlp3d.eval.protocols.labels import record_label_fields
     from dlp3d.eval.protocols.runner import import_plugins
     from dlp3d.eval.results import iter_results, read_result, write_result
 
     import_plugins(())  # the baselines' models and the robot datasets, as a protocol run has them
-    todo = {str(p): r for p, r in iter_results(results) if not all(k in r for k in FIELDS)}
+    todo = {str(p): r for p, r in iter_results(results) if relabel or not all(k in r for k in FIELDS)}
     if presets_at is None:
         drift = _drift_here(todo)
     else:
@@ -97,6 +107,14 @@ def migrate(results: str, *, presets_at: str | None = None, dry_run: bool = Fals
         if not fields:  # no config to label
             continue
         fields["preset_drift"] = drift[p]
+        if relabel:
+            if rec.get("config_key") not in (None, fields["config_key"]):
+                raise SystemExit(
+                    f"{p}: its config key {rec['config_key']} is not what its config hashes to now "
+                    f"({fields['config_key']}); relabel only moves the drift, so it stops here"
+                )
+            if all(rec.get(k) == fields[k] for k in FIELDS):
+                continue
         changed.append(p)
         if not dry_run:
             write_result(p, {**rec, **fields})
@@ -109,12 +127,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("results", help="a results directory (e.g. leaderboard/results)")
     ap.add_argument("--presets-at", metavar="REV", help="compute the drift with this git revision's presets")
     ap.add_argument("--dry-run", action="store_true", help="list the files it would rewrite")
+    ap.add_argument(
+        "--relabel",
+        action="store_true",
+        help="recompute the drift of every file (after a preset change), not only of files without one",
+    )
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.worker:
         _worker(a.results)
         return 0
-    paths = migrate(a.results, presets_at=a.presets_at, dry_run=a.dry_run)
+    paths = migrate(a.results, presets_at=a.presets_at, dry_run=a.dry_run, relabel=a.relabel)
     print(f"{'would rewrite' if a.dry_run else 'rewrote'} {len(paths)} result file(s)", file=sys.stderr)
     for p in paths:
         print(p)

@@ -228,3 +228,18 @@ def test_refuse_onto_a_tighter_box_matches_fusing_the_stored_images(extraction):
     # resumable: a second call finds everything done and leaves the shards as they are
     again = refuse_frames(out, dst, pmin, pmax, progress=False)
     assert again["frames"] == 7 and FrameStore(dst).manifest["shards"] == b.manifest["shards"]
+
+
+def test_refuse_with_worker_processes_writes_the_same_shards(extraction, tmp_path):
+    from dlp3d.policy.frames.refuse import crop_box, refuse_frames
+
+    _, _, out, *_ = extraction
+    pmin, pmax = crop_box("stack", "tight")
+    one = refuse_frames(out, tmp_path / "one", pmin, pmax, progress=False, resolutions=(16,))
+    two = refuse_frames(out, tmp_path / "two", pmin, pmax, progress=False, resolutions=(16,), workers=2)
+    assert one["frames"] == two["frames"] == 7
+    a, b = FrameStore(tmp_path / "one").manifest, FrameStore(tmp_path / "two").manifest
+    assert list(a["shards"]) == list(b["shards"]) == ["demo_0", "demo_1"]  # the source's order
+    assert a["shards"] == b["shards"]  # every shard's checksum equal
+    with pytest.raises(ValueError, match="workers"):
+        refuse_frames(out, tmp_path / "three", pmin, pmax, progress=False, workers=0)

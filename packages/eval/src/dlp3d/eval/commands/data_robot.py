@@ -95,7 +95,9 @@ def _run_refuse(args: argparse.Namespace) -> int:
         default_out = None
     src = Path(args.src) if args.src else frames_dir(args.root, args.task)
     out = Path(args.out) if args.out else default_out
-    s = refuse_frames(src, out, pmin, pmax, resolutions=args.resolution, progress=args.progress)
+    s = refuse_frames(
+        src, out, pmin, pmax, resolutions=args.resolution, progress=args.progress, workers=args.workers
+    )
     print(json.dumps(s, indent=2))
     return 0
 
@@ -285,6 +287,12 @@ def register(sub) -> None:
     p.add_argument("--out", default=None, help="output directory (required with --box)")
     p.add_argument(
         "--resolution", type=int, nargs="+", default=None, help="grid sizes (default: the source's)"
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="demo shards re-fused at once, one process each (default 1; the same output for any count)",
     )
     _root(p)
     p.set_defaults(_data_run=_run_refuse)

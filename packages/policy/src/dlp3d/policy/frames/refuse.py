@@ -20,6 +20,8 @@ import os
 import shutil
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -90,6 +92,10 @@ def _refuse_shard(src: Path, dst: Path, pmin, pmax, resolutions) -> tuple[str, i
     return sha256_file(dst), T
 
 
+def _refuse_shard_args(args: tuple) -> tuple[str, int]:
+    return _refuse_shard(*args)
+
+
 def refuse_frames(
     src_dir: str | os.PathLike,
     out_dir: str | os.PathLike,
@@ -98,11 +104,17 @@ def refuse_frames(
     *,
     resolutions=None,
     progress: bool = True,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Re-voxelises every frame of the extraction ``src_dir`` on the box ``[pmin, pmax)`` into ``out_dir``.
 
-    ``resolutions`` default to the source's. Returns a summary (out_dir, demos, frames, seconds).
+    ``resolutions`` default to the source's. ``workers`` > 1 re-fuses that many demo shards at once in
+    separate processes (the work is per frame and CPU-bound); every shard is the same file whatever the
+    count, and the manifest records the shards in the source's order, so the output is identical.
+    Returns a summary (out_dir, demos, frames, seconds).
     """
+    if int(workers) < 1:
+        raise ValueError(f"workers: expected a count >= 1, got {workers}")
     store = FrameStore(src_dir)
     src_m = store.manifest
     pmin = np.asarray(pmin, dtype=np.float64)
@@ -128,17 +140,27 @@ def refuse_frames(
     todo = [n for n in names if n not in manifest["shards"]]
     bar = tqdm(total=len(todo), desc=f"re-fuse {store.task}", unit="demo", disable=not progress)
     t0, n_frames = time.perf_counter(), 0
+    jobs = []
     for n in todo:
         rel = src_m["shards"][n]["file"]
         (out / rel).parent.mkdir(parents=True, exist_ok=True)
-        sha, T = _refuse_shard(store.root / rel, out / rel, pmin, pmax, resolutions)
-        manifest["shards"][n] = {"file": rel, "sha256": sha, "frames": T}
-        manifest["splits"] = {
-            s: [d for d in v if d in manifest["shards"]] for s, v in src_m["splits"].items()
-        }
-        write_manifest(out, manifest)
-        n_frames += T
-        bar.update(1)
+        jobs.append((n, rel, (store.root / rel, out / rel, pmin, pmax, resolutions)))
+    with contextlib.ExitStack() as stack:
+        if int(workers) > 1 and len(jobs) > 1:
+            pool = stack.enter_context(
+                ProcessPoolExecutor(max_workers=min(int(workers), len(jobs)), mp_context=get_context("spawn"))
+            )
+            done = pool.map(_refuse_shard_args, [a for _, _, a in jobs])
+        else:
+            done = map(_refuse_shard_args, [a for _, _, a in jobs])
+        for (n, rel, _), (sha, T) in zip(jobs, done):  # in the source's order: one manifest for any count
+            manifest["shards"][n] = {"file": rel, "sha256": sha, "frames": T}
+            manifest["splits"] = {
+                s: [d for d in v if d in manifest["shards"]] for s, v in src_m["splits"].items()
+            }
+            write_manifest(out, manifest)
+            n_frames += T
+            bar.update(1)
     bar.close()
     manifest["complete"] = len(manifest["shards"]) == len(names) and bool(src_m.get("complete", True))
     manifest["splits"] = src_m["splits"]

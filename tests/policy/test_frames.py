@@ -243,3 +243,27 @@ def test_refuse_with_worker_processes_writes_the_same_shards(extraction, tmp_pat
     assert a["shards"] == b["shards"]  # every shard's checksum equal
     with pytest.raises(ValueError, match="workers"):
         refuse_frames(out, tmp_path / "three", pmin, pmax, progress=False, workers=0)
+
+
+def test_recon_makes_the_presets_crop_from_stored_frames(extraction, tmp_path):
+    """`dlp3d-eval recon --dataset mimicgen --preset cpu` on frames without the tight crop: with generation
+    off, a skip that names the refuse command; with it on, the crop is made (no rendering) and the job
+    runs."""
+    import shutil
+
+    from dlp3d.eval.protocols.recon import plan_recon
+
+    root, src, out, *_ = extraction
+    task = tmp_path / "data" / "mimicgen" / "stack"
+    task.mkdir(parents=True)
+    shutil.copy(src, task / "demos.hdf5")
+    shutil.copytree(out, task / "frames")
+    kw = dict(data_root=str(tmp_path / "data"), record=False, progress=False)
+    plan = plan_recon(["mimicgen"], ["3d-dlp-vc"], 1, "cpu", str(tmp_path / "runs"), generate=False, **kw)
+    assert not plan.jobs and "data refuse --task stack --crop tight" in plan.skipped[0].reason
+    assert not (task / "frames-tight").exists()
+    plan = plan_recon(["mimicgen"], ["3d-dlp-vc"], 1, "cpu", str(tmp_path / "runs"), **kw)
+    assert len(plan.jobs) == 1 and ("mimicgen (tight crop)" in dict(plan.generated))
+    made = FrameStore(task / "frames-tight")
+    assert made.manifest["complete"] and made.resolutions == [32, 16]  # the stored frames' grids
+    assert FrameStore(task / "frames").manifest == FrameStore(out).manifest  # the frames kept as made

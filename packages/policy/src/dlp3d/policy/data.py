@@ -39,6 +39,7 @@ import torch
 from torch.utils.data import Dataset
 
 from dlp3d.core.data.families import MIMICGEN
+from dlp3d.core.data.format import read_manifest
 from dlp3d.core.data.registry import DatasetSpec, DatasetUnavailableError, data_root, register_dataset
 
 from .frames.images import resize_nearest, rgb_to_model_input, scale_intrinsics
@@ -312,18 +313,33 @@ def generate_mimicgen(
     resolutions=(64, 32),
     image_size: int = 128,
     progress: bool = True,
+    crops: tuple[str, ...] | list[str] = (),
 ) -> dict[str, Any]:
-    """Scripted demos (if ``demos.hdf5`` is absent) then frame extraction for ``task`` under ``root``."""
+    """Scripted demos (if ``demos.hdf5`` is absent), then frame extraction for ``task`` under ``root``
+    (resumed where it stopped), then each named workspace ``crops`` box re-fused from those frames into
+    ``<task>/frames-<crop>`` (:func:`dlp3d.policy.frames.refuse.refuse_frames`; no rendering), which the
+    datasets' ``crop`` load option reads. With ``crops`` and complete frames, the frames are kept as they
+    are (whatever settings made them) and only the crops are made."""
     from .demos.collect import collect_demos
     from .frames.extract import extract_frames
+    from .frames.refuse import crop_box, refuse_frames
 
     out = {}
     dp = demos_path(root, task)
     if not dp.exists():
         out["demos"] = collect_demos(task, n, dp, seed=seed, progress=progress)
-    out["frames"] = extract_frames(
-        dp, frames_dir(root, task), resolutions=resolutions, image_size=image_size, progress=progress
-    )
+    fd = frames_dir(root, task)
+    if crops and (fd / "manifest.json").exists() and read_manifest(fd).get("complete"):
+        out["frames"] = {"out_dir": str(fd), "kept": True}  # only a crop is missing: the frames stay as made
+    else:
+        out["frames"] = extract_frames(
+            dp, fd, resolutions=resolutions, image_size=image_size, progress=progress
+        )
+    for crop in crops:
+        pmin, pmax = crop_box(task, crop)
+        out[f"frames-{crop}"] = refuse_frames(
+            frames_dir(root, task), task_dir(root, task) / f"frames-{crop}", pmin, pmax, progress=progress
+        )
     return out
 
 

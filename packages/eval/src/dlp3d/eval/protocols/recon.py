@@ -254,8 +254,9 @@ class Planner:
         self.plan.skipped.append(Skip(what, name, reason))
 
     def datasets(self, names: list[str] | tuple[str, ...]) -> list[str]:
-        """The usable datasets among ``names``, missing ones generated first (:func:`resolve_datasets`)."""
-        return resolve_datasets(
+        """The usable datasets among ``names``, missing ones generated first (:func:`resolve_datasets`), and
+        each one's preset crop (:data:`CROP_DEFAULTS`) derived from its stored frames where it is missing."""
+        usable = resolve_datasets(
             list(names),
             self.data_root,
             generate=self.options.generate,
@@ -263,6 +264,37 @@ class Planner:
             plan=self.plan,
             no_generate_tags=self.skip_tags,
         )
+        return [ds for ds in usable if self._crop_ready(ds)]
+
+    def _crop_ready(self, dataset: str) -> bool:
+        """Whether ``dataset`` loads on the preset's crop; where it does not, the crop is made from the stored
+        frames (``spec.generate(..., crops=(crop,))``: no rendering) unless generation is off (a skip)."""
+        from dlp3d.core.data.registry import DatasetUnavailableError, data_root, get_dataset_spec
+
+        crop = CROP_DEFAULTS.get(self.preset, {}).get(dataset)
+        if crop is None:
+            return True
+        spec, root = get_dataset_spec(dataset), data_root(self.data_root)
+        res = self.generate_options.get("resolution")
+        load = {"crop": crop, **({"resolution": int(res)} if res is not None else {})}
+        try:
+            spec.load(root, "train", **load)
+            return True
+        except DatasetUnavailableError as e:
+            missing = str(e)
+        if not self.options.generate or spec.generate is None:
+            self.skip("dataset", dataset, f"the {self.preset} preset's {crop!r} crop is missing: {missing}")
+            return False
+        t = time.time()
+        print(f"making the {crop!r} crop of dataset {dataset} under {root} ...", file=sys.stderr)
+        try:
+            spec.generate(root, **_accepted(spec.generate, {**self.generate_options, "crops": (crop,)}))
+            spec.load(root, "train", **load)
+        except Exception as e:  # noqa: BLE001 — reported as a skip, like a failed generation
+            self.skip("dataset", dataset, f"making the {crop!r} crop failed: {type(e).__name__}: {e}")
+            return False
+        self.plan.generated.append((f"{dataset} ({crop} crop)", round(time.time() - t, 1)))
+        return True
 
     def model_entry(self, method: str, name: str):
         """The registry entry of ``method``; ``None`` (and a skip of ``name``) where it is not registered."""

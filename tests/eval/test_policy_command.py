@@ -129,6 +129,29 @@ def test_a_policy_result_of_another_config_or_representation_is_stale():
     ]
 
 
+def test_a_policy_result_on_a_name_now_holding_other_weights_is_stale(monkeypatch):
+    """`pretrained:3d-dlp-vc/mimicgen` re-packed with newer weights: the same name, another identity."""
+    import dlp3d.eval.protocols.policy as pp
+    from dlp3d.policy.ec_diffuser import get_policy_preset
+
+    _, train = get_policy_preset("cpu", "stack")
+    sp = pp.get_suite_preset("cpu")
+    name = "pretrained:3d-dlp-vc/mimicgen"
+    rec = {
+        "method": "3d-dlp",
+        "config": {"train": train.to_dict(), "suite_preset": sp.to_dict(), "policy": {}},
+        "extra": {"representation_checkpoint": name, "representation_identity": "6abc011f" + "0" * 56},
+    }
+    monkeypatch.setattr(pp, "representation_identity", lambda ckpt: "6abc011f" + "0" * 56)
+    assert pp.policy_result_drift(rec, "cpu", "stack", "3d-dlp", sp, name) == []
+    monkeypatch.setattr(pp, "representation_identity", lambda ckpt: "9d00e2b4" + "0" * 56)
+    assert pp.policy_result_drift(rec, "cpu", "stack", "3d-dlp", sp, name) == [
+        f"representation {name} with other weights (6abc011f, now 9d00e2b4)"
+    ]
+    older = {**rec, "extra": {"representation_checkpoint": name}}  # recorded no identity: by name only
+    assert pp.policy_result_drift(older, "cpu", "stack", "3d-dlp", sp, name) == []
+
+
 @pytest.mark.slow
 def test_policy_protocol_end_to_end_smoke_resumes_and_supersedes(tmp_path):
     """Demos → frames → 3D-DLP-VC → tokens → EC-Diffuser → live rollouts (smoke sizes, ~40 s); a rerun

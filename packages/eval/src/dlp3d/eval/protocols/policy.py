@@ -367,6 +367,14 @@ def policy_dir_name(mcfg, tcfg, rep_ckpt: str) -> str:
     checkpoint it was trained on (the resolved ``step_*`` directory's signed ``config.json`` checksum, which
     covers its weights), so a policy is never reused on another representation's tokens, and a run folder
     moved to another place or machine still finds its policies."""
+    return f"{mcfg.hash()}-{tcfg.hash()}-rep{representation_identity(rep_ckpt)[:8]}"
+
+
+def representation_identity(rep_ckpt: str) -> str:
+    """What a representation checkpoint is, whatever its name or place: the resolved ``step_*``
+    directory's signed ``config.json`` checksum (it covers the weights' checksums). A policy result records
+    it, so a name that later points at other weights (a re-packed ``pretrained:`` checkpoint) is told
+    apart."""
     from dlp3d.core.io import read_json
     from dlp3d.core.train.checkpoint import CONFIG_FILE, resolve_checkpoint
 
@@ -374,7 +382,7 @@ def policy_dir_name(mcfg, tcfg, rep_ckpt: str) -> str:
     ident = read_json(step / CONFIG_FILE).get("checksum")
     if not isinstance(ident, str) or not ident:
         raise ValueError(f"{step}: the checkpoint's {CONFIG_FILE} has no checksum (not a dlp3d checkpoint?)")
-    return f"{mcfg.hash()}-{tcfg.hash()}-rep{ident[:8]}"
+    return ident
 
 
 def policy_dir(parent: Path, mcfg, tcfg, rep_ckpt: str) -> Path:
@@ -798,12 +806,14 @@ def run_task_method(
     if ov["representation"]:  # the representation's own --set fields (absent: its preset): labels and keys
         cfg_dict["representation"] = {"overrides": list(ov["representation"])}
     train_rev = checkpoint_revision(res.checkpoint)
+    rep_ident = representation_identity(rep_ckpt) if rep_ckpt else None
 
     def on_seed(r) -> None:
         per = {"success_rate_pct": [100.0 * s for s in r.successes], "episode_steps": r.steps}
         per.update(stage_progress(task, r.episodes))
         extra = {
             "representation_checkpoint": rep_ckpt,
+            "representation_identity": rep_ident,  # None: state tokens, no representation
             "text_encoder": TEXT_ENCODER_NONE,
             "n_rollouts": rcfg.n_rollouts,
             "max_steps": rcfg.max_steps,
@@ -977,12 +987,17 @@ def policy_result_drift(
     suite preset (:func:`policy_config_drift`, compared with this run's configs: a run with a custom
     ``suite_preset`` or ``--set`` overrides compares with those; ``rep_overrides``: this run's
     representation ``--set`` fields), another representation checkpoint than
-    the one given with ``--representation``, or (``workspace``: this run's, :func:`policy_workspace`)
-    another workspace box than the result's (recorded in ``extra.workspace``; none recorded: the task's)."""
+    the one given with ``--representation`` (by name, and by :func:`representation_identity` where the
+    result recorded it: a name re-packed with other weights), or (``workspace``: this run's,
+    :func:`policy_workspace`) another workspace box than the result's (recorded in ``extra.workspace``; none recorded: the task's)."""
     why = list(policy_config_drift(rec, preset, task, sp, model, train, rep_overrides) or [])
     was_rep = (rec.get("extra") or {}).get("representation_checkpoint")
-    if given_rep is not None and get_method(method).tokens == "particles" and was_rep != str(given_rep):
-        why.append(f"representation {was_rep}")
+    was_ident = (rec.get("extra") or {}).get("representation_identity")  # absent in older results
+    if given_rep is not None and get_method(method).tokens == "particles":
+        if was_rep != str(given_rep):
+            why.append(f"representation {was_rep}")
+        elif was_ident and was_ident != (now_ident := representation_identity(str(given_rep))):
+            why.append(f"representation {was_rep} with other weights ({was_ident[:8]}, now {now_ident[:8]})")
     if workspace is not None:  # a result written before the box was recorded used the task's box
         from dlp3d.policy.workspace import Workspace, task_workspace
 

@@ -989,7 +989,8 @@ def policy_result_drift(
     representation ``--set`` fields), another representation checkpoint than
     the one given with ``--representation`` (by name, and by :func:`representation_identity` where the
     result recorded it: a name re-packed with other weights), or (``workspace``: this run's,
-    :func:`policy_workspace`) another workspace box than the result's (recorded in ``extra.workspace``; none recorded: the task's)."""
+    :func:`policy_workspace`) another workspace box than the result's (recorded in ``extra.workspace``;
+    none recorded: the task's)."""
     why = list(policy_config_drift(rec, preset, task, sp, model, train, rep_overrides) or [])
     was_rep = (rec.get("extra") or {}).get("representation_checkpoint")
     was_ident = (rec.get("extra") or {}).get("representation_identity")  # absent in older results

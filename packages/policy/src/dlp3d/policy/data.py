@@ -311,7 +311,7 @@ def generate_mimicgen(
     n: int = 50,
     seed: int = 0,
     resolutions=(64, 32),
-    image_size: int = 128,
+    capture_size: int = 128,
     progress: bool = True,
     crops: tuple[str, ...] | list[str] = (),
 ) -> dict[str, Any]:
@@ -319,7 +319,12 @@ def generate_mimicgen(
     (resumed where it stopped), then each named workspace ``crops`` box re-fused from those frames into
     ``<task>/frames-<crop>`` (:func:`dlp3d.policy.frames.refuse.refuse_frames`; no rendering), which the
     datasets' ``crop`` load option reads. With ``crops`` and complete frames, the frames are kept as they
-    are (whatever settings made them) and only the crops are made."""
+    are (whatever settings made them) and only the crops are made.
+
+    ``capture_size`` is the cameras' image size (the RGB-D dataset ``mimicgen-rgbd`` is loaded resized from
+    it). It is deliberately not called ``image_size``: the protocols hand every generator their preset's
+    ``image_size`` for the synthetic RGB-D scenes (64 at cpu), which must not change the robot captures that
+    every robot dataset, and the leaderboard rows, are made from."""
     from .demos.collect import collect_demos
     from .frames.extract import extract_frames
     from .frames.refuse import crop_box, refuse_frames
@@ -333,7 +338,7 @@ def generate_mimicgen(
         out["frames"] = {"out_dir": str(fd), "kept": True}  # only a crop is missing: the frames stay as made
     else:
         out["frames"] = extract_frames(
-            dp, fd, resolutions=resolutions, image_size=image_size, progress=progress
+            dp, fd, resolutions=resolutions, image_size=capture_size, progress=progress
         )
     for crop in crops:
         pmin, pmax = crop_box(task, crop)

@@ -111,7 +111,7 @@ def _run_mimicgen(args: argparse.Namespace) -> int:
         n=args.n,
         seed=args.seed,
         resolutions=args.resolution,
-        image_size=args.image_size,
+        capture_size=args.image_size,
         progress=args.progress,
     )
     print(json.dumps(s, indent=2))

@@ -35,7 +35,10 @@ FAMILY = {
     "shapenet-scenes-occ": "shapenet-scenes",
 }
 
-# {dataset: {model: (smoke, cpu, paper)}}
+# {dataset: {model: (smoke, cpu, paper)}}. Two preset changes since the families were introduced moved keys:
+# 3D-DLP-VC on robot frames trains 8000 cpu steps (ba1c1e6: mimicgen, mimicgen-occ cpu), and AE / VAE take
+# the budget of the 3D-DLP model of their modality on the same dataset (b833461: their paper keys off
+# GenericShapes, and their mimicgen cpu keys).
 RUN_KEYS = {
     "2d-generic-shapes": {
         "2d-dlp": ("82b054cc987c", "420b5c01eac7", "78a3484da4ea"),
@@ -67,15 +70,15 @@ RUN_KEYS = {
     },
     "mimicgen": {
         "3d-dlp-v": ("4513f8d3aae9", "7523568926d6", "243c716aa991"),
-        "3d-dlp-vc": ("6ec5c18b8e49", "4ed66523e05a", "4d7cbf47a946"),
-        "ae": ("80a1a3cea230", "8c57b5b8c92c", "4ab4eec225bb"),
-        "vae": ("89c55baf389c", "a51fd5dd513e", "6eb91b3476b7"),
+        "3d-dlp-vc": ("6ec5c18b8e49", "6e3374166358", "4d7cbf47a946"),
+        "ae": ("80a1a3cea230", "efeacce3eced", "2b92ba240736"),
+        "vae": ("89c55baf389c", "145f23f367d5", "10f72714ad4f"),
     },
     "mimicgen-occ": {
         "3d-dlp-v": ("4b2aefa8f436", "5d163451382b", "ce80d9f36375"),
-        "3d-dlp-vc": ("14f546d410e7", "3aefd91a387c", "d49ce3476746"),
-        "ae": ("714c74df320b", "9f2d354a83dd", "27ad2e74b286"),
-        "vae": ("de049a56c33f", "285c06af6d4a", "c8ad116f581f"),
+        "3d-dlp-vc": ("14f546d410e7", "872abd88cb4f", "d49ce3476746"),
+        "ae": ("714c74df320b", "9f2d354a83dd", "a209e9916a48"),
+        "vae": ("de049a56c33f", "285c06af6d4a", "bf3e5654667a"),
     },
     "mimicgen-rgbd": {
         "2d-dlp": ("92e585566289", "97f6a3ca68ed", "589d0170bc19"),
@@ -88,8 +91,8 @@ RUN_KEYS = {
     "rgbd-scenes-v2": {
         "3d-dlp-v": ("ad7cb434382e", "8b574852e425", "86cb9ff761f0"),
         "3d-dlp-vc": ("ccf269b9f323", "0e536bdad0e3", "b47c9b068e86"),
-        "ae": ("d6be210f66a7", "7ad92691f2d9", "829f81ee40d7"),
-        "vae": ("9ccd2b4b4c64", "da790816e588", "575dd7a096af"),
+        "ae": ("d6be210f66a7", "7ad92691f2d9", "b759bf2251a1"),
+        "vae": ("9ccd2b4b4c64", "da790816e588", "de99503d5e03"),
     },
     "rlbench": {
         "3d-dlp-v": ("d7f877addbf2", "6715f08e4d61", "b16acf31d6cf"),
@@ -100,20 +103,20 @@ RUN_KEYS = {
     "robosuite-objects": {
         "3d-dlp-v": ("3e7241c6aaa9", "2dcf1a9c0c83", "28f128441b0e"),
         "3d-dlp-vc": ("2513f91c9a8a", "750ed68bdd56", "c67677615e70"),
-        "ae": ("bd27b2ad530b", "431b69f9ce25", "b4f7f47afafe"),
-        "vae": ("e30edb1ea909", "57245bae539c", "98a1fb58782c"),
+        "ae": ("bd27b2ad530b", "431b69f9ce25", "0bede7e9884d"),
+        "vae": ("e30edb1ea909", "57245bae539c", "2a289f376314"),
     },
     "shapenet-scenes": {
         "3d-dlp-v": ("6ab447f638ce", "4f62c816337d", "4113e78d509f"),
         "3d-dlp-vc": ("be067a91a7c0", "5bcac48d6fec", "b40140bdf57f"),
-        "ae": ("6a07d5961916", "fa506d0ef2cb", "265b34c6525d"),
-        "vae": ("f027f8c69f60", "43785cfddb09", "b8454a790e52"),
+        "ae": ("6a07d5961916", "fa506d0ef2cb", "f145bc33db1d"),
+        "vae": ("f027f8c69f60", "43785cfddb09", "b92681be07e2"),
     },
     "shapenet-scenes-occ": {
         "3d-dlp-v": ("8af119d8b316", "c5a47cce098c", "7f5f7e057481"),
         "3d-dlp-vc": ("4be3b32af152", "20d12ae12018", "acad4dee789a"),
-        "ae": ("b7ff23c8cde2", "46587d403932", "541be2d2a15a"),
-        "vae": ("a6d2ea5c54f2", "054a1f2431b2", "ccb40ea5471c"),
+        "ae": ("b7ff23c8cde2", "46587d403932", "928f25d79aae"),
+        "vae": ("a6d2ea5c54f2", "054a1f2431b2", "f28ff55d54af"),
     },
 }
 

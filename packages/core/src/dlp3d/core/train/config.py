@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 from dlp3d.core.config import Config, ConfigError, _from_dict, config_hash, doc, to_dict, upgrade_dict
 from dlp3d.core.train.schedule import LR_SCHEDULES, lr_at
@@ -116,16 +116,19 @@ class TrainConfig(Config):
                 f"TrainConfig.device: expected 'auto', 'cpu', 'cuda' or 'cuda:N', got {self.device!r}"
             )
 
+    #: field -> keyword of :func:`dlp3d.core.train.schedule.lr_at`: the fields that make the schedule
+    SCHEDULE_ARGS: ClassVar[dict[str, str]] = {
+        "lr": "lr",
+        "steps": "steps",
+        "lr_schedule": "schedule",
+        "warmup_steps": "warmup_steps",
+        "lr_min": "lr_min",
+        "lr_decay_steps": "decay_steps",
+    }
+
     def schedule(self) -> dict[str, Any]:
         """This run's learning-rate schedule as keywords of :func:`dlp3d.core.train.schedule.lr_at`."""
-        return {
-            "lr": self.lr,
-            "steps": self.steps,
-            "schedule": self.lr_schedule,
-            "warmup_steps": self.warmup_steps,
-            "lr_min": self.lr_min,
-            "decay_steps": self.lr_decay_steps,
-        }
+        return {arg: getattr(self, field) for field, arg in self.SCHEDULE_ARGS.items()}
 
     def lr_at(self, step: int) -> float:
         """The learning rate of optimisation step ``step`` (0-based)."""

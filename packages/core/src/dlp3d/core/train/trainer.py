@@ -56,7 +56,7 @@ from dlp3d.core.train.checkpoint import (
     save_checkpoint,
     unflatten_optimizer,
 )
-from dlp3d.core.train.config import RESULT_INVARIANT_FIELDS, DatasetInfo, RunConfig
+from dlp3d.core.train.config import RESULT_INVARIANT_FIELDS, DatasetInfo, RunConfig, TrainConfig
 from dlp3d.core.train.schedule import lr_at, same_lr_history
 
 __all__ = [
@@ -84,14 +84,7 @@ RESUMABLE_CHANGES = RESULT_INVARIANT_FIELDS | {
 # Fields that change a run only through its learning-rate schedule: a resume under changed values is accepted
 # where every step before the checkpoint had the same rate (so the run is the one a fresh start would give),
 # e.g. a constant-rate run finished with a 'wsd' decay, or a longer constant run.
-SCHEDULE_FIELDS = {
-    "train.lr": "lr",
-    "train.steps": "steps",
-    "train.lr_schedule": "schedule",
-    "train.warmup_steps": "warmup_steps",
-    "train.lr_min": "lr_min",
-    "train.lr_decay_steps": "decay_steps",
-}
+SCHEDULE_FIELDS = {f"train.{field}": arg for field, arg in TrainConfig.SCHEDULE_ARGS.items()}
 
 
 class NonFiniteError(FloatingPointError):

@@ -38,3 +38,47 @@ def test_policy_help_documents_the_default():
     sub = build_parser()._subparsers._group_actions[0].choices["policy"]
     text = " ".join(sub.format_help().split())
     assert "<out>/data for --preset smoke" in text and "nothing outside --out" in text
+
+
+def test_policy_data_folder_names_its_demos(tmp_path):
+    """The folder says how many demos and how much DART noise it holds, so a changed preset or a
+    ``--set suite.n_demos`` never reads another run's demonstrations."""
+    from dlp3d.eval.protocols.policy import get_suite_preset, suite_preset_with
+
+    cpu = get_suite_preset("cpu")
+    assert preset_data_root(tmp_path, "cpu") == tmp_path / f"policy-cpu-n{cpu.n_demos}-noise{cpu.demo_noise:g}"
+    assert preset_data_root(tmp_path, "cpu", cpu) == preset_data_root(tmp_path, "cpu")
+    fewer = suite_preset_with("cpu", ["suite.n_demos=20", "suite.demo_noise=0"])
+    assert preset_data_root(tmp_path, "cpu", fewer) == tmp_path / "policy-cpu-n20"
+    assert preset_data_root(tmp_path, "smoke") == tmp_path / "policy-smoke-n3"
+
+
+def _scripted_demos(path: Path, demos: int, noise: float) -> Path:
+    import json
+
+    import h5py
+    import numpy as np
+
+    with h5py.File(path, "w") as f:
+        g = f.create_group("data")
+        g.attrs["env_args"] = json.dumps({"env_name": "Stack", "env_kwargs": {}})
+        g.attrs["dlp3d_summary"] = json.dumps({"task": "stack", "demos": demos, "seed": 0, "noise": noise})
+        g.create_group("demo_0").create_dataset("actions", data=np.zeros((2, 7), np.float32))
+    return path
+
+
+def test_demos_of_another_count_or_noise_are_refused_untouched(tmp_path):
+    import pytest
+
+    from dlp3d.core.config import ConfigError
+    from dlp3d.eval.protocols.policy import check_demos, suite_preset_with
+
+    sp = suite_preset_with("cpu", ["suite.n_demos=200", "suite.demo_noise=0.1"])
+    check_demos(_scripted_demos(tmp_path / "ok.hdf5", 200, 0.1), sp)  # the preset's: accepted
+    check_demos(_scripted_demos(tmp_path / "more.hdf5", 250, 0.1), sp)  # more than needed: the first 200
+    for name, n, noise in (("few.hdf5", 20, 0.1), ("clean.hdf5", 200, 0.0)):
+        f = _scripted_demos(tmp_path / name, n, noise)
+        before = f.read_bytes()
+        with pytest.raises(ConfigError, match=f"holds {n} scripted demos with demo_noise={noise:g}.*needs 200"):
+            check_demos(f, sp)
+        assert f.read_bytes() == before

@@ -366,3 +366,26 @@ def test_policy_table_shows_the_heldout_action_fit_where_results_have_one(tmp_pa
     assert "| held-out action_fit ↓ (ours) |" in md
     row = next(line for line in md.splitlines() if line.startswith("| stack | 3D-DLP | stack / smoke"))
     assert "| 0.520 ± 0.028 |" in row  # mean ± std of 0.50 and 0.54
+
+
+def test_policies_on_two_representations_are_two_rows(tmp_path):
+    """One policy config on two representation checkpoints (a re-packed ``pretrained:`` name) is two rows,
+    each labelled with its representation's identity; an older result that recorded no identity is
+    told by its policy folder's ``-rep<checksum>`` suffix."""
+    ok = {"success_rate_pct": [100.0], "episode_steps": [100]}
+    bad = {"success_rate_pct": [0.0], "episode_steps": [500]}
+    old_ckpt = "checkpoints/stack/policy-3d-dlp/aaaa-bbbb-rep6abc011f/checkpoints/step_00010000"
+    for seed in (42, 123):
+        _write_policy_record(tmp_path / "runs" / "old", seed, per_sample=bad, checkpoint=old_ckpt)
+        _write_policy_record(
+            tmp_path / "runs" / "new", seed, per_sample=ok, extra={"representation_identity": "750d7759" * 8}
+        )
+    build_leaderboard(tmp_path / "runs", tmp_path / "lb")
+    rows = [
+        line
+        for line in (tmp_path / "lb" / "policy_mimicgen12.md").read_text().splitlines()
+        if line.startswith("| stack | 3D-DLP |")
+    ]
+    assert len(rows) == 2
+    assert any("stack @rep6abc011f / smoke | 2 | 0.0 ± 0.0" in r for r in rows)
+    assert any("stack @rep750d7759 / smoke | 2 | 100.0 ± 0.0" in r for r in rows)

@@ -4,7 +4,13 @@ import pytest
 
 from dlp3d.core.config import ConfigError
 from dlp3d.eval.cli import main
-from dlp3d.eval.protocols.policy import PAPER_METHOD, SUITES, get_suite_preset, run_policy_protocol
+from dlp3d.eval.protocols.policy import (
+    PAPER_METHOD,
+    SUITES,
+    get_suite_preset,
+    preset_data_root,
+    run_policy_protocol,
+)
 
 
 def test_rlbench10_fails_up_front(tmp_path, capsys):
@@ -205,18 +211,18 @@ def test_policy_overrides_reach_the_configs_the_folder_key_and_the_stale_check(t
         suite_preset_with,
     )
 
-    sets = ["policy.train.steps=7", "policy.model.n_layers=2", "suite.n_rollouts=10", "train.steps=50"]
+    sets = ["policy.train.steps=7", "policy.model.n_layers=2", "suite.n_rollouts=7", "train.steps=50"]
     assert split_overrides(sets) == {
         "representation": ["train.steps=50"],
         "model": ["n_layers=2"],
         "train": ["steps=7"],
-        "suite": ["n_rollouts=10"],
+        "suite": ["n_rollouts=7"],
     }
     m0, t0 = policy_configs("oracle", "cpu", "stack")
     m1, t1 = policy_configs("oracle", "cpu", "stack", sets)
     assert (t1.steps, m1.n_layers, t1.lr) == (7, 2, t0.lr)
     sp = suite_preset_with("cpu", sets)
-    assert sp.n_rollouts == 10 and sp.n_demos == get_suite_preset("cpu").n_demos
+    assert sp.n_rollouts == 7 and sp.n_demos == get_suite_preset("cpu").n_demos
     demos = tmp_path / "demos.hdf5"
     demos.write_bytes(b"not really hdf5, only fingerprinted")
     k0 = state_policy_dir(tmp_path, m0, t0, demos, 20)
@@ -240,13 +246,13 @@ def test_policy_overrides_reach_the_configs_the_folder_key_and_the_stale_check(t
     base = get_suite_preset("cpu")
     assert policy_result_drift(rec, "cpu", "stack", "oracle", base, None, m0, t0) == [
         "policy.n_layers=2",
-        "suite_preset.n_rollouts=10",
+        "suite_preset.n_rollouts=7",
         "train.steps=7",
     ]
     labels = policy_label_fields(rec["config"], method="oracle", preset="cpu", task="stack")
     assert labels["preset_drift"] == [
         "policy.n_layers=2",
-        "suite_preset.n_rollouts=10",
+        "suite_preset.n_rollouts=7",
         "train.steps=7",
     ]
 
@@ -261,7 +267,8 @@ def test_oracle_end_to_end_smoke_with_heldout_fit(tmp_path):
     sets = ["policy.train.heldout_demos=1", "policy.train.lr_schedule=cosine", "policy.train.warmup_steps=5"]
     kw = dict(out=tmp_path / "out", data_root=tmp_path / "data", progress=False, overrides=sets)
     assert run_policy_protocol("mimicgen12", ["stack"], ["oracle"], "smoke", **kw) == 0
-    assert not (tmp_path / "data" / "policy-smoke" / "mimicgen" / "stack" / "frames").exists()
+    task_data = preset_data_root(tmp_path / "data", "smoke") / "mimicgen" / "stack"
+    assert (task_data / "demos.hdf5").is_file() and not (task_data / "frames").exists()
     files = sorted(p for p, _ in iter_results(tmp_path / "out" / "results"))
     rec = read_result(files[0])
     assert rec["method"] == "oracle" and "not in the paper" in rec["paper_method"]

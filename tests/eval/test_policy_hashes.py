@@ -2,7 +2,9 @@
 (``policy_dir``, ``state_policy_dir``, ``<model hash>-<train hash>``) and the results' ``config_hash``, so a
 refactor that changes one would orphan every trained policy and committed result.
 
-The values were computed on the code before the policy interface / registry refactor (issue 22)."""
+The values were computed on the code before the policy interface / registry refactor (issue 22). The EC-Diffuser
+``cpu`` training hash moved once on purpose, when that preset became the converging learner (2026-12-21:
+``2cb002370315`` -> ``7799df196f35``, the hash of the committed 10 000-step rows, whose folders it reuses)."""
 
 import pytest
 
@@ -12,27 +14,27 @@ PINNED = {
     ("3d-dlp", "smoke", "stack"): "3a8e3a062356-b4f2234f6904",
     ("3d-dlp", "smoke", "threading"): "3a8e3a062356-b4f2234f6904",
     ("3d-dlp", "smoke", "kitchen"): "3a8e3a062356-b4f2234f6904",
-    ("3d-dlp", "cpu", "stack"): "836c046b4b50-2cb002370315",
-    ("3d-dlp", "cpu", "threading"): "9379ff70d633-2cb002370315",
-    ("3d-dlp", "cpu", "kitchen"): "7c72d8dc232c-2cb002370315",
+    ("3d-dlp", "cpu", "stack"): "836c046b4b50-7799df196f35",
+    ("3d-dlp", "cpu", "threading"): "9379ff70d633-7799df196f35",
+    ("3d-dlp", "cpu", "kitchen"): "7c72d8dc232c-7799df196f35",
     ("3d-dlp", "paper", "stack"): "6e3e06921c2c-aa3e89335d61",
     ("3d-dlp", "paper", "threading"): "a01a61555e2f-aa3e89335d61",
     ("3d-dlp", "paper", "kitchen"): "5df0bf47782d-aa3e89335d61",
     ("2d-dlp", "smoke", "stack"): "3a8e3a062356-b4f2234f6904",
     ("2d-dlp", "smoke", "threading"): "3a8e3a062356-b4f2234f6904",
     ("2d-dlp", "smoke", "kitchen"): "3a8e3a062356-b4f2234f6904",
-    ("2d-dlp", "cpu", "stack"): "836c046b4b50-2cb002370315",
-    ("2d-dlp", "cpu", "threading"): "9379ff70d633-2cb002370315",
-    ("2d-dlp", "cpu", "kitchen"): "7c72d8dc232c-2cb002370315",
+    ("2d-dlp", "cpu", "stack"): "836c046b4b50-7799df196f35",
+    ("2d-dlp", "cpu", "threading"): "9379ff70d633-7799df196f35",
+    ("2d-dlp", "cpu", "kitchen"): "7c72d8dc232c-7799df196f35",
     ("2d-dlp", "paper", "stack"): "6e3e06921c2c-aa3e89335d61",
     ("2d-dlp", "paper", "threading"): "a01a61555e2f-aa3e89335d61",
     ("2d-dlp", "paper", "kitchen"): "5df0bf47782d-aa3e89335d61",
     ("2d-dlp-mv", "smoke", "stack"): "3a8e3a062356-b4f2234f6904",
     ("2d-dlp-mv", "smoke", "threading"): "3a8e3a062356-b4f2234f6904",
     ("2d-dlp-mv", "smoke", "kitchen"): "3a8e3a062356-b4f2234f6904",
-    ("2d-dlp-mv", "cpu", "stack"): "836c046b4b50-2cb002370315",
-    ("2d-dlp-mv", "cpu", "threading"): "9379ff70d633-2cb002370315",
-    ("2d-dlp-mv", "cpu", "kitchen"): "7c72d8dc232c-2cb002370315",
+    ("2d-dlp-mv", "cpu", "stack"): "836c046b4b50-7799df196f35",
+    ("2d-dlp-mv", "cpu", "threading"): "9379ff70d633-7799df196f35",
+    ("2d-dlp-mv", "cpu", "kitchen"): "7c72d8dc232c-7799df196f35",
     ("2d-dlp-mv", "paper", "stack"): "6e3e06921c2c-aa3e89335d61",
     ("2d-dlp-mv", "paper", "threading"): "a01a61555e2f-aa3e89335d61",
     ("2d-dlp-mv", "paper", "kitchen"): "5df0bf47782d-aa3e89335d61",
@@ -48,9 +50,9 @@ PINNED = {
     ("oracle", "smoke", "stack"): "3a8e3a062356-b4f2234f6904",
     ("oracle", "smoke", "threading"): "3a8e3a062356-b4f2234f6904",
     ("oracle", "smoke", "kitchen"): "3a8e3a062356-b4f2234f6904",
-    ("oracle", "cpu", "stack"): "836c046b4b50-2cb002370315",
-    ("oracle", "cpu", "threading"): "9379ff70d633-2cb002370315",
-    ("oracle", "cpu", "kitchen"): "7c72d8dc232c-2cb002370315",
+    ("oracle", "cpu", "stack"): "836c046b4b50-7799df196f35",
+    ("oracle", "cpu", "threading"): "9379ff70d633-7799df196f35",
+    ("oracle", "cpu", "kitchen"): "7c72d8dc232c-7799df196f35",
     ("oracle", "paper", "stack"): "6e3e06921c2c-aa3e89335d61",
     ("oracle", "paper", "threading"): "a01a61555e2f-aa3e89335d61",
     ("oracle", "paper", "kitchen"): "5df0bf47782d-aa3e89335d61",

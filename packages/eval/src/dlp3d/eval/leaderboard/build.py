@@ -24,6 +24,7 @@ import csv
 import io
 import math
 import os
+import re
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -133,9 +134,29 @@ def preset_label(r: dict[str, Any]) -> str:
     return r["preset"] + (" + " + ", ".join(ov) if ov else "")
 
 
+_TOKEN_SOURCE = re.compile(r"-(rep[0-9a-f]{8}|state[0-9a-f]{8})")
+
+
+def input_identity(r: dict[str, Any]) -> str:
+    """What a result was computed from, beyond its config: the dataset's ``data_checksum``, or for a policy
+    result the source of its tokens — ``rep<8 hex>`` (the representation checkpoint's identity, recorded
+    in ``extra.representation_identity`` or, in older results, in the policy folder's name) or
+    ``state<8 hex>`` (the demos file of an oracle policy). Two policies of one config on different
+    representations are two rows, never one mean. ``""``: unknown."""
+    if r.get("data_checksum"):
+        return str(r["data_checksum"])
+    ident = (r.get("extra") or {}).get("representation_identity")
+    if ident:
+        return f"rep{str(ident)[:8]}"
+    if r.get("protocol") == "policy" and (m := _TOKEN_SOURCE.search(str(r.get("checkpoint") or ""))):
+        return m.group(1)
+    return ""
+
+
 def aggregate(results: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:
     """Groups result records by (table, paper_dataset, paper_method, setting, dataset, method, preset label,
-    data checksum, config key): runs on differently generated data (another camera, another seed) or of
+    :func:`input_identity`, config key): runs on differently generated data (another camera, another seed) or
+    policies on different representations, or of
     different configs under one label (a preset that changed between them: their ``config_key`` differs)
     are never averaged.
 
@@ -152,7 +173,7 @@ def aggregate(results: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:
             r["dataset"],
             r["method"],
             preset_label(r),
-            r.get("data_checksum") or "",
+            input_identity(r),
             r.get("config_key") or "",
         )
         groups[key].setdefault(int(r["seed"]), r)
@@ -223,14 +244,21 @@ def _render(
         key=lambda k: (k[1], k[2], k[3], k[4], k[5], PRESET_ORDER.get(k[6], 9), k[6], k[7], k[8]),
     )
     rows += [((k[1], k[2], k[3]), k) for k in rest]
-    checksums: dict[str, set[str]] = defaultdict(set)
+    def tokens(k: tuple) -> bool:  # a policy's token source (input_identity), not a data checksum
+        return k[7].startswith(("rep", "state"))
+
+    def mix_key(k: tuple) -> tuple:  # data versions mix per dataset; token sources per dataset and method
+        return (k[4], k[5]) if tokens(k) else (k[4],)
+
+    checksums: dict[tuple, set[str]] = defaultdict(set)
     config_keys: dict[tuple, set[str]] = defaultdict(set)
     for k in ours:
-        checksums[k[4]].add(k[7])
+        checksums[mix_key(k)].add(k[7])
         config_keys[k[1:8]].add(k[8])
 
-    def data_cell(k: tuple) -> str:  # the data checksum is shown only where a table mixes two versions
-        return k[4] + (f" @{k[7][:8] or '?'}" if len(checksums[k[4]]) > 1 else "")
+    def data_cell(k: tuple) -> str:  # the data's identity is shown only where a table mixes two versions
+        ident = k[7] if tokens(k) else k[7][:8]
+        return k[4] + (f" @{ident or '?'}" if len(checksums[mix_key(k)]) > 1 else "")
 
     def preset_cell(k: tuple) -> str:  # the config key is shown only where one label has two configs
         return k[6] + (f" @{k[8][:8] or '?'}" if len(config_keys[k[1:8]]) > 1 else "")

@@ -2,7 +2,7 @@
 
 For every (task, method) of a suite (methods: :data:`dlp3d.policy.methods.POLICY_METHODS`):
 
-1. **demonstrations and frames** (``mimicgen12``): ``<data_root>/policy-<preset>/mimicgen/<task>/demos.hdf5``
+1. **demonstrations and frames** (``mimicgen12``): ``<data_root>/policy-<preset>-n<demos>[-noise<std>]/mimicgen/<task>/demos.hdf5``
    (``data_root``: the given one; for ``smoke`` by default ``<out>/data``, else $DLP3D_DATA or ./data)
    (scripted, :func:`dlp3d.policy.demos.collect_demos`) and ``frames/`` (fused voxel + RGB-D frames,
    :func:`dlp3d.policy.frames.extract.extract_frames`) — generated when missing (tasks that exist only in the
@@ -63,6 +63,7 @@ __all__ = [
     "TEXT_ENCODER_NONE",
     "protocol_data_root",
     "preset_data_root",
+    "check_demos",
     "representation_run_config",
     "policy_dir_name",
     "policy_dir",
@@ -150,10 +151,11 @@ def get_suite_preset(preset: str) -> PolicySuitePreset:
     """Sizes of a named preset.
 
     - ``smoke``: minutes; 3 demos, 16³, 1 rollout of 16 steps per seed (tests, CI).
-    - ``cpu``: one task × one method in about an hour on 2 CPU cores: 20 scripted demos (≈ 2200 frames),
-      32³ grids, 128² captures (2D models get them resized to their 64²), 5 rollouts per seed (15 per method
-      over the 3 seeds, 500 steps max each); per-seed rates over 5 episodes are coarse (steps of 20 points),
-      so ``--set suite.n_rollouts=10`` for rows that matter. Stage costs: docs/POLICY.md.
+    - ``cpu``: one task × one method in under two hours on one CPU thread: 200 scripted demos with DART
+      noise 0.1 on the executed arm actions (clean labels; ≈ 22 000 frames, the policy preset holds the last
+      10 out), 32³ grids, 128² captures (2D models get them resized to their 64²), 10 rollouts per seed (30
+      per method over the 3 seeds, 500 steps max each). 20 noise-free demos (the preset before 2026-12-21)
+      left even ground-truth tokens at 1 / 15. Stage costs: docs/POLICY.md.
     - ``paper``: the paper's counts (200 demos, 64³, 50 rollouts per seed).
     """
     if preset == "smoke":  # the probe of 3 demos' tokens is recorded, not a gate
@@ -161,7 +163,9 @@ def get_suite_preset(preset: str) -> PolicySuitePreset:
             n_demos=3, resolution=16, image_size=64, n_rollouts=1, max_steps=16, probe_max_error=0.0
         )
     if preset == "cpu":
-        return PolicySuitePreset(n_demos=20, resolution=32, image_size=128, n_rollouts=5, max_steps=500)
+        return PolicySuitePreset(
+            n_demos=200, resolution=32, image_size=128, n_rollouts=10, max_steps=500, demo_noise=0.1
+        )
     if preset == "paper":
         return PolicySuitePreset()
     raise ConfigError(f"unknown preset {preset!r}; choose smoke, cpu or paper")
@@ -186,22 +190,38 @@ def protocol_data_root(preset: str, out: str | Path, data_root: str | Path | Non
 
 def preset_data_root(data_root: Path, preset: str, sp: PolicySuitePreset | None = None) -> Path:
     """Data root of one preset's demos and frames (the ``mimicgen`` datasets' layout under it):
-    ``policy-<preset>``, or ``policy-<preset>-n<demos>[-noise<std>]`` for a suite preset whose
-    demonstrations differ from the named preset's (``--set suite.n_demos=...``), so that data is never
-    mixed with the preset's."""
-    base = data_root / f"policy-{preset}"
-    if sp is None:
-        return base
-    ref = get_suite_preset(preset)
-    if (sp.n_demos, sp.demo_noise) == (ref.n_demos, ref.demo_noise):
-        return base
-    return base.with_name(
-        base.name + f"-n{sp.n_demos}" + (f"-noise{sp.demo_noise:g}" if sp.demo_noise else "")
-    )
+    ``policy-<preset>-n<demos>[-noise<std>]`` (``sp``: the run's suite preset, default the named one's), so
+    demonstrations of another count or noise — a ``--set suite.n_demos=...``, or a preset that changed — are
+    never mixed with or mistaken for these (:func:`check_demos` guards files from elsewhere too)."""
+    sp = sp or get_suite_preset(preset)
+    name = f"policy-{preset}-n{sp.n_demos}" + (f"-noise{sp.demo_noise:g}" if sp.demo_noise else "")
+    return data_root / name
+
+
+def check_demos(src: Path, sp: PolicySuitePreset) -> None:
+    """Refuses a scripted demonstrations file that is not the suite preset's: fewer demos than
+    ``sp.n_demos`` or another DART noise than ``sp.demo_noise`` (read from the collector's
+    ``dlp3d_summary``; a file without one, e.g. an official MimicGen file given with ``--demos``, is taken as
+    it is). Raises :class:`ConfigError` naming both and what to do; nothing is written or removed."""
+    from dlp3d.policy.demos.hdf5 import DemoFile
+
+    with DemoFile(src) as df:
+        raw = df.attrs.get("dlp3d_summary")
+    if raw is None:
+        return
+    summary = json.loads(raw.decode() if isinstance(raw, bytes) else str(raw))
+    have, noise = int(summary.get("demos", 0)), float(summary.get("noise", 0.0))
+    if have < sp.n_demos or noise != float(sp.demo_noise):
+        raise ConfigError(
+            f"{src}: holds {have} scripted demos with demo_noise={noise:g}, but this run needs "
+            f"{sp.n_demos} with demo_noise={sp.demo_noise:g} (suite.n_demos / suite.demo_noise). Give the "
+            "run another --data-root, or move that folder away so the demos are collected again"
+        )
 
 
 def _ensure_demos(task: str, sp: PolicySuitePreset, root: Path, demos: str | None, progress: bool) -> Path:
-    """The demonstrations file (``--demos``, or scripted ones collected into the data root when missing)."""
+    """The demonstrations file (``--demos``, or scripted ones collected into the data root when missing),
+    checked against the suite preset (:func:`check_demos`)."""
     from dlp3d.policy.demos import collect_demos
 
     src = Path(demos) if demos else root / "mimicgen" / task / "demos.hdf5"
@@ -210,6 +230,7 @@ def _ensure_demos(task: str, sp: PolicySuitePreset, root: Path, demos: str | Non
             raise FileNotFoundError(f"--demos {demos}: no such file")
         _log(f"{task}: collecting {sp.n_demos} scripted demonstrations -> {src}")
         collect_demos(task, sp.n_demos, src, seed=0, noise=sp.demo_noise, progress=progress)
+    check_demos(src, sp)
     return src
 
 

@@ -10,7 +10,7 @@ Names used throughout the policy code:
 - ``L`` language tokens (0 when the policy is not language conditioned).
 
 Presets (:meth:`ECDiffuserConfig.preset`): ``smoke`` (seconds, tests), ``cpu`` (the policy part of one task x
-one method in about 20 min on 2 CPU cores), ``paper`` (the paper's Table "Hyperparameters for training
+one method in about 75 min on one CPU thread), ``paper`` (the paper's Table "Hyperparameters for training
 EC-Diffuser on 3D-DLP-VC").
 """
 
@@ -139,9 +139,11 @@ class ECDiffuserConfig(Config):
         """Model + training config of the named preset at planning horizon ``horizon`` / ``n_exe_steps``.
 
         - ``smoke``: 2 tiny layers, a few dozen steps: seconds, for tests and CI.
-        - ``cpu``: 3 layers of width 128 (MLP ratio 2), batch 16, lr 1e-3, 2000 steps (about 15 passes over
-          the ``cpu`` protocol's 20 demos' windows); chosen by :func:`action_fit` (docs/results/
-          2026-12-20-ec-diffuser-cpu-preset.md).
+        - ``cpu``: 3 layers of width 128 (MLP ratio 2), batch 16, lr 1e-3 with a 500-step linear warm-up and
+          cosine decay to 1e-5 over 10 000 steps, the ``cpu`` protocol's last 10 demos held out for
+          :func:`action_fit`. The learner that converges on one thread: with ground-truth cube tokens 2000
+          constant-lr steps on 20 demos stacked 1 / 15, this schedule on 190 + 10 DART demos stacks 25 / 30 on
+          3D-DLP-VC tokens in about 75 min (docs/POLICY.md, docs/results/2026-12-21-3d-dlp-stack.md).
         - ``paper``: 6 layers / 8 heads / width 256, batch 512, lr 1e-4, T = 5, EMA 0.995.
         """
         h, exe = horizon, n_exe_steps
@@ -154,7 +156,16 @@ class ECDiffuserConfig(Config):
             return (
                 cls(horizon=h, n_exe_steps=exe, hidden_dim=128, n_layers=3, n_heads=4, mlp_ratio=2.0),
                 PolicyTrainConfig(
-                    batch_size=16, lr=1e-3, steps=2000, ema_start=200, log_every=50, ckpt_every=500
+                    batch_size=16,
+                    lr=1e-3,
+                    steps=10_000,
+                    lr_schedule="cosine",
+                    warmup_steps=500,
+                    lr_min=1e-5,
+                    heldout_demos=10,
+                    ema_start=200,
+                    log_every=50,
+                    ckpt_every=1000,
                 ),
             )
         if name == "paper":

@@ -9,7 +9,9 @@ proposals and of the particle keypoints z_p that lie on an empty voxel, on a bac
 (label 0: table, walls) and on a foreground instance (label >= 1); the particles' mask mass on occupied voxels
 (how many voxels' worth of the reconstruction each particle paints); their decoded patch alpha; z_t; and the
 placement scale sigmoid(z_s) (mean and spread: a spread near 0 means the scale head never moved); for RGB
-models, per voxel class the mean input and reconstructed colour, their RMSE and the background mask there.
+models, per voxel class the mean input and reconstructed colour, their RMSE and the background mask there;
+and per object (each instance label except the robot's), why object recall misses it
+(:func:`object_coverage`): not covered at all, or covered but split between particles.
 """
 
 from __future__ import annotations
@@ -49,6 +51,8 @@ def main() -> None:
         out = particle_report(model, batches)
     except ValueError as e:
         raise SystemExit(f"{rc.data.dataset}: {e}") from None
+    batches = (default_collate([ds[j] for j in chunk]) for chunk in chunks)
+    out["object_coverage"] = object_coverage(scored_masks(model, batches), getattr(ds, "robot_label", None))
     report = {"checkpoint": str(args.checkpoint), "dataset": rc.data.dataset, **out}
     print(json.dumps(report, indent=2))
 
@@ -133,6 +137,67 @@ def particle_report(model, batches) -> dict:
             if v[0] > 0
         }
     return out
+
+
+def scored_masks(model, batches):
+    """``(entity_masks [B, E, *S], bg_mask [B, 1, *S] or None, labels [B, *S])`` per batch from the model's
+    eval-mode ``reconstruct``: the masks the metrics score."""
+    import torch
+
+    model.eval()
+    for batch in batches:
+        with torch.no_grad():
+            out = model.reconstruct(batch)
+        yield out.entity_masks, getattr(out, "bg_mask", None), batch["labels"]
+
+
+def object_coverage(frames, robot_label: int | None = None, threshold: float = 0.5) -> dict:
+    """Per object label ``k`` (labels >= 1 except ``robot_label``), over the frames that hold it, from
+    ``frames`` (:func:`scored_masks`' triples): ``recall`` (share of frames where
+    ONE particle's mask covers >= ``threshold`` of the object: ``object_recall``), the mean coverage of the
+    best and second-best particle, ``mass`` (all particles' coverage summed), ``bg`` (the mean background
+    mask on it), and of the missed frames the share ``split`` where the best two particles together reach
+    the threshold (covered, but shared out) — the rest of the misses are not covered. ``shared``: share of
+    frames with two or more objects where one particle is the best for two of them."""
+    import torch
+
+    per: dict[int, list[torch.Tensor]] = {}
+    bg_on: dict[int, list[float]] = {}
+    shared, multi = 0, 0
+    for em, bg, lab in frames:
+        em = em.float().flatten(2)  # [B, E, N]
+        bg = bg.float().flatten(1) if bg is not None else None
+        lab = lab.flatten(1)
+        for b in range(lab.shape[0]):
+            best = []
+            for k in sorted(int(v) for v in lab[b].unique() if v >= 1 and v != robot_label):
+                sel = lab[b] == k
+                cov = em[b][:, sel].sum(1) / sel.sum()  # [E] share of the object's voxels per particle
+                top = cov.sort(descending=True).values
+                per.setdefault(k, []).append(
+                    torch.stack([top[0], top[1] if top.numel() > 1 else top.new_zeros(()), cov.sum()])
+                )
+                bg_on.setdefault(k, []).append(float(bg[b][sel].mean()) if bg is not None else float("nan"))
+                best.append(int(cov.argmax()))
+            if len(best) > 1:
+                multi += 1
+                shared += len(set(best)) < len(best)
+    res: dict = {}
+    for k, rows in per.items():
+        t = torch.stack(rows).double()  # [frames, (best, second, mass)]
+        miss = t[:, 0] < threshold
+        split = (t[miss, 0] + t[miss, 1] >= threshold).double().mean() if miss.any() else torch.tensor(0.0)
+        res[str(k)] = {
+            "frames": int(t.shape[0]),
+            "recall": round(float((~miss).double().mean()), 4),
+            "best": round(float(t[:, 0].mean()), 4),
+            "second": round(float(t[:, 1].mean()), 4),
+            "mass": round(float(t[:, 2].mean()), 4),
+            "bg": round(sum(bg_on[k]) / len(bg_on[k]), 4),
+            "misses_split": round(float(split), 4),
+        }
+    res["shared"] = round(shared / multi, 4) if multi else None
+    return res
 
 
 if __name__ == "__main__":

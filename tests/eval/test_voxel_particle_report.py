@@ -48,3 +48,32 @@ def test_occupancy_models_have_no_colour_section_and_unlabelled_data_is_refused(
     assert "colour_by_label" not in vpr.particle_report(_model("occ"), [batch])
     with pytest.raises(ValueError, match="no instance labels"):
         vpr.particle_report(_model(), [{"x": _batch()["x"]}])
+
+
+def test_object_coverage_tells_a_split_object_from_an_uncovered_one(load_script):
+    """Hand-built masks over 8 voxels: object 1 (voxels 0-3) split 0.4 / 0.4 between particles 0 and 1;
+    object 2 (voxels 4-5) covered 0.3 by particle 0 and painted by the background; the robot (label 3,
+    voxels 6-7) is left out. Frame 2: object 1 owned by particle 2 alone (a hit)."""
+    vpr = load_script("voxel_particle_report")
+    lab = torch.tensor([[1, 1, 1, 1, 2, 2, 3, 3], [1, 1, 1, 1, 2, 2, 3, 3]])
+    em = torch.zeros(2, 3, 8)
+    em[0, 0, :4], em[0, 1, :4], em[0, 0, 4:6] = 0.4, 0.4, 0.3
+    em[1, 2, :4], em[1, 0, 4:6] = 0.9, 0.3
+    bg = (1 - em.sum(1, keepdim=True)).clamp(0, 1)
+    rep = vpr.object_coverage([(em, bg, lab)], robot_label=3)
+    assert set(rep) == {"1", "2", "shared"}
+    one, two = rep["1"], rep["2"]
+    assert one["frames"] == 2 and one["recall"] == 0.5 and one["best"] == pytest.approx(0.65)
+    assert one["second"] == pytest.approx(0.2) and one["mass"] == pytest.approx(0.85)
+    assert one["misses_split"] == 1.0  # its miss: 0.4 + 0.4 >= 0.5
+    assert two["recall"] == 0.0 and two["misses_split"] == 0.0 and two["bg"] == pytest.approx(0.7)
+    assert rep["shared"] == 0.5  # frame 1: particle 0 is the best for both objects
+
+
+def test_object_coverage_reads_the_models_scored_masks(load_script):
+    vpr, model, batch = load_script("voxel_particle_report"), _model(), _batch()
+    rep = vpr.object_coverage(vpr.scored_masks(model, [batch]))
+    with torch.no_grad():
+        out = model.reconstruct(batch)
+    cov = out.entity_masks[:, :, batch["labels"][0] == 1].sum(-1) / 64  # [B, E]: the object's voxels
+    assert rep["1"]["frames"] == 2 and rep["1"]["best"] == pytest.approx(float(cov.amax(1).mean()), abs=1e-4)

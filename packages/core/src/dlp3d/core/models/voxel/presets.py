@@ -21,7 +21,7 @@
   the authors' code does; with the paper's plain sum the KL terms are ignored) and ``max_scale`` 1.0 (tall
   objects span most of the normalised z range of a flat workspace). Robot frames (the ``mimicgen`` family)
   also get :data:`_ROBOT_CPU`, the fields that let the particles take the cubes and the arm instead of
-  leaving the scene to the background, and 3D-DLP-VC trains 8000 steps there (:data:`_ROBOT_CPU_STEPS`).
+  leaving the scene to the background, and 3D-DLP-VC / -V train 8000 steps there (:data:`_ROBOT_CPU_STEPS`).
   Every choice's measurement: docs/VOXEL_MODELS.md, docs/results/2026-12-20-mimicgen-particles.md and
   docs/results/2026-12-21-vc-budget.md.
 * ``smoke`` — seconds: 16³, K = 8, M = 4, 4 base channels, 4 steps (tests and CI).
@@ -81,9 +81,10 @@ _ROBOT_CPU: dict[str, Any] = {
 
 # cpu preset, robot frames: training steps per variant (3000 elsewhere). 3D-DLP-VC's particles keep taking
 # over the cubes to about 8000 steps and gain nothing more by 15 000 (3 seeds, constant rate; a linear decay
-# over the last 2000 steps did not help: docs/results/2026-12-21-vc-budget.md). 8000 steps at batch 4 fit
-# the cpu preset's 45 minutes on one thread.
-_ROBOT_CPU_STEPS: dict[str, int] = {"rgb": 8000}
+# over the last 2000 steps did not help); 3D-DLP-V gains from the same budget in every seed (FG-ARI 0.146 ->
+# 0.236, recall 0.225 -> 0.338 over 3 seeds; docs/results/2026-12-21-vc-budget.md). 8000 steps at batch 4
+# fit the cpu preset's 45 minutes on one thread.
+_ROBOT_CPU_STEPS: dict[str, int] = {"rgb": 8000, "occ": 8000}
 
 
 def _robot_cpu(variant: str) -> dict[str, Any]:

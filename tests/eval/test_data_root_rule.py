@@ -46,7 +46,9 @@ def test_policy_data_folder_names_its_demos(tmp_path):
     from dlp3d.eval.protocols.policy import get_suite_preset, suite_preset_with
 
     cpu = get_suite_preset("cpu")
-    assert preset_data_root(tmp_path, "cpu") == tmp_path / f"policy-cpu-n{cpu.n_demos}-noise{cpu.demo_noise:g}"
+    assert (
+        preset_data_root(tmp_path, "cpu") == tmp_path / f"policy-cpu-n{cpu.n_demos}-noise{cpu.demo_noise:g}"
+    )
     assert preset_data_root(tmp_path, "cpu", cpu) == preset_data_root(tmp_path, "cpu")
     fewer = suite_preset_with("cpu", ["suite.n_demos=20", "suite.demo_noise=0"])
     assert preset_data_root(tmp_path, "cpu", fewer) == tmp_path / "policy-cpu-n20"
@@ -79,6 +81,8 @@ def test_demos_of_another_count_or_noise_are_refused_untouched(tmp_path):
     for name, n, noise in (("few.hdf5", 20, 0.1), ("clean.hdf5", 200, 0.0)):
         f = _scripted_demos(tmp_path / name, n, noise)
         before = f.read_bytes()
-        with pytest.raises(ConfigError, match=f"holds {n} scripted demos with demo_noise={noise:g}.*needs 200"):
+        with pytest.raises(
+            ConfigError, match=f"holds {n} scripted demos with demo_noise={noise:g}.*needs 200"
+        ):
             check_demos(f, sp)
         assert f.read_bytes() == before

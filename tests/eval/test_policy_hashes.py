@@ -2,9 +2,10 @@
 (``policy_dir``, ``state_policy_dir``, ``<model hash>-<train hash>``) and the results' ``config_hash``, so a
 refactor that changes one would orphan every trained policy and committed result.
 
-The values were computed on the code before the policy interface / registry refactor (issue 22). The EC-Diffuser
-``cpu`` training hash moved once on purpose, when that preset became the converging learner (2026-12-21:
-``2cb002370315`` -> ``7799df196f35``, the hash of the committed 10 000-step rows, whose folders it reuses)."""
+The values were computed on the code before the policy interface / registry refactor (issue 22). The
+EC-Diffuser ``cpu`` training hash moved once on purpose, when that preset became the converging learner
+(2026-12-21: ``2cb002370315`` -> ``7799df196f35``, the hash of the committed 10 000-step rows, whose folders
+it reuses)."""
 
 import pytest
 

@@ -244,6 +244,7 @@ def _render(
         key=lambda k: (k[1], k[2], k[3], k[4], k[5], PRESET_ORDER.get(k[6], 9), k[6], k[7], k[8]),
     )
     rows += [((k[1], k[2], k[3]), k) for k in rest]
+
     def tokens(k: tuple) -> bool:  # a policy's token source (input_identity), not a data checksum
         return k[7].startswith(("rep", "state"))
 

@@ -2,8 +2,9 @@
 
 For every (task, method) of a suite (methods: :data:`dlp3d.policy.methods.POLICY_METHODS`):
 
-1. **demonstrations and frames** (``mimicgen12``): ``<data_root>/policy-<preset>-n<demos>[-noise<std>]/mimicgen/<task>/demos.hdf5``
-   (``data_root``: the given one; for ``smoke`` by default ``<out>/data``, else $DLP3D_DATA or ./data)
+1. **demonstrations and frames** (``mimicgen12``):
+   ``<data_root>/policy-<preset>-n<demos>[-noise<std>]/mimicgen/<task>/demos.hdf5`` (``data_root``: the
+   given one; for ``smoke`` by default ``<out>/data``, else $DLP3D_DATA or ./data)
    (scripted, :func:`dlp3d.policy.demos.collect_demos`) and ``frames/`` (fused voxel + RGB-D frames,
    :func:`dlp3d.policy.frames.extract.extract_frames`) — generated when missing (tasks that exist only in the
    ``mimicgen`` package need it installed, or its official HDF5 file passed with ``--demos``);

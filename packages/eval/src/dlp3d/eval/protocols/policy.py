@@ -207,10 +207,9 @@ def check_demos(src: Path, sp: PolicySuitePreset) -> None:
     from dlp3d.policy.demos.hdf5 import DemoFile
 
     with DemoFile(src) as df:
-        raw = df.attrs.get("dlp3d_summary")
-    if raw is None:
+        summary = df.summary
+    if summary is None:
         return
-    summary = json.loads(raw.decode() if isinstance(raw, bytes) else str(raw))
     have, noise = int(summary.get("demos", 0)), float(summary.get("noise", 0.0))
     if have < sp.n_demos or noise != float(sp.demo_noise):
         raise ConfigError(

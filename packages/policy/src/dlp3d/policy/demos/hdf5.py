@@ -150,6 +150,13 @@ class DemoFile:
             self._h.close()
             raise
 
+    @property
+    def summary(self) -> dict[str, Any] | None:
+        """The scripted collector's ``data.attrs['dlp3d_summary']`` (task, demos, seed, noise, ...) parsed, or
+        None for a file it did not write (an official MimicGen file)."""
+        raw = self.attrs.get("dlp3d_summary")
+        return None if raw is None else json.loads(_attr_str(raw))
+
     def __enter__(self) -> DemoFile:
         return self
 

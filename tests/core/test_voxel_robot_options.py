@@ -7,7 +7,7 @@ from test_voxel_model import scene, tiny
 
 from dlp3d.core.config import ConfigError, config_hash
 from dlp3d.core.models.voxel.compositing import composite_occ_from_logsum, composite_rgb_from_sums
-from dlp3d.core.models.voxel.losses import rgb_recon_loss
+from dlp3d.core.models.voxel.losses import overlap_loss, rgb_recon_loss
 from dlp3d.core.models.voxel.model import DLP3DVoxel
 from dlp3d.core.models.voxel.priors import Proposals
 
@@ -150,6 +150,46 @@ def test_occupied_weight_multiplies_occupied_voxels_only():
         rgb_recon_loss(x_hat, x, None, use_chroma=False, lambda_chroma=0.0, occupied_weight=2.0)
 
 
+def test_overlap_loss_hand_computed():
+    # voxel 1: two particles at 0.5 and 0.25 -> (0.75)^2 - (0.25 + 0.0625) = 2 * 0.5 * 0.25 = 0.25
+    # voxel 2: one particle at 0.8 -> 0 (a single owner costs nothing); voxel 3: empty -> 0
+    a = torch.tensor([[0.5, 0.25], [0.8, 0.0], [0.0, 0.0]])  # [voxel, particle]
+    sum_a = a.sum(1).reshape(1, 1, 1, 1, 3)
+    sum_a2 = a.pow(2).sum(1).reshape(1, 1, 1, 1, 3)
+    assert overlap_loss(sum_a, sum_a2).item() == pytest.approx(0.25)
+    # averaged over the batch: a second sample without overlap halves it
+    both = overlap_loss(torch.cat([sum_a, sum_a * 0 + 0.8]), torch.cat([sum_a2, sum_a2 * 0 + 0.64]))
+    assert both.item() == pytest.approx(0.125)
+
+
+@pytest.mark.parametrize("variant", ["rgb", "occ"])
+def test_overlap_term_matches_the_dense_particle_fields(variant):
+    # the scattered Σ ᾱ, Σ ᾱ² give the same L_overlap as the per-particle placed fields, and the term enters
+    # the total with its weight; weight 0 (the paper) leaves the loss bitwise as before
+    kw = dict(variant=variant)
+    b = scene()
+    if variant == "occ":
+        b = {"x": b["occ"], "occ": b["occ"], "labels": b["labels"]}
+    torch.manual_seed(0)
+    m0 = DLP3DVoxel(tiny(**kw), (16, 16, 16)).eval()
+    torch.manual_seed(0)
+    m1 = DLP3DVoxel(tiny(beta_overlap=0.5, **kw), (16, 16, 16)).eval()
+    out0, out1 = m0(b), m1(b)
+    t0, t1 = m0.loss(b, out0), m1.loss(b, out1)
+    assert "overlap" not in t0
+    full = m1.decode(out1["particles"])
+    dense = full["masks"]  # occ: z_t·π_m per particle
+    if variant == "rgb":  # masks = (1 − m_bg)·ᾱ_m/Σ ᾱ, so ᾱ_m = masks / (1 − m_bg) · Σ ᾱ
+        dense = full["masks"] / (1.0 - full["bg_mask"]).clamp(min=1e-12) * out1["fg_cover"]
+    ref = (dense.sum(1).pow(2) - dense.pow(2).sum(1)).clamp(min=0).reshape(dense.shape[0], -1).sum(1).mean()
+    assert t1["overlap"].item() == pytest.approx(ref.item(), rel=1e-4)
+    assert t1["overlap"].item() > 0
+    assert t1["loss"].item() == pytest.approx(t0["loss"].item() + 0.5 * t1["overlap"].item(), rel=1e-5)
+    assert torch.equal(out0["recon"], out1["recon"])
+    with pytest.raises(ConfigError, match="beta_overlap"):
+        tiny(beta_overlap=-1.0).validate()
+
+
 def test_background_init_std_and_kl_weight():
     m = DLP3DVoxel(tiny(bg_out_init_std=0.005), (16, 16, 16))
     w = m.bg_dec.out_conv.weight
@@ -195,6 +235,7 @@ def test_new_fields_keep_old_config_hashes():
             "composite",
             "beta_kl_bg",
             "occupied_weight",
+            "beta_overlap",
         )
     }
     assert config_hash(cfg) == config_hash(type(cfg).from_dict(legacy))

@@ -212,6 +212,16 @@ class DLP3DVoxelConfig(Config):
         compat=1.0,
     )
     beta_obj: float = doc(0.02, "β_obj: weight of the active-particle regulariser (Σ_m z_t)² (paper: 0.02)")
+    beta_overlap: float = doc(
+        0.0,
+        "β_overlap: weight of the ownership-overlap term L_overlap = Σ_u [(Σ_m ᾱ_m)² − Σ_m ᾱ_m²] "
+        "= Σ_u 2 Σ_{i<j} ᾱ_i ᾱ_j (rgb: ᾱ = z_t·α; occ: z_t·π), summed over voxels like L_rec and averaged "
+        "over the batch. It is zero wherever at most one particle paints a voxel, so it leaves coverage "
+        "alone and only makes two particles on one object compete (on robot frames two particles otherwise "
+        "share one cube: the compositing's normalised densities make a split as cheap as one owner). 0 = the "
+        "paper",
+        compat=0.0,
+    )
     offset_prior_std: float = doc(
         0.2,
         "σ of the offset prior N(0, σ²) on Δz_p (0.2 at glimpse ratio 0.25)",
@@ -320,6 +330,7 @@ class DLP3DVoxelConfig(Config):
             "beta_kl",
             "beta_f",
             "beta_obj",
+            "beta_overlap",
             "kmeans_ridge",
             "kmeans_min_weight",
             "selection_offset_weight",

@@ -13,7 +13,9 @@ KL (per sample, summed over the M particles, averaged over the batch; masks are 
   The DLP keypoint term L_KL^kp is omitted: with the K-means prior both of its sides are fixed (no-gradient)
   K-means outputs, i.e. a constant (the authors' code computes exactly such a constant).
 Active particles: L_obj = (Σ_m z_t^m)².
-Total: β_rec L_rec + β_KL L_KL + β_obj L_obj.
+Ownership overlap (``beta_overlap``, off in the paper): L_overlap = Σ_u [(Σ_m ᾱ_m)² − Σ_m ᾱ_m²], averaged over
+the batch, from the scattered sums Σ ᾱ and Σ ᾱ² (:func:`overlap_loss`).
+Total: β_rec L_rec + β_KL L_KL + β_obj L_obj + β_overlap L_overlap.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import torch
 
 from dlp3d.core.models.common.kl import kl_beta, kl_gaussian, masked_sum
 
-__all__ = ["chroma", "rgb_recon_loss", "occ_recon_loss", "soft_dice", "kl_terms"]
+__all__ = ["chroma", "rgb_recon_loss", "occ_recon_loss", "overlap_loss", "soft_dice", "kl_terms"]
 
 
 def chroma(x: torch.Tensor) -> torch.Tensor:
@@ -66,6 +68,15 @@ def rgb_recon_loss(
     else:
         out["rec"] = mse
     return out
+
+
+def overlap_loss(sum_a: torch.Tensor, sum_a2: torch.Tensor) -> torch.Tensor:
+    """L_overlap from ``sum_a [B, 1, ...]`` = Σ_m ᾱ_m and ``sum_a2 [B, 1, ...]`` = Σ_m ᾱ_m² per voxel:
+    Σ_u [(Σ ᾱ)² − Σ ᾱ²] = Σ_u 2 Σ_{i<j} ᾱ_i ᾱ_j, summed over voxels, averaged over the batch (≥ 0; clamped at
+    0 per voxel against rounding)."""
+    B = sum_a.shape[0]
+    per_voxel = (sum_a.float().pow(2) - sum_a2.float()).clamp(min=0.0)
+    return per_voxel.reshape(B, -1).sum(1).mean()
 
 
 def soft_dice(prob: torch.Tensor, target: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:

@@ -36,7 +36,7 @@ from dlp3d.core.models.voxel.config import DLP3DVoxelConfig
 from dlp3d.core.models.voxel.decoder import BackgroundDecoder, ParticleDecoder
 from dlp3d.core.models.voxel.diagnostics import label_diagnostics
 from dlp3d.core.models.voxel.encoder import AttributeHead, GlimpseCNN, InteractionEncoder, VolumeCNN
-from dlp3d.core.models.voxel.losses import kl_terms, occ_recon_loss, rgb_recon_loss
+from dlp3d.core.models.voxel.losses import kl_terms, occ_recon_loss, overlap_loss, rgb_recon_loss
 from dlp3d.core.models.voxel.priors import Proposals, SSMPrior, kmeans_prior_occ, kmeans_prior_rgb
 from dlp3d.core.models.voxel.stn import box_mask, extract_glimpses, place_windows, scatter_windows
 from dlp3d.core.particles import Particles
@@ -258,9 +258,15 @@ class DLP3DVoxel(nn.Module):
                 # split (not two slices): its backward is one cat, a slice's is a zero-filled full-size copy
                 alpha, rgb = v.split([1, v.shape[2] - 1], dim=2)
                 a_bar = gate * alpha
-                sums = scatter_windows(
-                    torch.cat([a_bar, a_bar * rgb], dim=2), placed.index, self.spatial_shape
-                )
+                if cfg.beta_overlap > 0:  # Σ ᾱ² as one more scattered channel, for L_overlap
+                    chans = torch.cat([a_bar, a_bar * a_bar, a_bar * rgb], dim=2)
+                    sums = scatter_windows(chans, placed.index, self.spatial_shape)
+                    out.update(overlap_sum=sums[:, :1], overlap_sum_sq=sums[:, 1:2])
+                    sums = torch.cat([sums[:, :1], sums[:, 2:]], dim=1)
+                else:
+                    sums = scatter_windows(
+                        torch.cat([a_bar, a_bar * rgb], dim=2), placed.index, self.spatial_shape
+                    )
                 bg_rgb = torch.sigmoid(bg)
                 if r is not None:
                     bg_rgb = r * bg_rgb
@@ -280,7 +286,15 @@ class DLP3DVoxel(nn.Module):
                     out["particle_rgb"] = full[:, :, 1:]
             else:
                 log1m = log1m_clamped(gate * v)
-                logsum = scatter_windows(log1m, placed.index, self.spatial_shape)
+                if cfg.beta_overlap > 0:  # Σ z_t π and Σ (z_t π)² as two more scattered channels
+                    pv = gate * v
+                    sums = scatter_windows(
+                        torch.cat([log1m, pv, pv * pv], dim=2), placed.index, self.spatial_shape
+                    )
+                    logsum = sums[:, :1]
+                    out.update(overlap_sum=sums[:, 1:2], overlap_sum_sq=sums[:, 2:3])
+                else:
+                    logsum = scatter_windows(log1m, placed.index, self.spatial_shape)
                 recon, log1m_rec = composite_occ_from_logsum(logsum, bg, bg_factor=r)
                 bg_prob = torch.sigmoid(bg) if r is None else r * torch.sigmoid(bg)
                 out.update(
@@ -361,12 +375,17 @@ class DLP3DVoxel(nn.Module):
             )
             obj = p.z_t.float().sum(-1).pow(2).mean()
             total = cfg.beta_rec * terms["rec"] + cfg.beta_kl * kl + cfg.beta_obj * obj
+            extra: dict[str, torch.Tensor] = {}
+            if cfg.beta_overlap > 0:
+                extra["overlap"] = overlap_loss(out["overlap_sum"], out["overlap_sum_sq"])
+                total = total + cfg.beta_overlap * extra["overlap"]
             return {
                 "loss": total,
                 **terms,
                 "kl": kl,
                 **kls,
                 "obj": obj,
+                **extra,
                 "active": p.z_t.detach().float().sum(-1).mean(),
             }
 

@@ -162,6 +162,25 @@ def test_overlap_loss_hand_computed():
     assert both.item() == pytest.approx(0.125)
 
 
+def test_overlap_loss_ownership_form_is_a_share_on_occupied_voxels():
+    from dlp3d.core.models.voxel.losses import OWNERSHIP_EPS
+
+    # voxel 1: an even split (w = 0.5, 0.5) -> 1 − 0.5 = 0.5; voxel 2: one owner -> 0; voxel 3 the same split
+    # but not occupied -> ignored
+    a = torch.tensor([[1.0, 1.0], [0.9, 0.0], [1.0, 1.0]])
+    occ = torch.tensor([1.0, 1.0, 0.0]).reshape(1, 1, 1, 1, 3)
+    sa, sa2 = a.sum(1).reshape(1, 1, 1, 1, 3), a.pow(2).sum(1).reshape(1, 1, 1, 1, 3)
+    got = overlap_loss(sa, sa2, occ, "ownership").item()
+    assert got == pytest.approx(2.0 / (4.0 + OWNERSHIP_EPS))
+    # scale-free: the same split at a tenth of the density costs about the same (only ε differs), where the
+    # alpha form falls 100×
+    faint = overlap_loss(sa * 0.1, sa2 * 0.01, occ, "ownership").item()
+    assert faint == pytest.approx(0.02 / (0.04 + OWNERSHIP_EPS)) and faint > 0.7 * got
+    assert overlap_loss(sa * 0.1, sa2 * 0.01).item() == pytest.approx(overlap_loss(sa, sa2).item() / 100)
+    with pytest.raises(ValueError, match="occ"):
+        overlap_loss(sa, sa2, None, "ownership")
+
+
 @pytest.mark.parametrize("variant", ["rgb", "occ"])
 def test_overlap_term_matches_the_dense_particle_fields(variant):
     # the scattered Σ ᾱ, Σ ᾱ² give the same L_overlap as the per-particle placed fields, and the term enters
@@ -183,6 +202,12 @@ def test_overlap_term_matches_the_dense_particle_fields(variant):
         dense = full["masks"] / (1.0 - full["bg_mask"]).clamp(min=1e-12) * out1["fg_cover"]
     ref = (dense.sum(1).pow(2) - dense.pow(2).sum(1)).clamp(min=0).reshape(dense.shape[0], -1).sum(1).mean()
     assert t1["overlap"].item() == pytest.approx(ref.item(), rel=1e-4)
+    m2 = DLP3DVoxel(tiny(beta_overlap=0.5, overlap_form="ownership", **kw), (16, 16, 16)).eval()
+    m2.load_state_dict(m1.state_dict())
+    t2 = m2.loss(b, m2(b))
+    s2 = dense.sum(1).pow(2)
+    own = (b["occ"][:, 0] * (s2 - dense.pow(2).sum(1)).clamp(min=0) / (s2 + 1e-2)).flatten(1).sum(1).mean()
+    assert t2["overlap"].item() == pytest.approx(own.item(), rel=1e-4) and own.item() > 0
     assert t1["overlap"].item() > 0
     assert t1["loss"].item() == pytest.approx(t0["loss"].item() + 0.5 * t1["overlap"].item(), rel=1e-5)
     assert torch.equal(out0["recon"], out1["recon"])

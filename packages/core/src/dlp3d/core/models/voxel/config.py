@@ -222,6 +222,14 @@ class DLP3DVoxelConfig(Config):
         "paper",
         compat=0.0,
     )
+    overlap_form: Literal["alpha", "ownership"] = doc(
+        "alpha",
+        "form of L_overlap: 'alpha' Σ_u [(Σ ᾱ)² − Σ ᾱ²] (it also falls when every particle dims); "
+        "'ownership' Σ_u occ(u)·(1 − Σ_m w_m²), the same overlap as a share of the voxel's density, on "
+        "ground-truth occupied voxels only (scale-free: no reward for fainter particles; rgb needs "
+        "batch['occ'])",
+        compat="alpha",
+    )
     offset_prior_std: float = doc(
         0.2,
         "σ of the offset prior N(0, σ²) on Δz_p (0.2 at glimpse ratio 0.25)",

@@ -13,8 +13,9 @@ KL (per sample, summed over the M particles, averaged over the batch; masks are 
   The DLP keypoint term L_KL^kp is omitted: with the K-means prior both of its sides are fixed (no-gradient)
   K-means outputs, i.e. a constant (the authors' code computes exactly such a constant).
 Active particles: L_obj = (Σ_m z_t^m)².
-Ownership overlap (``beta_overlap``, off in the paper): L_overlap = Σ_u [(Σ_m ᾱ_m)² − Σ_m ᾱ_m²], averaged over
-the batch, from the scattered sums Σ ᾱ and Σ ᾱ² (:func:`overlap_loss`).
+Ownership overlap (``beta_overlap``, off in the paper): L_overlap = Σ_u [(Σ_m ᾱ_m)² − Σ_m ᾱ_m²] (``alpha``) or
+its share Σ_u occ(u) (1 − Σ_m w_m²) on occupied voxels (``ownership``), averaged over the batch, from the
+scattered sums Σ ᾱ and Σ ᾱ² (:func:`overlap_loss`).
 Total: β_rec L_rec + β_KL L_KL + β_obj L_obj + β_overlap L_overlap.
 """
 
@@ -70,12 +71,32 @@ def rgb_recon_loss(
     return out
 
 
-def overlap_loss(sum_a: torch.Tensor, sum_a2: torch.Tensor) -> torch.Tensor:
-    """L_overlap from ``sum_a [B, 1, ...]`` = Σ_m ᾱ_m and ``sum_a2 [B, 1, ...]`` = Σ_m ᾱ_m² per voxel:
-    Σ_u [(Σ ᾱ)² − Σ ᾱ²] = Σ_u 2 Σ_{i<j} ᾱ_i ᾱ_j, summed over voxels, averaged over the batch (≥ 0; clamped at
-    0 per voxel against rounding)."""
+OWNERSHIP_EPS = 1e-2  # ε in the ownership form's (Σ ᾱ)² + ε: a voxel almost nobody paints costs ~nothing
+
+
+def overlap_loss(
+    sum_a: torch.Tensor,
+    sum_a2: torch.Tensor,
+    occ: torch.Tensor | None = None,
+    form: str = "alpha",
+) -> torch.Tensor:
+    """L_overlap from ``sum_a [B, 1, ...]`` = Σ_m ᾱ_m and ``sum_a2 [B, 1, ...]`` = Σ_m ᾱ_m² per voxel, summed
+    over voxels and averaged over the batch (≥ 0; clamped at 0 per voxel against rounding):
+
+    * ``form="alpha"``: Σ_u [(Σ ᾱ)² − Σ ᾱ²] = Σ_u 2 Σ_{i<j} ᾱ_i ᾱ_j. It also falls when every particle dims.
+    * ``form="ownership"``: Σ_u occ(u) [(Σ ᾱ)² − Σ ᾱ²] / [(Σ ᾱ)² + ε] = Σ_u occ(u) (1 − Σ_m w_m²) with w the
+      normalised densities, on the ground-truth occupied voxels ``occ [B, 1, ...]`` only: scale-free, so it
+      makes one particle own each voxel without rewarding fainter particles.
+    """
     B = sum_a.shape[0]
-    per_voxel = (sum_a.float().pow(2) - sum_a2.float()).clamp(min=0.0)
+    s2 = sum_a.float().pow(2)
+    per_voxel = (s2 - sum_a2.float()).clamp(min=0.0)
+    if form == "ownership":
+        if occ is None:
+            raise ValueError("overlap_loss: the ownership form needs batch['occ'] [B, 1, D, H, W]")
+        per_voxel = occ.float() * per_voxel / (s2 + OWNERSHIP_EPS)
+    elif form != "alpha":
+        raise ValueError(f"overlap_loss: form must be 'alpha' or 'ownership', got {form!r}")
     return per_voxel.reshape(B, -1).sum(1).mean()
 
 

@@ -377,7 +377,10 @@ class DLP3DVoxel(nn.Module):
             total = cfg.beta_rec * terms["rec"] + cfg.beta_kl * kl + cfg.beta_obj * obj
             extra: dict[str, torch.Tensor] = {}
             if cfg.beta_overlap > 0:
-                extra["overlap"] = overlap_loss(out["overlap_sum"], out["overlap_sum_sq"])
+                target_occ = occ if cfg.variant == "rgb" else (occ if occ is not None else (x > 0.5).float())
+                extra["overlap"] = overlap_loss(
+                    out["overlap_sum"], out["overlap_sum_sq"], target_occ, cfg.overlap_form
+                )
                 total = total + cfg.beta_overlap * extra["overlap"]
             return {
                 "loss": total,

@@ -208,6 +208,13 @@ def test_overlap_term_matches_the_dense_particle_fields(variant):
     s2 = dense.sum(1).pow(2)
     own = (b["occ"][:, 0] * (s2 - dense.pow(2).sum(1)).clamp(min=0) / (s2 + 1e-2)).flatten(1).sum(1).mean()
     assert t2["overlap"].item() == pytest.approx(own.item(), rel=1e-4) and own.item() > 0
+    # particles compete through their masks, not by switching off: z_t gets no gradient from the term
+    ov = t1["overlap"]  # eval mode: z_t is the Beta mean, still a function of the head
+    z_t = out1["particles"].z_t
+    g = torch.autograd.grad(ov, z_t, allow_unused=True, retain_graph=True)[0]
+    assert g is None or torch.count_nonzero(g) == 0
+    g_dec = torch.autograd.grad(ov, next(m1.particle_dec.parameters()), allow_unused=True)[0]
+    assert g_dec is not None and torch.count_nonzero(g_dec) > 0
     assert t1["overlap"].item() > 0
     assert t1["loss"].item() == pytest.approx(t0["loss"].item() + 0.5 * t1["overlap"].item(), rel=1e-5)
     assert torch.equal(out0["recon"], out1["recon"])

@@ -218,7 +218,9 @@ class DLP3DVoxelConfig(Config):
         "= Σ_u 2 Σ_{i<j} ᾱ_i ᾱ_j (rgb: ᾱ = z_t·α; occ: z_t·π), summed over voxels like L_rec and averaged "
         "over the batch. It is zero wherever at most one particle paints a voxel, so it leaves coverage "
         "alone and only makes two particles on one object compete (on robot frames two particles otherwise "
-        "share one cube: the compositing's normalised densities make a split as cheap as one owner). 0 = the "
+        "share one cube: the compositing's normalised densities make a split as cheap as one owner). z_t is "
+        "detached in it, so particles compete through their masks, not by switching off (with z_t attached "
+        "the ownership form left 3 of 12 particles on and cube B to the background by step 400). 0 = the "
         "paper",
         compat=0.0,
     )

@@ -258,11 +258,12 @@ class DLP3DVoxel(nn.Module):
                 # split (not two slices): its backward is one cat, a slice's is a zero-filled full-size copy
                 alpha, rgb = v.split([1, v.shape[2] - 1], dim=2)
                 a_bar = gate * alpha
-                if cfg.beta_overlap > 0:  # Σ ᾱ² as one more scattered channel, for L_overlap
-                    chans = torch.cat([a_bar, a_bar * a_bar, a_bar * rgb], dim=2)
+                if cfg.beta_overlap > 0:  # Σ ᾱ, Σ ᾱ² with z_t detached: two more channels, for L_overlap
+                    a_ov = gate.detach() * alpha
+                    chans = torch.cat([a_bar, a_bar * rgb, a_ov, a_ov * a_ov], dim=2)
                     sums = scatter_windows(chans, placed.index, self.spatial_shape)
-                    out.update(overlap_sum=sums[:, :1], overlap_sum_sq=sums[:, 1:2])
-                    sums = torch.cat([sums[:, :1], sums[:, 2:]], dim=1)
+                    out.update(overlap_sum=sums[:, 4:5], overlap_sum_sq=sums[:, 5:6])
+                    sums = sums[:, :4]
                 else:
                     sums = scatter_windows(
                         torch.cat([a_bar, a_bar * rgb], dim=2), placed.index, self.spatial_shape
@@ -286,8 +287,8 @@ class DLP3DVoxel(nn.Module):
                     out["particle_rgb"] = full[:, :, 1:]
             else:
                 log1m = log1m_clamped(gate * v)
-                if cfg.beta_overlap > 0:  # Σ z_t π and Σ (z_t π)² as two more scattered channels
-                    pv = gate * v
+                if cfg.beta_overlap > 0:  # Σ z_t π, Σ (z_t π)² (z_t detached): two more channels
+                    pv = gate.detach() * v
                     sums = scatter_windows(
                         torch.cat([log1m, pv, pv * pv], dim=2), placed.index, self.spatial_shape
                     )

@@ -165,7 +165,8 @@ MODEL_HASHES = {
 }
 RUN_KEYS = {  # (model, dataset, preset): (config_hash, run_key)
     # 3000 -> 8000 steps at ba1c1e6 (a preset change, not a rename): was ("f328c92f79bd", "4ed66523e05a")
-    ("3d-dlp-vc", "mimicgen", "cpu"): ("45a1949130a9", "6e3374166358"),
+    # K 27 -> 16 on 2026-12-21 evening (a preset change): was ("45a1949130a9", "6e3374166358")
+    ("3d-dlp-vc", "mimicgen", "cpu"): ("1c4c96be2f55", "b9cdaaaa65f3"),
     # 3000 -> 8000 steps on 2026-12-21 (a preset change): was ("55e11a9d0638", "5d163451382b")
     ("3d-dlp-v", "mimicgen-occ", "cpu"): ("fb626a36d843", "e17f469c1d61"),
     ("3d-dlp-d", "generic-shapes-rgbd", "cpu"): ("5160c953b469", "fed9807712b4"),

@@ -168,7 +168,8 @@ RUN_KEYS = {  # (model, dataset, preset): (config_hash, run_key)
     # K 27 -> 16 on 2026-12-21 evening (a preset change): was ("45a1949130a9", "6e3374166358")
     ("3d-dlp-vc", "mimicgen", "cpu"): ("1c4c96be2f55", "b9cdaaaa65f3"),
     # 3000 -> 8000 steps on 2026-12-21 (a preset change): was ("55e11a9d0638", "5d163451382b")
-    ("3d-dlp-v", "mimicgen-occ", "cpu"): ("fb626a36d843", "e17f469c1d61"),
+    # K 27 -> 16 on 2026-12-21 evening (a preset change): was ("fb626a36d843", "e17f469c1d61")
+    ("3d-dlp-v", "mimicgen-occ", "cpu"): ("4eef0b2d38b0", "ed8b117cb8be"),
     ("3d-dlp-d", "generic-shapes-rgbd", "cpu"): ("5160c953b469", "fed9807712b4"),
     ("3d-dlp-d", "mimicgen-rgbd", "cpu"): ("0b4df6157559", "6977473a1ae8"),
     ("2d-dlp", "2d-generic-shapes", "cpu"): ("5414c5a3aa98", "420b5c01eac7"),

@@ -40,7 +40,8 @@ FAMILY = {
 # the budget of the 3D-DLP model of their modality on the same dataset (b833461: their paper keys off
 # GenericShapes, and their mimicgen cpu keys); 3D-DLP-V on robot frames trains 8000 cpu steps too (2026-12-21:
 # mimicgen and mimicgen-occ 3d-dlp-v cpu, and with it AE / VAE on mimicgen-occ cpu); 3D-DLP-VC on robot frames
-# selects from K = 16 proposals (2026-12-21 evening: mimicgen and mimicgen-occ 3d-dlp-vc cpu).
+# and 3D-DLP-V select from K = 16 proposals (2026-12-21 evening: mimicgen and mimicgen-occ 3d-dlp-vc and
+# 3d-dlp-v cpu).
 RUN_KEYS = {
     "2d-generic-shapes": {
         "2d-dlp": ("82b054cc987c", "420b5c01eac7", "78a3484da4ea"),
@@ -71,13 +72,13 @@ RUN_KEYS = {
         "vae": ("69fbe4930718", "f12cdbd2ef21", "df527f2fe7b3"),
     },
     "mimicgen": {
-        "3d-dlp-v": ("4513f8d3aae9", "59e26e2f43ef", "243c716aa991"),
+        "3d-dlp-v": ("4513f8d3aae9", "a8dd577005ac", "243c716aa991"),
         "3d-dlp-vc": ("6ec5c18b8e49", "b9cdaaaa65f3", "4d7cbf47a946"),
         "ae": ("80a1a3cea230", "efeacce3eced", "2b92ba240736"),
         "vae": ("89c55baf389c", "145f23f367d5", "10f72714ad4f"),
     },
     "mimicgen-occ": {
-        "3d-dlp-v": ("4b2aefa8f436", "e17f469c1d61", "ce80d9f36375"),
+        "3d-dlp-v": ("4b2aefa8f436", "ed8b117cb8be", "ce80d9f36375"),
         "3d-dlp-vc": ("14f546d410e7", "c31729790e69", "d49ce3476746"),
         "ae": ("714c74df320b", "bf44a2b0bbba", "a209e9916a48"),
         "vae": ("de049a56c33f", "03a7099951ef", "bf3e5654667a"),

@@ -318,7 +318,8 @@ def test_cpu_preset_for_robot_frames_applies_the_robot_fields_over_the_defaults(
     shapes = presets("cpu", "generic-shapes-rgb", "rgb").model
     assert (rgb.n_particles, rgb.n_proposals, rgb.selection_offset_weight) == (12, 16, 0.0)
     assert rgb.static_background and rgb.occupied_weight == 20.0 and rgb.alpha_bias_init == 0.3
-    assert occ.n_particles == 12 and occ.static_background and occ.occupied_weight != 20.0
+    assert (occ.n_particles, occ.n_proposals) == (12, 16)
+    assert occ.static_background and occ.occupied_weight != 20.0
     assert shapes.n_particles == 12 and not shapes.static_background
 
 

@@ -9,8 +9,8 @@
   ShapeNetScenes ≈ 40 000 scenes, MimicGen ≈ 180 000 frames, RGB-D-SD-v2 14 scenes × 5 augmentations).
   Meant for a GPU.
 * ``cpu`` — a scaled-down model for 2 CPU cores (15–45 minutes of training): 32³ grids (glimpse 8³, patch
-  8³), base 16 channels, K = 27 proposals (a cube, so the SSM ablations share K; 16 for 3D-DLP-VC on robot
-  frames) and M = 12 particles
+  8³), base 16 channels, K = 27 proposals (a cube, so the SSM ablations share K; 16 on robot frames) and
+  M = 12 particles
   (GenericShapes has 3–7 objects plus the table), background CNN 16·(1, 1, 2, 4) (four levels take 32³ to
   2³), hidden width 128, glimpse-CNN stem stride 2 (as in ``paper``), batch 4, 3000 steps, Adam lr 3e-4 (the
   run is ~100× shorter than the paper's, so it needs larger steps), and a transparency warm-up of 300 steps
@@ -78,8 +78,9 @@ _ROBOT_CPU: dict[str, Any] = {
     "posterior_init": "prior",  # start the offset / scale posteriors at the priors' width, not std 1
     "alpha_bias_init": 0.3,  # with a static background the particles must paint the arm: start less faint
     # K = 16 proposals, not 27: with 27 the K-means prior puts 2-3 clusters on one 4-5 cm cube, the trace rule
-    # keeps them all, and two particles end up sharing the cube (object recall 0.82, 96 % of cube B's misses
-    # splits); with 16 about one cluster sits on each cube (docs/results/2026-12-21-proposals.md)
+    # keeps them all, and two particles end up sharing the cube (3D-DLP-VC object recall 0.82, 96 % of cube
+    # B's misses splits); with 16 about one cluster sits on each cube (3D-DLP-VC recall 0.931, 3D-DLP-V
+    # 0.338 -> 0.79; docs/results/2026-12-21-proposals.md)
     "n_proposals": 16,
 }
 
@@ -93,12 +94,11 @@ _ROBOT_CPU_STEPS: dict[str, int] = {"rgb": 8000, "occ": 8000}
 
 
 def _robot_cpu(variant: str) -> dict[str, Any]:
-    """The robot-frame fields for ``variant`` (the occupied-voxel weight, the alpha init and K = 16 are
-    RGB-only: K was measured on 3D-DLP-VC)."""
+    """The robot-frame fields for ``variant`` (the occupied-voxel weight and the alpha init are RGB-only)."""
     return {
         k: v
         for k, v in _ROBOT_CPU.items()
-        if variant == "rgb" or k not in ("occupied_weight", "alpha_bias_init", "n_proposals")
+        if variant == "rgb" or k not in ("occupied_weight", "alpha_bias_init")
     }
 
 

@@ -258,16 +258,14 @@ class DLP3DVoxel(nn.Module):
                 # split (not two slices): its backward is one cat, a slice's is a zero-filled full-size copy
                 alpha, rgb = v.split([1, v.shape[2] - 1], dim=2)
                 a_bar = gate * alpha
+                chans = [a_bar, a_bar * rgb]
                 if cfg.beta_overlap > 0:  # Σ ᾱ, Σ ᾱ² with z_t detached: two more channels, for L_overlap
                     a_ov = gate.detach() * alpha
-                    chans = torch.cat([a_bar, a_bar * rgb, a_ov, a_ov * a_ov], dim=2)
-                    sums = scatter_windows(chans, placed.index, self.spatial_shape)
+                    chans += [a_ov, a_ov * a_ov]
+                sums = scatter_windows(torch.cat(chans, dim=2), placed.index, self.spatial_shape)
+                if cfg.beta_overlap > 0:
                     out.update(overlap_sum=sums[:, 4:5], overlap_sum_sq=sums[:, 5:6])
                     sums = sums[:, :4]
-                else:
-                    sums = scatter_windows(
-                        torch.cat([a_bar, a_bar * rgb], dim=2), placed.index, self.spatial_shape
-                    )
                 bg_rgb = torch.sigmoid(bg)
                 if r is not None:
                     bg_rgb = r * bg_rgb
@@ -286,16 +284,14 @@ class DLP3DVoxel(nn.Module):
                     out["masks"] = (1.0 - m_bg) * w
                     out["particle_rgb"] = full[:, :, 1:]
             else:
-                log1m = log1m_clamped(gate * v)
+                vals = log1m_clamped(gate * v)  # log(1 − z_t π_m)
                 if cfg.beta_overlap > 0:  # Σ z_t π, Σ (z_t π)² (z_t detached): two more channels
                     pv = gate.detach() * v
-                    sums = scatter_windows(
-                        torch.cat([log1m, pv, pv * pv], dim=2), placed.index, self.spatial_shape
-                    )
-                    logsum = sums[:, :1]
+                    vals = torch.cat([vals, pv, pv * pv], dim=2)
+                sums = scatter_windows(vals, placed.index, self.spatial_shape)
+                logsum = sums[:, :1]
+                if cfg.beta_overlap > 0:
                     out.update(overlap_sum=sums[:, 1:2], overlap_sum_sq=sums[:, 2:3])
-                else:
-                    logsum = scatter_windows(log1m, placed.index, self.spatial_shape)
                 recon, log1m_rec = composite_occ_from_logsum(logsum, bg, bg_factor=r)
                 bg_prob = torch.sigmoid(bg) if r is None else r * torch.sigmoid(bg)
                 out.update(
@@ -327,6 +323,7 @@ class DLP3DVoxel(nn.Module):
         cfg = self.cfg
         x, occ = self._inputs(batch)
         with torch.autocast(x.device.type, enabled=False):
+            target = occ  # the ground-truth occupancy (occ: the input itself when not given)
             if cfg.variant == "rgb":
                 terms = rgb_recon_loss(
                     out["recon"],
@@ -337,7 +334,8 @@ class DLP3DVoxel(nn.Module):
                     occupied_weight=cfg.occupied_weight,
                 )
             else:
-                target = occ if occ is not None else (x > 0.5).float()
+                if target is None:
+                    target = (x > 0.5).float()
                 terms = occ_recon_loss(
                     out["recon"],
                     out["log1m_recon"],
@@ -378,9 +376,8 @@ class DLP3DVoxel(nn.Module):
             total = cfg.beta_rec * terms["rec"] + cfg.beta_kl * kl + cfg.beta_obj * obj
             extra: dict[str, torch.Tensor] = {}
             if cfg.beta_overlap > 0:
-                target_occ = occ if cfg.variant == "rgb" else (occ if occ is not None else (x > 0.5).float())
                 extra["overlap"] = overlap_loss(
-                    out["overlap_sum"], out["overlap_sum_sq"], target_occ, cfg.overlap_form
+                    out["overlap_sum"], out["overlap_sum_sq"], target, cfg.overlap_form
                 )
                 total = total + cfg.beta_overlap * extra["overlap"]
             return {

@@ -443,3 +443,16 @@ def test_wall_times_sum_the_row_only_when_every_part_is_known():
     # a token cache written before the encode time was recorded: no row total
     assert "row" not in _wall_times(10.0, 2.0, 30.0, {"representation_train": 100.0})
     assert _wall_times(0.0, 2.0, None, {}) == {"train": 0.0, "eval": 2.0, "total": 2.0}
+
+
+def test_help_states_each_suite_preset_as_the_preset_defines_it():
+    """The presets line of ``dlp3d-eval policy --help`` is built from the presets (it once said 20 demos and
+    5 rollouts for cpu long after the preset moved to 200 demos and 10 rollouts)."""
+    from dlp3d.eval.commands.policy import DESCRIPTION
+
+    for name in ("smoke", "cpu", "paper"):
+        p = get_suite_preset(name)
+        line = next(ln for ln in DESCRIPTION.splitlines() if ln.strip().startswith(name + " "))
+        assert f"{p.n_demos} demos" in line and f"{p.n_rollouts} rollouts/seed" in line, line
+        assert f"{p.resolution}^3" in line and f"{p.max_steps} steps max" in line, line
+        assert ("DART noise" in line) == bool(p.demo_noise), line

@@ -19,8 +19,8 @@ published numbers only).
 
 methods:
 {methods}
-presets:  smoke (seconds-minutes: 3 demos, 16^3, 1 rollout/seed), cpu (20 demos, 32^3, 5 rollouts/seed),
-          paper (200 demos, 64^3, 50 rollouts/seed, the paper's policy table)
+presets:
+{presets}
 rlbench10 needs RLBench + PyRep + CoppeliaSim; without them it stops at once with the install steps.
 
 examples:
@@ -41,7 +41,27 @@ def _methods_help() -> str:
     return "\n".join(f"  {m.name:<10} {m.summary}" for m in POLICY_METHODS.values())
 
 
-DESCRIPTION = DESCRIPTION.replace("{methods}", _methods_help())
+def _presets_help() -> str:
+    """One line per suite preset, read from the presets themselves (so the help cannot drift from them)."""
+    from dlp3d.eval.protocols.policy import get_suite_preset
+
+    notes = {
+        "smoke": "seconds-minutes, tests",
+        "cpu": "one task x one method in < 2 h on one thread",
+        "paper": "the paper's policy table",
+    }
+    lines = []
+    for name, note in notes.items():
+        p = get_suite_preset(name)
+        noise = f", DART noise {p.demo_noise:g}" if p.demo_noise else ""
+        lines.append(
+            f"  {name:<6} {p.n_demos} demos{noise}, {p.resolution}^3, {p.n_rollouts} rollouts/seed x "
+            f"{len(p.seeds)} seeds, {p.max_steps} steps max ({note})"
+        )
+    return "\n".join(lines)
+
+
+DESCRIPTION = DESCRIPTION.replace("{methods}", _methods_help()).replace("{presets}", _presets_help())
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -36,7 +36,8 @@ def test_region_numbers_match_the_model_outputs_by_hand(load_script):
     r = rep["regions"]["robot"]
     assert r["psnr"] == pytest.approx(10 * math.log10(1 / mse), abs=0.01)
     assert r["psnr_background_decoder_alone"] == pytest.approx(10 * math.log10(1 / mse_bg), abs=0.01)
-    assert r["bg_mask_mean"] == pytest.approx(float(out["bg_mask"][:, 0][batch["labels"] == 2].mean()), abs=1e-3)
+    bg_mask = float(out["bg_mask"][:, 0][batch["labels"] == 2].mean())
+    assert r["bg_mask_mean"] == pytest.approx(bg_mask, abs=1e-3)
     assert r["pixels_per_frame"] == 20 * 8 and rep["regions"]["objects"]["pixels_per_frame"] == 16
     assert sum(v["error_share"] for v in rep["regions"].values()) == pytest.approx(1.0, abs=2e-3)
 

@@ -456,3 +456,19 @@ def test_help_states_each_suite_preset_as_the_preset_defines_it():
         assert f"{p.n_demos} demos" in line and f"{p.n_rollouts} rollouts/seed" in line, line
         assert f"{p.resolution}^3" in line and f"{p.max_steps} steps max" in line, line
         assert ("DART noise" in line) == bool(p.demo_noise), line
+
+
+def test_the_policy_command_module_states_its_presets_without_importing_torch():
+    """``dlp3d-eval --help`` builds every command's description; the presets line must not pull in torch
+    (0.5 s against 2.3 s for the whole CLI's help)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, dlp3d.eval.commands.policy as p; "
+        "assert 'cpu ' in p.DESCRIPTION; print('torch' in sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    )
+    assert out.stdout.strip() == "False"

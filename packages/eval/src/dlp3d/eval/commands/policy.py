@@ -43,7 +43,7 @@ def _methods_help() -> str:
 
 def _presets_help() -> str:
     """One line per suite preset, read from the presets themselves (so the help cannot drift from them)."""
-    from dlp3d.eval.protocols.policy import get_suite_preset
+    from dlp3d.eval.protocols.suite_presets import get_suite_preset
 
     notes = {
         "smoke": "seconds-minutes, tests",

@@ -189,9 +189,11 @@ def test_the_hashes_are_those_from_before_the_rename():
     assert got == RUN_KEYS
 
 
+# committed result files written before the renames (the GenericShapes VC / V rows were re-run on
+# 2026-12-21 with the current names, so these stand in for them)
 COMMITTED = [
-    "recon/cpu/generic-shapes-rgb/3d-dlp-vc/seed0.json",
-    "recon/cpu/generic-shapes-occ/3d-dlp-v/seed0.json",
+    "recon/cpu/robosuite-objects/3d-dlp-vc/seed0.json",
+    "recon/cpu-warmup-kl/generic-shapes-occ/3d-dlp-v/seed0.json",
     "recon/cpu-rgbd-warmup/generic-shapes-rgbd/3d-dlp-d/seed0.json",
     "ablate/particles/cpu/generic-shapes-rgb/3d-dlp-vc@M=40/seed0.json",
     "ablate/glimpse/cpu/generic-shapes-rgb/3d-dlp-vc@glimpse_0.125/seed0.json",

@@ -44,7 +44,9 @@ def test_same_config_matches_every_seed_of_it(committed):
 
 def test_another_model_config_falls_back_to_the_same_data_and_says_so(committed):
     cfg = copy.deepcopy(committed[0]["config"])
-    cfg["model"]["num_particles"] = 999
+    # the field's current name, or its former one in result files written before the rename
+    key = "n_particles" if "n_particles" in cfg["model"] else "num_particles"
+    cfg["model"][key] = 999
     ref = committed_reference(cfg)
     assert ref.match == "same data config" and ref.metrics["masked_psnr"][2] == len(ref.files) > 0
 

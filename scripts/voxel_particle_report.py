@@ -11,7 +11,9 @@ proposals and of the particle keypoints z_p that lie on an empty voxel, on a bac
 placement scale sigmoid(z_s) (mean and spread: a spread near 0 means the scale head never moved); for RGB
 models, per voxel class the mean input and reconstructed colour, their RMSE and the background mask there;
 and per object (each instance label except the robot's), why object recall misses it
-(:func:`object_coverage`): not covered at all, or covered but split between particles.
+(:func:`object_coverage`): not covered at all, or covered but split between particles; in robot scenes,
+how the scored assignment shares the robot's voxels out between the background and the particles
+(:func:`robot_assignment`: FG-ARI over cubes + robot is set mostly by this split).
 """
 
 from __future__ import annotations
@@ -52,7 +54,11 @@ def main() -> None:
     except ValueError as e:
         raise SystemExit(f"{rc.data.dataset}: {e}") from None
     batches = (default_collate([ds[j] for j in chunk]) for chunk in chunks)
-    out["object_coverage"] = object_coverage(scored_masks(model, batches), getattr(ds, "robot_label", None))
+    frames = list(scored_masks(model, batches))
+    robot_label = getattr(ds, "robot_label", None)
+    out["object_coverage"] = object_coverage(frames, robot_label)
+    if robot_label is not None:
+        out["robot_assignment"] = robot_assignment(frames, robot_label)
     report = {"checkpoint": str(args.checkpoint), "dataset": rc.data.dataset, **out}
     print(json.dumps(report, indent=2))
 
@@ -198,6 +204,43 @@ def object_coverage(frames, robot_label: int | None = None, threshold: float = 0
         }
     res["shared"] = round(shared / multi, 4) if multi else None
     return res
+
+
+def robot_assignment(frames, robot_label: int) -> dict:
+    """How the metrics' argmax assignment (every particle's mask and the background mask; FG-ARI's) shares
+    out the robot's voxels, over the frames of ``frames`` (:func:`scored_masks`' triples) that show the robot:
+    ``voxels`` (robot voxels per frame), ``to_background`` (share assigned to the background mask), ``top``
+    (the shares of the three particles that take most of it, largest first) and ``particles`` (how many
+    particles take any of it), each a mean over frames."""
+    import torch
+
+    rows = []
+    for em, bg, lab in frames:
+        masks = em.float().flatten(2)  # [B, E, N]
+        if bg is not None:
+            masks = torch.cat([masks, bg.float().flatten(2)], 1)
+        pred = masks.argmax(1)  # [B, N]
+        lab = lab.flatten(1)
+        n_part = em.shape[1]
+        for b in range(lab.shape[0]):
+            sel = lab[b] == robot_label
+            if not sel.any():
+                continue
+            counts = torch.bincount(pred[b][sel], minlength=masks.shape[1]).double() / sel.sum()
+            part = counts[:n_part].sort(descending=True).values
+            top = torch.cat([part, part.new_zeros(3)])[:3]
+            to_bg = float(counts[n_part]) if bg is not None else 0.0
+            rows.append([float(sel.sum()), to_bg, *top.tolist(), float((part > 0).sum())])
+    if not rows:
+        return {"frames": 0}
+    t = torch.tensor(rows, dtype=torch.float64).mean(0)
+    return {
+        "frames": len(rows),
+        "voxels": round(float(t[0]), 1),
+        "to_background": round(float(t[1]), 4),
+        "top": [round(float(v), 4) for v in t[2:5]],
+        "particles": round(float(t[5]), 2),
+    }
 
 
 if __name__ == "__main__":

@@ -77,3 +77,22 @@ def test_object_coverage_reads_the_models_scored_masks(load_script):
         out = model.reconstruct(batch)
     cov = out.entity_masks[:, :, batch["labels"][0] == 1].sum(-1) / 64  # [B, E]: the object's voxels
     assert rep["1"]["frames"] == 2 and rep["1"]["best"] == pytest.approx(float(cov.amax(1).mean()), abs=1e-4)
+
+
+def test_robot_assignment_counts_the_argmax_shares_by_hand(load_script):
+    """10 robot voxels (label 3): particle 0 wins 5, particle 2 wins 3, the background mask wins 2; a cube
+    voxel (label 1) and a frame without the robot are left out."""
+    vpr = load_script("voxel_particle_report")
+    lab = torch.tensor([[3] * 10 + [1], [1] * 11])
+    em = torch.zeros(2, 3, 11)
+    em[0, 0, :5], em[0, 2, 5:8] = 0.9, 0.8  # voxels 8, 9: no particle above the background
+    bg = torch.full((2, 1, 11), 0.5)
+    rep = vpr.robot_assignment([(em, bg, lab)], robot_label=3)
+    assert rep == {
+        "frames": 1,
+        "voxels": 10.0,
+        "to_background": 0.2,
+        "top": [0.5, 0.3, 0.0],
+        "particles": 2.0,
+    }
+    assert vpr.robot_assignment([(em[1:], bg[1:], lab[1:])], robot_label=3) == {"frames": 0}

@@ -20,8 +20,6 @@ import math
 
 import torch
 
-REGIONS = ("background", "robot", "objects")
-
 
 def _psnr(err: float, n: float) -> float:
     return 10.0 * math.log10(n / err) if err > 0 else 100.0
@@ -30,7 +28,9 @@ def _psnr(err: float, n: float) -> float:
 def region_report(model, batches, robot_label: int | None) -> dict:
     """Per-region numbers (module docstring) over ``batches`` (collated dicts with ``x [B, C, H, W]`` and
     ``labels [B, H, W]``) of an image particle model in eval mode."""
-    acc = {r: {"err": 0.0, "err_bg": 0.0, "n": 0.0, "bg_mask": 0.0} for r in REGIONS}
+    from dlp3d.eval.metrics.compute import scene_regions
+
+    acc: dict[str, dict[str, float]] = {}
     frames = 0
     with torch.no_grad():
         for b in batches:
@@ -39,12 +39,10 @@ def region_report(model, batches, robot_label: int | None) -> dict:
             out = model(b)
             x = model._input(b["x"])[:, :3].float()
             lab = b["labels"].reshape(x.shape[0], 1, *x.shape[-2:])
-            robot = lab == robot_label if robot_label is not None else torch.zeros_like(lab, dtype=torch.bool)
-            masks = {"background": lab == 0, "robot": robot, "objects": (lab >= 1) & ~robot}
             rec, bg = out["recon"][:, :3].clamp(0, 1).float(), out["bg"][:, :3].float()
-            for r, m in masks.items():
+            for r, m in scene_regions(lab, robot_label).items():
                 w = m.float()
-                a = acc[r]
+                a = acc.setdefault(r, {"err": 0.0, "err_bg": 0.0, "n": 0.0, "bg_mask": 0.0})
                 a["err"] += float(((rec - x) ** 2 * w).sum())
                 a["err_bg"] += float(((bg - x) ** 2 * w).sum())
                 a["n"] += float(w.sum()) * 3

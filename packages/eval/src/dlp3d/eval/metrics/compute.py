@@ -24,7 +24,7 @@ from .image import depth_error, psnr, ssim
 from .perceptual import lpips
 from .voxel import iou, masked_psnr, predicted_occupancy
 
-__all__ = ["compute_metrics", "metric_names", "region_psnr", "HIGHER_IS_BETTER"]
+__all__ = ["compute_metrics", "metric_names", "region_psnr", "scene_regions", "HIGHER_IS_BETTER"]
 
 HIGHER_IS_BETTER = {
     "masked_psnr": True,
@@ -83,18 +83,24 @@ def psnr_masked(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -
     return 10.0 * torch.log10(1.0 / mse.clamp_min(1e-10))
 
 
+def scene_regions(labels: torch.Tensor, robot_label: int | None) -> dict[str, torch.Tensor]:
+    """The regions of a labelled scene as boolean masks shaped like ``labels``: ``objects`` (labels ≥ 1 but
+    the robot), ``background`` (label 0: table, floor, walls) and, with a ``robot_label``, ``robot``."""
+    robot = labels == robot_label if robot_label is not None else torch.zeros_like(labels, dtype=torch.bool)
+    regions = {"objects": (labels >= 1) & ~robot, "background": labels == 0}
+    if robot_label is not None:
+        regions["robot"] = robot
+    return regions
+
+
 def region_psnr(
     rgb_p: torch.Tensor, rgb_t: torch.Tensor, labels: torch.Tensor, robot_label: int | None
 ) -> dict[str, torch.Tensor]:
-    """Colour PSNR per scene region: ``psnr_objects`` (labels ≥ 1 but the robot), ``psnr_background`` (0) and,
-    with a ``robot_label``, ``psnr_robot``. ``rgb_* [B, 3, H, W]``, ``labels [B, H, W]``; ``[B]`` each, NaN
-    for an image without that region."""
+    """Colour PSNR per scene region (:func:`scene_regions`): ``psnr_objects``, ``psnr_background`` and, with
+    a ``robot_label``, ``psnr_robot``. ``rgb_* [B, 3, H, W]``, ``labels [B, H, W]``; ``[B]`` each, NaN for an
+    image without that region."""
     lab = labels.to(rgb_p.device).unsqueeze(1)
-    robot = lab == robot_label if robot_label is not None else torch.zeros_like(lab, dtype=torch.bool)
-    regions = {"psnr_objects": (lab >= 1) & ~robot, "psnr_background": lab == 0}
-    if robot_label is not None:
-        regions["psnr_robot"] = robot
-    return {k: psnr_masked(rgb_p, rgb_t, m) for k, m in regions.items()}
+    return {f"psnr_{k}": psnr_masked(rgb_p, rgb_t, m) for k, m in scene_regions(lab, robot_label).items()}
 
 
 @torch.no_grad()

@@ -5,7 +5,8 @@ refactor that changes one would orphan every trained policy and committed result
 The values were computed on the code before the policy interface / registry refactor (issue 22). The
 EC-Diffuser ``cpu`` training hash moved once on purpose, when that preset became the converging learner
 (2026-12-21: ``2cb002370315`` -> ``7799df196f35``, the hash of the committed 10 000-step rows, whose folders
-it reuses)."""
+it reuses), and the EquiDiff ``cpu`` one when that preset took the same recipe (warm-up + cosine decay, 10
+held-out demos, 6000 steps; ``6238732c601a`` -> ``ef5fd3a4f7b0``; no EquiDiff result had been committed)."""
 
 import pytest
 
@@ -42,9 +43,9 @@ PINNED = {
     ("equidiff", "smoke", "stack"): "05ea1e7cdb32-cc1668aa8081",
     ("equidiff", "smoke", "threading"): "05ea1e7cdb32-cc1668aa8081",
     ("equidiff", "smoke", "kitchen"): "05ea1e7cdb32-cc1668aa8081",
-    ("equidiff", "cpu", "stack"): "17a7048ab4a5-6238732c601a",
-    ("equidiff", "cpu", "threading"): "244b3b96e2f7-6238732c601a",
-    ("equidiff", "cpu", "kitchen"): "323a85698b45-6238732c601a",
+    ("equidiff", "cpu", "stack"): "17a7048ab4a5-ef5fd3a4f7b0",
+    ("equidiff", "cpu", "threading"): "244b3b96e2f7-ef5fd3a4f7b0",
+    ("equidiff", "cpu", "kitchen"): "323a85698b45-ef5fd3a4f7b0",
     ("equidiff", "paper", "stack"): "7d9ded7d5c22-f1a8d7385dc4",
     ("equidiff", "paper", "threading"): "a5c56e33bfd5-f1a8d7385dc4",
     ("equidiff", "paper", "kitchen"): "0e5edd6da0be-f1a8d7385dc4",

@@ -132,3 +132,65 @@ def test_tiny_training_and_reload(tmp_path):
     a2 = pol2.plan(b["voxels"], b["proprio"], generator=torch.Generator().manual_seed(0))
     assert torch.allclose(a1, a2, atol=1e-5) and torch.isfinite(a1).all()
     assert meta["run_config"]["kind"] == "equidiff"
+
+
+def _tiny_voxel_data(n_eps=3, t=6, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return [
+        {
+            "voxels": (torch.rand(t, 3, 8, 8, 8, generator=g) * 255).to(torch.uint8),
+            "proprio": torch.randn(t, 10, generator=g),
+            "action": torch.randn(t, 7, generator=g),
+        }
+        for _ in range(n_eps)
+    ]
+
+
+def test_action_fit_is_the_shared_definition_and_is_logged_on_heldout_windows(tmp_path):
+    """EquiDiff's action_fit: plans from each sample's voxels + proprio, errors in its normalised units, the
+    windows' mean action as the reference (checked by hand below); the trainer logs it on held-out windows
+    at every checkpoint, as for EC-Diffuser."""
+    torch.manual_seed(0)
+    cfg = EquiDiffConfig(
+        enc_fields=[2, 4], hidden=16, cond_dim=16, n_blocks=1, diffusion_steps=5, horizon=4, n_exe_steps=2
+    )
+    train, held = VoxelWindows(_tiny_voxel_data(), 4), VoxelWindows(_tiny_voxel_data(1, seed=1), 4)
+    tcfg = EquiDiffTrainConfig(
+        batch_size=4, lr=1e-3, steps=6, ema_start=2, log_every=2, ckpt_every=3,
+        lr_schedule="cosine", warmup_steps=2, heldout_demos=1, checkpoint_choice="heldout",
+    )  # fmt: skip
+    pol = EquiDiffPolicy(cfg)
+    res = train_policy(pol, train, tcfg, tmp_path / "run", progress=False, heldout=held)
+    ratios = [h["heldout_ratio"] for h in res.history if "heldout_ratio" in h]
+    assert len(ratios) == 2 and all(r > 0 for r in ratios)  # steps 3 and 6
+    assert res.choice["rule"] == "heldout"
+    fit = pol.action_fit(held)
+    assert fit == pol.action_fit(held)  # seeded: the same windows, the same sampling noise
+    assert fit["n_windows"] == len(held) == 6 and len(fit["per_dim_l1"]) == 7
+    # by hand: the same seeded draw and plans, then the L1s in the normaliser's units
+    g = torch.Generator().manual_seed(0)
+    pick = torch.randperm(len(held), generator=g)[:6]
+    b = held.batch(pick)
+    planned = pol.plan(b["voxels"], b["proprio"], generator=g)[:, :2]
+    norm = pol.action_norm.normalize
+    want = norm(b["action"][:, :2])
+    ref = norm(held.all_actions().mean(0).expand_as(b["action"][:, :2]))
+    l1, base = (norm(planned) - want).abs().mean(), (ref - want).abs().mean()
+    assert fit["action_l1"] == pytest.approx(float(l1), rel=1e-6)
+    assert fit["ratio"] == pytest.approx(float(l1 / base), rel=1e-6)
+
+
+def test_equidiff_train_config_shares_the_policy_schedule_and_checks():
+    """The schedule fields are the shared ones (EC-Diffuser's lr_at at the same settings), with the same
+    checks (the presets' hashes, pinned in tests/eval/test_policy_hashes.py, are unchanged where the preset
+    does not set them: the fields carry their compat values)."""
+    from dlp3d.policy.ec_diffuser import PolicyTrainConfig
+
+    kw = dict(lr=1e-3, steps=100, lr_schedule="cosine", warmup_steps=10, lr_min=1e-5)
+    eq, ec = EquiDiffTrainConfig(**kw), PolicyTrainConfig(**kw)
+    assert [eq.lr_at(s) for s in (0, 5, 10, 55, 99)] == [ec.lr_at(s) for s in (0, 5, 10, 55, 99)]
+    assert eq.lr_at(0) == pytest.approx(1e-4) and eq.lr_at(10) == pytest.approx(1e-3)
+    with pytest.raises(Exception, match="EquiDiffTrainConfig.checkpoint_choice='heldout' needs held-out"):
+        EquiDiffTrainConfig(checkpoint_choice="heldout").validate()
+    with pytest.raises(Exception, match="EquiDiffTrainConfig.lr_schedule"):
+        EquiDiffTrainConfig(lr_schedule="linear").validate()

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from dlp3d.core.config import Config, ConfigError, doc
+from dlp3d.core.policies.train_config import BasePolicyTrainConfig
 
 __all__ = ["EquiDiffConfig", "EquiDiffTrainConfig", "get_equidiff_preset", "PRESETS"]
 
@@ -75,7 +76,8 @@ class EquiDiffConfig(Config):
     def preset(
         cls, name: str, horizon: int = 16, n_exe_steps: int = 8
     ) -> tuple[EquiDiffConfig, EquiDiffTrainConfig]:
-        """``smoke`` (seconds), ``cpu`` (~20 min on 2 cores at 32³), ``paper`` (64³ GPU scale)."""
+        """``smoke`` (seconds), ``cpu`` (6000 steps: about 45 min on one thread at 32³ with native bf16),
+        ``paper`` (64³ GPU scale)."""
         if name == "smoke":
             return (
                 cls(
@@ -100,8 +102,20 @@ class EquiDiffConfig(Config):
                     horizon=horizon,
                     n_exe_steps=n_exe_steps,
                 ),
+                # the EC-Diffuser cpu recipe (warm-up + cosine decay, 10 held-out demos), at the step count
+                # that costs EquiDiff about what 10 000 steps cost EC-Diffuser
                 EquiDiffTrainConfig(
-                    batch_size=16, lr=3e-4, steps=3000, ema_start=300, log_every=50, ckpt_every=500, bf16=True
+                    batch_size=16,
+                    lr=3e-4,
+                    steps=6000,
+                    lr_schedule="cosine",
+                    warmup_steps=500,
+                    lr_min=1e-5,
+                    heldout_demos=10,
+                    ema_start=300,
+                    log_every=50,
+                    ckpt_every=500,
+                    bf16=True,
                 ),
             )
         if name == "paper":
@@ -115,27 +129,18 @@ class EquiDiffConfig(Config):
 
 
 @dataclass
-class EquiDiffTrainConfig(Config):
+class EquiDiffTrainConfig(BasePolicyTrainConfig):
+    """Optimisation of EquiDiff (encoder and denoiser): the fields every policy family shares
+    (:class:`~dlp3d.core.policies.BasePolicyTrainConfig`: schedule, held-out demos, checkpoint choice) at
+    EquiDiff's defaults."""
+
     batch_size: int = doc(64, "samples per step")
-    lr: float = doc(1e-4, "AdamW learning rate")
+    lr: float = doc(1e-4, "AdamW learning rate (the peak, after the warm-up)")
     weight_decay: float = doc(1e-6, "AdamW weight decay")
     steps: int = doc(100_000, "optimisation steps")
-    ema_decay: float = doc(0.995, "EMA decay of the weights used for sampling")
     ema_start: int = doc(1000, "steps before the EMA starts tracking")
-    grad_clip: float = doc(1.0, "gradient-norm clip; 0 disables")
-    log_every: int = doc(100, "steps between loss-history entries")
     ckpt_every: int = doc(5000, "steps between checkpoints")
     bf16: bool = doc(False, "bf16 autocast (CPU AMX / CUDA): large gains for the 3-D convolutions")
-    seed: int = doc(0, "training seed")
-
-    def validate(self) -> None:
-        for name in ("batch_size", "steps", "log_every", "ckpt_every"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"EquiDiffTrainConfig.{name}: must be positive")
-
-    def lr_at(self, step: int) -> float:
-        """The learning rate of every step (constant)."""
-        return self.lr
 
 
 def get_equidiff_preset(

@@ -25,6 +25,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from dlp3d.core.policies import BasePolicy, register_policy
+from dlp3d.core.policies.fit import action_fit
 
 from .configuration_equidiff import EquiDiffConfig, EquiDiffTrainConfig
 from .group_conv import (
@@ -266,6 +267,17 @@ class EquiDiffPolicy(BasePolicy):
     ) -> torch.Tensor:
         """``plan(obs["voxels"], obs["proprio"]) [B, H, A]``."""
         return self.plan(obs["voxels"], obs["proprio"], generator=generator)
+
+    def action_fit(self, windows: VoxelWindows) -> dict:
+        """:func:`dlp3d.core.policies.fit.action_fit` on voxel windows (plan from each sample's voxel grid
+        and proprio; errors in this policy's normalised action units; reference: the windows' mean action)."""
+        return action_fit(
+            self,
+            windows,
+            observe=lambda b: {"voxels": b["voxels"], "proprio": b["proprio"]},
+            normalize=self.action_norm.normalize,
+            mean_action=windows.all_actions().float().mean(0),
+        )
 
     @torch.no_grad()
     def plan(

@@ -9,10 +9,12 @@ and registers itself when its package is imported; core imports neither.
 from .base import BasePolicy, PolicyWindows
 from .checkpoint import load_policy, read_meta, save_policy
 from .registry import UnknownPolicyError, get_policy_class, list_policies, register_policy
+from .train_config import BasePolicyTrainConfig
 from .trainer import PolicyTrainResult, train_policy
 
 __all__ = [
     "BasePolicy",
+    "BasePolicyTrainConfig",
     "PolicyWindows",
     "load_policy",
     "read_meta",

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from dlp3d.core.config import Config, ConfigError, doc
-from dlp3d.core.train.schedule import lr_at as schedule_lr_at
+from dlp3d.core.policies.train_config import POLICY_LR_SCHEDULES as LR_SCHEDULES
+from dlp3d.core.policies.train_config import BasePolicyTrainConfig
 
 __all__ = [
     "ECDiffuserConfig",
@@ -34,7 +35,6 @@ __all__ = [
     "lr_at",
 ]
 
-LR_SCHEDULES = ("constant", "cosine")
 ACTION_WEIGHT_SLOTS = ("all", "first")
 
 # (planning horizon H, executed steps exe) per MimicGen task, from the authors' per-task configs.
@@ -174,87 +174,21 @@ class ECDiffuserConfig(Config):
 
 
 @dataclass
-class PolicyTrainConfig(Config):
-    """Optimisation of the policy (the denoiser; the representation is frozen)."""
+class PolicyTrainConfig(BasePolicyTrainConfig):
+    """Optimisation of the EC-Diffuser policy (the denoiser; the representation is frozen): the fields every
+    policy family shares (:class:`~dlp3d.core.policies.BasePolicyTrainConfig`) at EC-Diffuser's defaults."""
 
     batch_size: int = doc(512, "windows per step (the paper's table: 512; the authors' code: 16)")
     lr: float = doc(1e-4, "Adam learning rate (the paper's table: 1e-4; the authors' code: 8e-5)")
-    weight_decay: float = doc(0.0, "Adam(W) weight decay")
-    steps: int = doc(200_000, "optimisation steps")
-    ema_decay: float = doc(0.995, "EMA decay of the denoiser weights used for planning")
-    ema_start: int = doc(
-        1000, "steps before the EMA starts tracking (copied from the live weights until then)"
-    )
-    lr_schedule: str = doc(
-        "constant",
-        "'constant' or 'cosine' (decay to lr_min at the last step), after the warm-up",
-        compat="constant",
-    )
-    warmup_steps: int = doc(0, "linear learning-rate warm-up steps (0: none)", compat=0)
-    lr_min: float = doc(0.0, "final learning rate of the cosine schedule", compat=0.0)
-    heldout_demos: int = doc(
-        0,
-        "the last N demos are held out of training; action_fit is measured on their windows at every "
-        "checkpoint and reported (0: none held out, action_fit on training windows)",
-        compat=0,
-    )
-    checkpoint_choice: str = doc(
-        "last",
-        "which weights plan the rollouts: 'last' (the final EMA weights) or 'heldout' (the checkpoint whose "
-        "held-out action_fit ratio was lowest; needs heldout_demos > 0; kept in <run>/best/ and recorded in "
-        "the result's extra.checkpoint_choice)",
-        compat="last",
-    )
-    grad_clip: float = doc(1.0, "gradient-norm clip; 0 disables")
-    log_every: int = doc(100, "steps between progress-bar loss updates / loss-history entries")
-    ckpt_every: int = doc(5000, "steps between checkpoints (atomic; resume continues from the last)")
-    bf16: bool = doc(False, "bf16 autocast for the denoiser forward (CPU AMX / CUDA)")
     num_workers: int = doc(0, "DataLoader workers")
-    seed: int = doc(0, "training seed (data order, noise, init)")
-
-    def validate(self) -> None:
-        for name in ("batch_size", "steps", "log_every", "ckpt_every"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"PolicyTrainConfig.{name}: must be positive, got {getattr(self, name)}")
-        if self.lr_schedule not in LR_SCHEDULES:
-            raise ConfigError(
-                f"PolicyTrainConfig.lr_schedule: {self.lr_schedule!r} not in {list(LR_SCHEDULES)}"
-            )
-        if self.warmup_steps < 0 or self.heldout_demos < 0 or self.lr_min < 0:
-            raise ConfigError("PolicyTrainConfig: warmup_steps, heldout_demos and lr_min must be >= 0")
-        if self.checkpoint_choice not in ("last", "heldout"):
-            raise ConfigError(
-                f"PolicyTrainConfig.checkpoint_choice: {self.checkpoint_choice!r} not in ['last', 'heldout']"
-            )
-        if self.checkpoint_choice == "heldout" and self.heldout_demos == 0:
-            raise ConfigError(
-                "PolicyTrainConfig.checkpoint_choice='heldout' needs held-out demos: set heldout_demos > 0"
-            )
-        if not 0.0 <= self.ema_decay < 1.0:
-            raise ConfigError(f"PolicyTrainConfig.ema_decay: must be in [0, 1), got {self.ema_decay}")
-
-    def lr_at(self, step: int) -> float:
-        """The learning rate of optimisation step ``step`` (:func:`lr_at`)."""
-        return lr_at(self, step)
 
 
 PRESETS = ("smoke", "cpu", "paper")
 
 
 def lr_at(cfg: PolicyTrainConfig, step: int) -> float:
-    """Learning rate of optimisation step ``step`` (0-based: the step that is about to be taken).
-
-    Linear warm-up from ``lr / warmup_steps`` to ``lr`` over the first ``warmup_steps`` steps, then
-    ``constant`` (``lr``) or ``cosine`` (from ``lr`` at the end of the warm-up to ``lr_min`` at ``steps``):
-    the representation trainer's schedules (:func:`dlp3d.core.train.schedule.lr_at`)."""
-    return schedule_lr_at(
-        step,
-        lr=cfg.lr,
-        steps=cfg.steps,
-        schedule=cfg.lr_schedule,
-        warmup_steps=cfg.warmup_steps,
-        lr_min=cfg.lr_min,
-    )
+    """Learning rate of optimisation step ``step`` (:meth:`BasePolicyTrainConfig.lr_at`)."""
+    return cfg.lr_at(step)
 
 
 def get_policy_preset(preset: str, task: str = "stack") -> tuple[ECDiffuserConfig, PolicyTrainConfig]:

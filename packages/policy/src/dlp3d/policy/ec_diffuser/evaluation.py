@@ -1,17 +1,14 @@
-"""Offline check of a trained policy: how well its plans reproduce demonstration actions.
-
-Success rates at small budgets are often 0 %, which does not say whether the policy learned anything. This
-measures the imitation itself, without an environment: for windows of the demonstrations, plan from slot 0's
-observation (exactly as a rollout does) and compare the first ``n_exe_steps`` planned actions with the
-demonstrated ones. The reference is a constant predictor, the demonstrations' mean action: ``ratio < 1``
-means the plans follow the demonstrations better than their average action does.
-"""
+"""EC-Diffuser's offline check: :func:`dlp3d.core.policies.fit.action_fit` on token windows (plan from slot
+0's particles / proprio / background, and the language tokens where the policy has them)."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import torch
+
+from dlp3d.core.policies.fit import action_fit as family_action_fit
 
 from .modeling_ec_diffuser import ECDiffuserPolicy
 from .windows import WindowSampler
@@ -19,7 +16,13 @@ from .windows import WindowSampler
 __all__ = ["action_fit"]
 
 
-@torch.no_grad()
+def _observe(batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Slot 0 of the observed streams, and the window's language tokens (not a stream: the whole window's)."""
+    obs = {k: batch[k][:, 0] for k in ("particles", "proprio", "bg") if k in batch}
+    obs.update({k: batch[k] for k in ("lang", "lang_mask") if k in batch})
+    return obs
+
+
 def action_fit(
     policy: ECDiffuserPolicy,
     windows: WindowSampler,
@@ -28,43 +31,17 @@ def action_fit(
     batch_size: int = 32,
     seed: int = 0,
 ) -> dict[str, Any]:
-    """Planned vs demonstrated actions over ``n_windows`` windows drawn (seeded) from ``windows``.
-
-    Errors are in the policy's normalised action units (z-scores per action dimension), averaged over the
-    executed slots ``[:, :n_exe_steps]`` and the action dimensions. Returns::
-
-        {"n_windows", "action_l1"         # mean |planned - demo|
-         "mean_action_l1"                  # mean |demo mean action - demo|
-         "ratio"                           # action_l1 / mean_action_l1
-         "per_dim_l1": [A], "gripper_sign_agreement" (last action dimension; None for A < 2)}
-    """
-    if len(windows) == 0:
-        raise ValueError("action_fit: no windows")
-    g = torch.Generator().manual_seed(seed)
-    n = min(n_windows, len(windows))
-    pick = torch.randperm(len(windows), generator=g)[:n]
-    exe = policy.cfg.n_exe_steps
-    dev = next(policy.parameters()).device
-    norm = policy.normalizer
-    mean_action = torch.cat([e["action"] for e in windows.episodes()]).float().mean(0).to(dev)
-    err, base, agree = [], [], []
-    for i in range(0, n, batch_size):
-        batch = {k: v.to(dev) for k, v in windows.batch(pick[i : i + batch_size], generator=g).items()}
-        obs = {k: batch[k][:, 0] for k in ("particles", "proprio", "bg") if k in batch}
-        plan = policy.plan(obs, batch.get("lang"), batch.get("lang_mask"), generator=g)
-        want = norm.normalize("action", batch["action"][:, :exe])
-        got = norm.normalize("action", plan.actions[:, :exe].float())
-        ref = norm.normalize("action", mean_action.expand_as(batch["action"][:, :exe]))
-        err.append((got - want).abs().flatten(0, 1))
-        base.append((ref - want).abs().flatten(0, 1))
-        agree.append(torch.sign(plan.actions[:, :exe, -1]) == torch.sign(batch["action"][:, :exe, -1]))
-    e, b = torch.cat(err), torch.cat(base)
-    a_l1, m_l1 = float(e.mean()), float(b.mean())
-    return {
-        "n_windows": n,
-        "action_l1": a_l1,
-        "mean_action_l1": m_l1,
-        "ratio": a_l1 / m_l1 if m_l1 > 0 else float("nan"),
-        "per_dim_l1": [float(x) for x in e.mean(0)],
-        "gripper_sign_agreement": float(torch.cat(agree).float().mean()) if e.shape[-1] >= 2 else None,
-    }
+    """Planned vs demonstrated actions over ``n_windows`` seeded windows, in the policy's normalised action
+    units (z-scores per dimension); the reference is the demonstrations' mean action. The keys of
+    :func:`dlp3d.core.policies.fit.action_fit`."""
+    mean_action = torch.cat([e["action"] for e in windows.episodes()]).float().mean(0)
+    return family_action_fit(
+        policy,
+        windows,
+        observe=_observe,
+        normalize=lambda a: policy.normalizer.normalize("action", a),
+        mean_action=mean_action,
+        n_windows=n_windows,
+        batch_size=batch_size,
+        seed=seed,
+    )

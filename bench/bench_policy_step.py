@@ -10,7 +10,9 @@ particles of width F = 12 (the oracle's M = 2 tokens are width 6; the width bare
 ``H · (2 + [G > 0] + M)`` tokens: 240 at M = 12, so attention and the per-token MLPs both grow with M.
 
 Reported per configuration: seconds per step (median, wall and process CPU), FLOPs per step counted by
-``FlopCounterMode`` (matmuls and attention, forward and backward; element-wise ops not counted), the
+``FlopCounterMode`` (matmuls and attention, forward and backward; element-wise ops not counted; the CPU
+flash-attention kernels, which it does not know, with PyTorch's own attention formulas:
+``common.cpu_attention_flop_formulas``; before 2026-12-22 they were counted as 0), the
 achieved FLOP/s (from process CPU time, which on this shared machine is what the work costs), and that as a
 fraction of a fp32 matmul microbenchmark run in the same process at the model's own width (``[B·S, d] @ [d,
 4d]``, the MLP's first layer): the target is >= 60 % (issue 21).

@@ -126,12 +126,34 @@ def count_flops(fn: Callable[[], object]) -> float:
     return sum(count_flops_by_op(fn).values())
 
 
+def cpu_attention_flop_formulas() -> dict:
+    """FLOP formulas for the CPU flash-attention kernels, which ``FlopCounterMode`` does not register (it
+    counts them as 0, so an attention model's FLOPs were undercounted on a CPU): PyTorch's own scaled-dot-
+    product formulas, as it uses for the CUDA kernels — forward ``Q K^T`` and ``P V``; backward the score
+    recomputation and the four gradient products (2.5x the forward)."""
+    from torch.utils.flop_counter import sdpa_backward_flop_count, sdpa_flop_count
+
+    aten = torch.ops.aten
+
+    def fwd(query, key, value, *args, **kwargs) -> int:
+        return sdpa_flop_count(query, key, value)
+
+    def bwd(grad_out, query, key, value, *args, **kwargs) -> int:
+        return sdpa_backward_flop_count(grad_out, query, key, value)
+
+    return {
+        aten._scaled_dot_product_flash_attention_for_cpu: fwd,
+        aten._scaled_dot_product_flash_attention_for_cpu_backward: bwd,
+    }
+
+
 def count_flops_by_op(fn: Callable[[], object]) -> dict[str, float]:
     """FLOPs of one call of ``fn`` per aten op (``FlopCounterMode``, e.g. ``convolution``,
-    ``convolution_backward``, ``bmm``, ``addmm``). Runs ``fn`` once."""
+    ``convolution_backward``, ``bmm``, ``addmm``, and the CPU attention kernels with
+    :func:`cpu_attention_flop_formulas`). Runs ``fn`` once."""
     from torch.utils.flop_counter import FlopCounterMode
 
-    with FlopCounterMode(display=False) as fc:
+    with FlopCounterMode(display=False, custom_mapping=cpu_attention_flop_formulas()) as fc:
         fn()
     counts = fc.get_flop_counts().get("Global", {})
     return {str(op).removeprefix("aten."): float(n) for op, n in counts.items()}

@@ -54,3 +54,23 @@ def test_import_stubs_stand_in_only_for_modules_that_fail_to_import():
         pass
 
     assert Net() is not None and callable(m.transforms.Compose([]))
+
+
+def test_flop_count_includes_cpu_attention_forward_and_backward():
+    """FlopCounterMode registers no formula for the CPU flash-attention kernels (it counts them as 0); the
+    benchmarks' counter adds PyTorch's own: forward 2 products of 2·b·h·s²·d, backward 5 (2.5x)."""
+    import torch
+    import torch.nn.functional as F
+
+    common = _bench_module("common")
+    b, h, s, d = 2, 4, 24, 8
+    q, k, v = (torch.randn(b, h, s, d, requires_grad=True) for _ in range(3))
+
+    def step():
+        F.scaled_dot_product_attention(q, k, v).sum().backward()
+
+    by_op = common.count_flops_by_op(step)
+    one = 2 * b * h * s * s * d  # one [s, d] @ [d, s] product per (batch, head)
+    attn = {op: n for op, n in by_op.items() if "attention" in op}
+    assert sum(attn.values()) == 2 * one + 5 * one, by_op
+    assert any(op.endswith("_backward") for op in attn)

@@ -14,8 +14,11 @@ Reported per configuration: seconds per step (median, wall and process CPU), FLO
 flash-attention kernels, which it does not know, with PyTorch's own attention formulas:
 ``common.cpu_attention_flop_formulas``; before 2026-12-22 they were counted as 0), the
 achieved FLOP/s (from process CPU time, which on this shared machine is what the work costs), and that as a
-fraction of a fp32 matmul microbenchmark run in the same process at the model's own width (``[B·S, d] @ [d,
-4d]``, the MLP's first layer): the target is >= 60 % (issue 21).
+fraction of a fp32 matmul microbenchmark at the model's own width (``[B·S, d] @ [d, 4d]``, the MLP's first
+layer), run in the same process at each configuration's row count: the fraction is taken against the *best*
+of those rates (the machine's matmul rate at this width; a single shape's rate varies with its row count and
+from run to run, by up to 1.6x on an idle machine), and the same-shape fraction is printed too. The target is
+>= 60 % (issue 21).
 ``--bf16`` adds the same step under bf16 autocast; on a CPU without native bf16 (no AMX / AVX-512-BF16) it is
 emulated and much slower, which this prints rather than hides.
 """
@@ -27,6 +30,7 @@ import argparse
 import common  # noqa: F401  (sys.path)
 import torch
 from common import (
+    TARGETS,
     add_timing_args,
     count_flops,
     machine,
@@ -130,13 +134,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     "flops": flops,
                     "flops_per_s": rate,
                     "matmul_flops_per_s": peak,
-                    "fraction": rate / peak,
+                    "fraction_same_shape": rate / peak,
                     "timing": t,
                 }
                 line = (
                     f"step {a.preset} M {m:>2} batch {b:>2} {thr}t (S {seq}): {t.fmt('ms')}; "
                     f"{flops / 1e9:.2f} GFLOP/step, {rate / 1e9:.1f} GFLOP/s = "
-                    f"{rate / peak:.0%} of matmul ({peak / 1e9:.1f} GFLOP/s)"
+                    f"{rate / peak:.0%} of the same-shape matmul ({peak / 1e9:.1f} GFLOP/s)"
                 )
                 if a.bf16:
                     step16, _, _ = make_step(a.preset, a.task, m, b, bf16=True)
@@ -144,9 +148,20 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     rec["timing_bf16"] = t16
                     line += f"; bf16 autocast {t16.fmt('ms')} ({ratio(t.cpu, t16.cpu)} of fp32"
                     line += ", native bf16)" if native_bf16 else ", emulated: no AMX / AVX-512-BF16)"
-                recs.append(record("policy_step", **rec))
+                recs.append(rec)
                 print(line, flush=True)
-    return recs
+    best = max(r["matmul_flops_per_s"] for r in recs)
+    target = TARGETS["flops_fraction_fp32"]
+    print(f"against the best same-width matmul of this run ({best / 1e9:.1f} GFLOP/s), target {target:.0%}:")
+    out = []
+    for r in recs:
+        r["matmul_best_flops_per_s"] = best
+        r["fraction"] = r["flops_per_s"] / best
+        verdict = "met" if r["fraction"] >= target else "NOT met"
+        where = f"M {r['particles']:>2} batch {r['batch']:>2} {r['threads']}t"
+        print(f"  {where}: {r['fraction']:.0%} ({verdict})")
+        out.append(record("policy_step", **r))
+    return out
 
 
 if __name__ == "__main__":

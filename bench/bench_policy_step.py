@@ -94,10 +94,11 @@ def make_step(preset: str, task: str, m: int, batch: int, bf16: bool):
 
 
 def matmul_rate(rows: int, d: int, reps: int) -> float:
-    """Sustained fp32 FLOP/s of ``[rows, d] @ [d, 4d]`` (the MLP's first layer at the model's width)."""
+    """Best fp32 FLOP/s of ``[rows, d] @ [d, 4d]`` (the MLP's first layer at the model's width): the fastest
+    of ``max(reps, 5) * 4`` calls (a limit, so the fastest call, not the median)."""
     a, w = torch.randn(rows, d), torch.randn(d, 4 * d)
     t = timeit(lambda: a @ w, max(reps, 5) * 4)
-    return 2.0 * rows * d * 4 * d / t.cpu
+    return 2.0 * rows * d * 4 * d / t.cpu_min
 
 
 def main(argv: list[str] | None = None) -> list[dict]:

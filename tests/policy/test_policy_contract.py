@@ -169,6 +169,27 @@ def test_load_policy_refuses_a_checkpoint_of_no_registered_family(tmp_path):
         load_policy(tmp_path)
 
 
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_training_options_and_action_fit_are_shared(name):
+    """Every family trains with the shared options (schedule, held-out demos, checkpoint choice) and has the
+    shared offline check: ``action_fit`` with the same keys, seeded, a ratio to the mean action's error."""
+    from dlp3d.core.policies import BasePolicyTrainConfig
+
+    cls, mcfg, tcfg, windows, _ = _setup(name)
+    assert isinstance(tcfg, BasePolicyTrainConfig)
+    cfg = tcfg.replace(lr_schedule="cosine", warmup_steps=2, lr_min=0.0)
+    assert cfg.lr_at(0) < cfg.lr_at(1) and cfg.lr_at(cfg.steps) == pytest.approx(0.0)
+    torch.manual_seed(0)
+    pol = cls(mcfg)
+    pol.fit_normalizer(windows)
+    pol.update_ema(0.0)
+    fit = pol.eval().action_fit(windows)
+    keys = {"n_windows", "action_l1", "mean_action_l1", "ratio", "per_dim_l1", "gripper_sign_agreement"}
+    assert set(fit) == keys and fit == pol.action_fit(windows)
+    assert fit["n_windows"] == len(windows) and len(fit["per_dim_l1"]) == mcfg.action_dim
+    assert fit["ratio"] == pytest.approx(fit["action_l1"] / fit["mean_action_l1"])
+
+
 def test_checkpoint_choice_by_heldout_fit_keeps_and_returns_the_best_checkpoint(tmp_path):
     """``checkpoint_choice='heldout'``: the checkpoint with the lowest held-out action-fit ratio is kept in
     <run>/best/, loaded into the policy at the end and named in ``choice``; resuming gives the same choice."""

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from dlp3d.core.config import Config, ConfigError, doc
-from dlp3d.core.policies.train_config import BasePolicyTrainConfig
+from dlp3d.core.policies.train_config import CPU_RECIPE, BasePolicyTrainConfig
 
 __all__ = ["EquiDiffConfig", "EquiDiffTrainConfig", "get_equidiff_preset", "PRESETS"]
 
@@ -102,16 +102,13 @@ class EquiDiffConfig(Config):
                     horizon=horizon,
                     n_exe_steps=n_exe_steps,
                 ),
-                # the EC-Diffuser cpu recipe (warm-up + cosine decay, 10 held-out demos), at the step count
-                # that costs EquiDiff about what 10 000 steps cost EC-Diffuser
+                # the shared cpu recipe, at the step count that costs EquiDiff about what 10 000 steps
+                # cost EC-Diffuser
                 EquiDiffTrainConfig(
                     batch_size=16,
                     lr=3e-4,
                     steps=6000,
-                    lr_schedule="cosine",
-                    warmup_steps=500,
-                    lr_min=1e-5,
-                    heldout_demos=10,
+                    **CPU_RECIPE,
                     ema_start=300,
                     log_every=50,
                     ckpt_every=500,
@@ -135,11 +132,8 @@ class EquiDiffTrainConfig(BasePolicyTrainConfig):
     EquiDiff's defaults."""
 
     batch_size: int = doc(64, "samples per step")
-    lr: float = doc(1e-4, "AdamW learning rate (the peak, after the warm-up)")
     weight_decay: float = doc(1e-6, "AdamW weight decay")
     steps: int = doc(100_000, "optimisation steps")
-    ema_start: int = doc(1000, "steps before the EMA starts tracking")
-    ckpt_every: int = doc(5000, "steps between checkpoints")
     bf16: bool = doc(False, "bf16 autocast (CPU AMX / CUDA): large gains for the 3-D convolutions")
 
 

@@ -14,12 +14,15 @@ from dataclasses import dataclass
 from dlp3d.core.config import Config, ConfigError, doc
 from dlp3d.core.train.schedule import lr_at as schedule_lr_at
 
-__all__ = ["BasePolicyTrainConfig", "POLICY_LR_SCHEDULES", "CHECKPOINT_CHOICES"]
+__all__ = ["BasePolicyTrainConfig", "POLICY_LR_SCHEDULES", "CHECKPOINT_CHOICES", "CPU_RECIPE"]
 
 #: learning-rate schedules of a policy (after the optional linear warm-up)
 POLICY_LR_SCHEDULES = ("constant", "cosine")
 #: which weights plan the rollouts
 CHECKPOINT_CHOICES = ("last", "heldout")
+#: the learning recipe every family's ``cpu`` preset trains with (each sets its own size, rate and steps):
+#: 500 linear warm-up steps, cosine decay to 1e-5, the last 10 demos held out for ``action_fit``
+CPU_RECIPE = {"lr_schedule": "cosine", "warmup_steps": 500, "lr_min": 1e-5, "heldout_demos": 10}
 
 
 @dataclass

@@ -32,6 +32,7 @@ from dlp3d.core.train.checkpoint import (
 
 from .base import BasePolicy, PolicyWindows
 from .checkpoint import remedy, save_policy
+from .train_config import BasePolicyTrainConfig
 
 __all__ = ["train_policy", "PolicyTrainResult"]
 
@@ -67,7 +68,7 @@ def _log_heldout_fit(policy: BasePolicy, heldout: PolicyWindows, step: int, hist
 def train_policy(
     policy: BasePolicy,
     windows: PolicyWindows,
-    cfg: Any,
+    cfg: BasePolicyTrainConfig,
     out_dir: str | Path,
     *,
     resume: bool = True,
@@ -80,7 +81,7 @@ def train_policy(
     when it holds a checkpoint of the same family and model config; checkpoints every ``cfg.ckpt_every``
     steps and at the end (keeps the last two). ``meta``: caller metadata stored in every checkpoint."""
     out = Path(out_dir)
-    by_heldout = getattr(cfg, "checkpoint_choice", "last") == "heldout"
+    by_heldout = cfg.checkpoint_choice == "heldout"
     if by_heldout and heldout is None:
         raise ValueError("train_policy: checkpoint_choice='heldout' needs heldout windows")
     dev = torch.device(device)

@@ -733,9 +733,8 @@ def run_task_method(
     probe, rep_ckpt = data.probe, data.rep_ckpt
     family = policy_family(method)
     mcfg = mcfg.replace(**data.config_fields)
-    # a training config without heldout_demos (EquiDiff's) trains on every demo
-    train_eps, held_eps = _split_heldout(data.episodes, getattr(tcfg, "heldout_demos", 0), f"{task}/{method}")
-    torch.manual_seed(int(getattr(tcfg, "seed", 0)))  # the initial weights: a function of the config alone
+    train_eps, held_eps = _split_heldout(data.episodes, tcfg.heldout_demos, f"{task}/{method}")
+    torch.manual_seed(tcfg.seed)  # the initial weights: a function of the config alone
     pol = family(mcfg)
     pdir = data.policy_dir(out / "checkpoints" / task / f"policy-{method}", mcfg, tcfg)
     _log(f"{task}/{method}: policy -> {pdir}")

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from dlp3d.core.config import Config, ConfigError, doc
+from dlp3d.core.policies.train_config import CPU_RECIPE, BasePolicyTrainConfig
 from dlp3d.core.policies.train_config import POLICY_LR_SCHEDULES as LR_SCHEDULES
-from dlp3d.core.policies.train_config import BasePolicyTrainConfig
 
 __all__ = [
     "ECDiffuserConfig",
@@ -159,10 +159,7 @@ class ECDiffuserConfig(Config):
                     batch_size=16,
                     lr=1e-3,
                     steps=10_000,
-                    lr_schedule="cosine",
-                    warmup_steps=500,
-                    lr_min=1e-5,
-                    heldout_demos=10,
+                    **CPU_RECIPE,
                     ema_start=200,
                     log_every=50,
                     ckpt_every=1000,

@@ -214,19 +214,18 @@ def robot_assignment(frames, robot_label: int) -> dict:
     particles take any of it), each a mean over frames."""
     import torch
 
+    from dlp3d.eval.metrics.ari import entity_assignment
+
     rows = []
     for em, bg, lab in frames:
-        masks = em.float().flatten(2)  # [B, E, N]
-        if bg is not None:
-            masks = torch.cat([masks, bg.float().flatten(2)], 1)
-        pred = masks.argmax(1)  # [B, N]
+        pred = entity_assignment(em.float(), None if bg is None else bg.float())  # [B, N]
         lab = lab.flatten(1)
         n_part = em.shape[1]
         for b in range(lab.shape[0]):
             sel = lab[b] == robot_label
             if not sel.any():
                 continue
-            counts = torch.bincount(pred[b][sel], minlength=masks.shape[1]).double() / sel.sum()
+            counts = torch.bincount(pred[b][sel], minlength=n_part + (bg is not None)).double() / sel.sum()
             part = counts[:n_part].sort(descending=True).values
             top = torch.cat([part, part.new_zeros(3)])[:3]
             to_bg = float(counts[n_part]) if bg is not None else 0.0

@@ -19,11 +19,31 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["foreground_ari", "object_recall"]
+__all__ = ["foreground_ari", "object_recall", "entity_assignment"]
 
 
 def _comb2(x: torch.Tensor) -> torch.Tensor:
     return x * (x - 1) / 2
+
+
+def entity_assignment(entity_masks: torch.Tensor, bg_mask: torch.Tensor | None = None) -> torch.Tensor:
+    """The entity each element is assigned to, as FG-ARI scores it: the argmax over the entity masks
+    ``[B, E, *S]`` and, when given, the background mask ``[B, 1, *S]`` (index ``E``). Returns ``[B, N]``
+    (elements flattened)."""
+    masks = entity_masks
+    if bg_mask is not None:
+        if (
+            bg_mask.shape[0] != masks.shape[0]
+            or bg_mask.shape[1] != 1
+            or bg_mask.shape[2:] != masks.shape[2:]
+        ):
+            raise ValueError(
+                f"bg_mask: expected {(masks.shape[0], 1, *masks.shape[2:])}, got {tuple(bg_mask.shape)}"
+            )
+        masks = torch.cat([masks, bg_mask.to(masks.dtype)], 1)
+    if not torch.isfinite(masks).all():
+        raise ValueError("entity_masks/bg_mask: contain NaN or inf")
+    return masks.flatten(2).argmax(1)
 
 
 def foreground_ari(
@@ -40,21 +60,8 @@ def foreground_ari(
             f"foreground_ari: labels {tuple(labels.shape)} do not match entity_masks "
             f"{tuple(entity_masks.shape)} (expected labels [B, *spatial])"
         )
-    masks = entity_masks
-    if bg_mask is not None:
-        if (
-            bg_mask.shape[0] != masks.shape[0]
-            or bg_mask.shape[1] != 1
-            or bg_mask.shape[2:] != masks.shape[2:]
-        ):
-            raise ValueError(
-                f"bg_mask: expected {(masks.shape[0], 1, *masks.shape[2:])}, got {tuple(bg_mask.shape)}"
-            )
-        masks = torch.cat([masks, bg_mask.to(masks.dtype)], 1)
-    if not torch.isfinite(masks).all():
-        raise ValueError("entity_masks/bg_mask: contain NaN or inf")
-    B, E = masks.shape[:2]
-    pred = masks.flatten(2).argmax(1)  # [B, N]
+    pred = entity_assignment(entity_masks, bg_mask)  # [B, N]
+    B, E = entity_masks.shape[0], entity_masks.shape[1] + (bg_mask is not None)
     lab = labels.flatten(1).long()
     fg = lab >= 1
     n_true = int(lab.max().clamp_min(0)) + 1

@@ -1,7 +1,7 @@
 """EC-Diffuser training step (the cost that decides how long a policy can be trained on a CPU budget).
 
     python bench/bench_policy_step.py [--particles 2,12,24] [--batch 16,64] [--preset cpu] [--bf16]
-                                      [--threads 1] [--reps 5] [--quick]
+                                      [--compile] [--threads 1] [--reps 5] [--quick]
 
 One step is what ``dlp3d.policy.ec_diffuser.training`` does per iteration: draw a batch of windows, the
 diffusion loss (forward), backward, gradient clipping, AdamW and the EMA update. Tokens as for 3D-DLP-VC
@@ -21,11 +21,15 @@ from run to run, by up to 1.6x on an idle machine), and the same-shape fraction 
 >= 60 % (issue 21).
 ``--bf16`` adds the same step under bf16 autocast; on a CPU without native bf16 (no AMX / AVX-512-BF16) it is
 emulated and much slower, which this prints rather than hides.
+``--compile`` adds the same step with the denoiser compiled as the trainer does with ``policy.train.compile``
+(``nn.Module.compile``, inductor; needs a C++ compiler), its compile time, and its fraction of the same
+reference (the FLOPs are the eager step's: compiling changes how the work runs, not what it is).
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 
 import common  # noqa: F401  (sys.path)
 import torch
@@ -63,12 +67,15 @@ def episodes(m: int, n_eps: int = 8, length: int = 120) -> list[dict[str, torch.
     ]
 
 
-def make_step(preset: str, task: str, m: int, batch: int, bf16: bool):
+def make_step(preset: str, task: str, m: int, batch: int, bf16: bool, compiled: bool = False):
     """(step callable, policy, sequence length) of one training iteration at this configuration."""
     cfg, tcfg = get_policy_preset(preset, task)
     cfg = cfg.replace(particle_dim=F_PARTICLE, bg_dim=BG, proprio_dim=PROPRIO, action_dim=ACTION)
     torch.manual_seed(0)
     policy = ECDiffuserPolicy(cfg).train()
+    if compiled:
+        for name in policy.compile_modules:
+            getattr(policy, name).compile()
     windows = WindowSampler(episodes(m), cfg.horizon)
     policy.normalizer.fit(windows.episodes())
     policy.update_ema(0.0)
@@ -108,6 +115,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--particles", default="2,12,24", help="M values, comma separated")
     ap.add_argument("--batch", default="16,64", help="batch sizes, comma separated")
     ap.add_argument("--bf16", action="store_true", help="also time the step under bf16 autocast")
+    ap.add_argument(
+        "--compile", action="store_true", help="also time the step with the denoiser compiled (inductor)"
+    )
     add_timing_args(ap, "1 thread, 3 repetitions, M = 12, batch 16", threads="1")
     a = ap.parse_args(argv)
     print_machine()
@@ -149,6 +159,18 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     rec["timing_bf16"] = t16
                     line += f"; bf16 autocast {t16.fmt('ms')} ({ratio(t.cpu, t16.cpu)} of fp32"
                     line += ", native bf16)" if native_bf16 else ", emulated: no AMX / AVX-512-BF16)"
+                if a.compile:
+                    stepc, _, _ = make_step(a.preset, a.task, m, b, bf16=False, compiled=True)
+                    t_start = time.time()
+                    stepc()  # compiles
+                    rec["compile_s"] = time.time() - t_start
+                    tc = timeit(stepc, reps)
+                    rec["timing_compiled"] = tc
+                    rec["flops_per_s_compiled"] = flops / tc.cpu
+                    line += (
+                        f"; compiled {tc.fmt('ms')} (speed-up {ratio(t.cpu, tc.cpu)} over eager, compile "
+                        f"{rec['compile_s']:.0f} s)"
+                    )
                 recs.append(rec)
                 print(line, flush=True)
     best = max(r["matmul_flops_per_s"] for r in recs)
@@ -160,7 +182,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
         r["fraction"] = r["flops_per_s"] / best
         verdict = "met" if r["fraction"] >= target else "NOT met"
         where = f"M {r['particles']:>2} batch {r['batch']:>2} {r['threads']}t"
-        print(f"  {where}: {r['fraction']:.0%} ({verdict})")
+        msg = f"  {where}: {r['fraction']:.0%} ({verdict})"
+        if "flops_per_s_compiled" in r:
+            r["fraction_compiled"] = r["flops_per_s_compiled"] / best
+            verdict = "met" if r["fraction_compiled"] >= target else "NOT met"
+            msg += f"; compiled {r['fraction_compiled']:.0%} ({verdict})"
+        print(msg)
         out.append(record("policy_step", **r))
     return out
 

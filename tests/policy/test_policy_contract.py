@@ -6,6 +6,8 @@ entry to ``CASES`` (its tiny episodes and how a batch becomes an observation); t
 
 from __future__ import annotations
 
+import shutil
+
 import pytest
 import torch
 
@@ -229,3 +231,46 @@ def test_data_fields_are_fields_the_data_sets(name):
     for method in (m for m, spec in POLICY_METHODS.items() if spec.policy == name):
         assert data_fields(method) == {f"policy.{k}" for k in declared}
     assert {f"policy.{k}" for k in declared} <= data_fields("a-method-this-checkout-lacks")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_compiled_training_matches_eager_and_leaves_an_eager_policy(name, tmp_path):
+    """``train.compile=true``: the same losses as eager training up to rounding, the same checkpoint layout,
+    an eager policy afterwards, and a bitwise resume (the compiled kernels are deterministic)."""
+    if not any(shutil.which(c) for c in ("g++", "c++", "clang++")):
+        pytest.skip("torch.compile on CPU needs a C++ compiler")
+    cls, mcfg, tcfg, windows, _ = _setup(name)
+    assert cls.compile_modules, f"{name}: name the training networks in compile_modules"
+    ctcfg = tcfg.replace(compile=True)
+    assert ctcfg.hash() != tcfg.hash()  # a compiled run is its own config; eager hashes are unchanged
+    torch.manual_seed(0)
+    eager = cls(mcfg)
+    r_eager = train_policy(eager, windows, tcfg, tmp_path / "eager", progress=False)
+    torch.manual_seed(0)
+    comp = cls(mcfg)
+    r_comp = train_policy(comp, windows, ctcfg, tmp_path / "compiled", progress=False)
+    assert [h["step"] for h in r_comp.history] == [h["step"] for h in r_eager.history]
+    for he, hc in zip(r_eager.history, r_comp.history):
+        assert hc["loss"] == pytest.approx(he["loss"], rel=1e-4, abs=1e-6)
+    want, got = eager.state_dict(), comp.state_dict()
+    assert want.keys() == got.keys()
+    # an Adam step moves a weight by at most about lr, whatever rounding does to a near-zero gradient
+    atol = tcfg.lr * tcfg.steps
+    assert all(torch.allclose(want[k].float(), got[k].float(), rtol=0, atol=atol) for k in want)
+    assert all(getattr(comp, m)._compiled_call_impl is None for m in cls.compile_modules)
+    torch.manual_seed(0)
+    train_policy(cls(mcfg), windows, ctcfg.replace(steps=2), tmp_path / "half", progress=False)
+    resumed = cls(mcfg)
+    train_policy(resumed, windows, ctcfg, tmp_path / "half", progress=False)
+    assert all(torch.equal(got[k], v) for k, v in resumed.state_dict().items())
+
+
+def test_compiled_training_refuses_clearly_without_a_compiler(tmp_path, monkeypatch):
+    import dlp3d.core.policies.trainer as trainer
+
+    cls, mcfg, tcfg, windows, _ = _setup("ec-diffuser")
+    monkeypatch.setattr(trainer.shutil, "which", lambda _name: None)
+    with pytest.raises(RuntimeError, match="needs a C\\+\\+ compiler.*compile=false"):
+        train_policy(cls(mcfg), windows, tcfg.replace(compile=True), tmp_path, progress=False)
+    assert not (tmp_path / "checkpoints").exists() or not any((tmp_path / "checkpoints").iterdir())

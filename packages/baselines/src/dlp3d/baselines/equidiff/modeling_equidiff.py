@@ -176,6 +176,7 @@ class EquiDiffPolicy(BasePolicy):
     config_class = EquiDiffConfig
     train_config_class = EquiDiffTrainConfig
     windows_class = VoxelWindows
+    compile_modules = ("encoder", "denoiser")
 
     def __init__(self, cfg: EquiDiffConfig):
         super().__init__()

@@ -11,10 +11,13 @@ Modelled on Diffusion Policy's small base classes (``predict_action``, ``set_nor
   and names in ``config_class.data_fields`` (a frozenset) the fields the protocol sets from the training data
   (token widths, a grid centre), which no preset sets and no drift check compares;
   the train config has the fields the trainer reads (``batch_size``, ``steps``, ``lr``, ``weight_decay``,
-  ``ema_start``, ``ema_decay``, ``grad_clip``, ``log_every``, ``ckpt_every``, ``bf16``, ``seed``) and
-  ``lr_at(step)``, the learning rate of a step (a pure function of the step, so resuming is exact);
+  ``ema_start``, ``ema_decay``, ``grad_clip``, ``log_every``, ``ckpt_every``, ``bf16``, ``compile``,
+  ``seed``) and ``lr_at(step)``, the learning rate of a step (a pure function of the step, so resuming is
+  exact);
 - ``windows_class``: the training-window sampler, ``windows_class(episodes, horizon)``
-  (:class:`PolicyWindows`).
+  (:class:`PolicyWindows`);
+- ``compile_modules``: the names of the submodules the training step runs through (the live networks, not
+  the EMA copy), compiled in place when the train config asks for ``compile``.
 
 The normaliser is part of the module's state (buffers), so it is saved and restored with the weights.
 """
@@ -51,6 +54,7 @@ class BasePolicy(nn.Module):
     config_class: ClassVar[type]
     train_config_class: ClassVar[type]
     windows_class: ClassVar[type]
+    compile_modules: ClassVar[tuple[str, ...]] = ()
 
     cfg: Any
 

@@ -61,6 +61,14 @@ class BasePolicyTrainConfig(Config):
     log_every: int = doc(100, "steps between progress-bar loss updates / loss-history entries")
     ckpt_every: int = doc(5000, "steps between checkpoints (atomic; resume continues from the last)")
     bf16: bool = doc(False, "bf16 autocast of the forward pass (CPU AMX / AVX-512-BF16, CUDA)")
+    compile: bool = doc(
+        False,
+        "torch.compile (inductor) the family's training networks (BasePolicy.compile_modules) for the "
+        "training steps: fused element-wise work, about 10 % less time per step on a CPU for a one-off "
+        "compile of about a minute; needs a C++ compiler on CPU; the numbers differ from eager training at "
+        "rounding level, so it is part of the config",
+        compat=False,
+    )
     seed: int = doc(0, "training seed (data order, noise, init)")
 
     def validate(self) -> None:

@@ -15,7 +15,10 @@ loaded into the policy and returned as the checkpoint (``PolicyTrainResult.choic
 
 from __future__ import annotations
 
+import os
+import shutil
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -65,6 +68,33 @@ def _log_heldout_fit(policy: BasePolicy, heldout: PolicyWindows, step: int, hist
         history[-1]["heldout_gripper"] = fit["gripper_sign_agreement"]
 
 
+@contextmanager
+def _compiled_for_training(policy: BasePolicy, enabled: bool, dev: torch.device):
+    """Compiles ``policy.compile_modules`` in place (``nn.Module.compile``: state-dict keys, checkpoints
+    and the EMA copy are untouched) for the training loop, then restores eager calls, so the returned
+    policy plans and scores exactly as an eagerly trained one with the same weights would."""
+    if not enabled:
+        yield
+        return
+    label = f"{policy.label} training (train.compile=true)"
+    if not policy.compile_modules:
+        raise ValueError(f"{label}: the family names no compile_modules; set compile=false")
+    compilers = (os.environ.get("CXX", ""), "g++", "c++", "clang++")
+    if dev.type == "cpu" and not any(shutil.which(c) for c in compilers if c):
+        raise RuntimeError(
+            f"{label}: torch.compile on CPU needs a C++ compiler and none was found (install g++, e.g. "
+            "`apt-get install g++`, or set CXX); or train eagerly with compile=false"
+        )
+    modules = [getattr(policy, name) for name in policy.compile_modules]
+    for m in modules:
+        m.compile()
+    try:
+        yield
+    finally:
+        for m in modules:
+            m._compiled_call_impl = None  # what nn.Module.compile set: calls are eager again
+
+
 def train_policy(
     policy: BasePolicy,
     windows: PolicyWindows,
@@ -111,56 +141,59 @@ def train_policy(
     bar = tqdm(total=cfg.steps, initial=step, desc=policy.name, disable=not progress, dynamic_ncols=True)
     running: dict[str, float] = {}
     last = float("nan")
-    while step < cfg.steps:
-        for group in opt.param_groups:
-            group["lr"] = cfg.lr_at(step)
-        g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
-        idx = torch.randint(0, len(windows), (cfg.batch_size,), generator=g)
-        batch = {k: v.to(dev) for k, v in windows.batch(idx, generator=g).items()}
-        gd = g if dev.type == "cpu" else torch.Generator(dev).manual_seed(cfg.seed * 1_000_003 + step)
-        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=cfg.bf16):
-            losses = policy.compute_loss(batch, generator=gd)
-        loss = losses["loss"]
-        if not torch.isfinite(loss):
-            bar.close()
-            raise FloatingPointError(
-                f"{policy.label} training: loss became {loss.item()} at step {step}; the last good "
-                f"checkpoint in {out} is kept (step {history[-1]['step'] if history else 0}). Lower the "
-                "learning rate or check the training data for outliers."
-            )
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        if cfg.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-        opt.step()
-        step += 1
-        policy.update_ema(0.0 if step < cfg.ema_start else cfg.ema_decay)
-        for k, v in losses.items():
-            running[k] = running.get(k, 0.0) + float(v.detach())
-        if step % cfg.log_every == 0 or step == cfg.steps:
-            n = cfg.log_every if step % cfg.log_every == 0 else step % cfg.log_every
-            entry = {"step": step, **{k: v / n for k, v in running.items()}}
-            history.append(entry)
-            last = entry["loss"]
-            running = {}
-            bar.set_postfix({k: f"{v:.4f}" for k, v in entry.items() if k != "step"})
-        bar.update(1)
-        if step % cfg.ckpt_every == 0 or step == cfg.steps:
-            if heldout is not None:
-                _log_heldout_fit(policy, heldout, step, history)
-                if by_heldout and _best(history)[0] == step:  # before the main one: a resume redoes it
-                    save_policy(policy, out / "best", train_cfg=cfg, step=step, history=history, meta=meta)
-            counted = spent()
-            save_policy(
-                policy,
-                out,
-                train_cfg=cfg,
-                step=step,
-                history=history,
-                optimizer=opt,
-                meta=meta,
-                train_seconds=counted,
-            )
+    with _compiled_for_training(policy, cfg.compile, dev):
+        while step < cfg.steps:
+            for group in opt.param_groups:
+                group["lr"] = cfg.lr_at(step)
+            g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
+            idx = torch.randint(0, len(windows), (cfg.batch_size,), generator=g)
+            batch = {k: v.to(dev) for k, v in windows.batch(idx, generator=g).items()}
+            gd = g if dev.type == "cpu" else torch.Generator(dev).manual_seed(cfg.seed * 1_000_003 + step)
+            with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=cfg.bf16):
+                losses = policy.compute_loss(batch, generator=gd)
+            loss = losses["loss"]
+            if not torch.isfinite(loss):
+                bar.close()
+                raise FloatingPointError(
+                    f"{policy.label} training: loss became {loss.item()} at step {step}; the last good "
+                    f"checkpoint in {out} is kept (step {history[-1]['step'] if history else 0}). Lower the "
+                    "learning rate or check the training data for outliers."
+                )
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if cfg.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+            opt.step()
+            step += 1
+            policy.update_ema(0.0 if step < cfg.ema_start else cfg.ema_decay)
+            for k, v in losses.items():
+                running[k] = running.get(k, 0.0) + float(v.detach())
+            if step % cfg.log_every == 0 or step == cfg.steps:
+                n = cfg.log_every if step % cfg.log_every == 0 else step % cfg.log_every
+                entry = {"step": step, **{k: v / n for k, v in running.items()}}
+                history.append(entry)
+                last = entry["loss"]
+                running = {}
+                bar.set_postfix({k: f"{v:.4f}" for k, v in entry.items() if k != "step"})
+            bar.update(1)
+            if step % cfg.ckpt_every == 0 or step == cfg.steps:
+                if heldout is not None:
+                    _log_heldout_fit(policy, heldout, step, history)
+                    if by_heldout and _best(history)[0] == step:  # before the main one: a resume redoes it
+                        save_policy(
+                            policy, out / "best", train_cfg=cfg, step=step, history=history, meta=meta
+                        )
+                counted = spent()
+                save_policy(
+                    policy,
+                    out,
+                    train_cfg=cfg,
+                    step=step,
+                    history=history,
+                    optimizer=opt,
+                    meta=meta,
+                    train_seconds=counted,
+                )
     bar.close()
     policy.eval()
     losses_logged = [h["loss"] for h in history if "loss" in h]

@@ -253,6 +253,7 @@ class ECDiffuserPolicy(BasePolicy):
     config_class = ECDiffuserConfig
     train_config_class = PolicyTrainConfig
     windows_class = WindowSampler
+    compile_modules = ("denoiser",)
 
     def __init__(self, cfg: ECDiffuserConfig):
         super().__init__()

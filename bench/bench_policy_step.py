@@ -13,12 +13,13 @@ Reported per configuration: seconds per step (median, wall and process CPU), FLO
 ``FlopCounterMode`` (matmuls and attention, forward and backward; element-wise ops not counted; the CPU
 flash-attention kernels, which it does not know, with PyTorch's own attention formulas:
 ``common.cpu_attention_flop_formulas``; before 2026-12-22 they were counted as 0), the
-achieved FLOP/s (from process CPU time, which on this shared machine is what the work costs), and that as a
-fraction of a fp32 matmul microbenchmark at the model's own width (``[B·S, d] @ [d, 4d]``, the MLP's first
-layer), run in the same process at each configuration's row count: the fraction is taken against the *best*
-of those rates (the machine's matmul rate at this width; a single shape's rate varies with its row count and
-from run to run, by up to 1.6x on an idle machine), and the same-shape fraction is printed too. The target is
->= 60 % (issue 21).
+achieved FLOP/s (from the fastest repetition's process CPU time: on a shared machine neighbours slow some
+repetitions by up to a third, and the reference below is a fastest call too, so limit meets limit; the
+median's rate is recorded as well), and that as a fraction of a fp32 matmul microbenchmark at the model's
+own width (``[B·S, d] @ [d, 4d]``, the MLP's first layer), run in the same process at each configuration's
+row count: the fraction is taken against the *best* of those rates (the machine's matmul rate at this width;
+a single shape's rate varies with its row count and from run to run, by up to 1.6x on an idle machine), and
+the same-shape fraction is printed too. The target is >= 60 % (issue 21).
 ``--bf16`` adds the same step under bf16 autocast; on a CPU without native bf16 (no AMX / AVX-512-BF16) it is
 emulated and much slower, which this prints rather than hides.
 ``--compile`` adds the same step with the denoiser compiled as the trainer does with ``policy.train.compile``
@@ -135,7 +136,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 t = timeit(step, reps)
                 d = policy.cfg.hidden_dim
                 peak = matmul_rate(b * seq, d, reps)
-                rate = flops / t.cpu
+                rate = flops / t.cpu_min
                 rec = {
                     "preset": a.preset,
                     "particles": m,
@@ -144,13 +145,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     "seq": seq,
                     "flops": flops,
                     "flops_per_s": rate,
+                    "flops_per_s_median": flops / t.cpu,
                     "matmul_flops_per_s": peak,
                     "fraction_same_shape": rate / peak,
                     "timing": t,
                 }
                 line = (
                     f"step {a.preset} M {m:>2} batch {b:>2} {thr}t (S {seq}): {t.fmt('ms')}; "
-                    f"{flops / 1e9:.2f} GFLOP/step, {rate / 1e9:.1f} GFLOP/s = "
+                    f"fastest {t.cpu_min * 1e3:.1f} ms; {flops / 1e9:.2f} GFLOP/step, "
+                    f"{rate / 1e9:.1f} GFLOP/s = "
                     f"{rate / peak:.0%} of the same-shape matmul ({peak / 1e9:.1f} GFLOP/s)"
                 )
                 if a.bf16:
@@ -166,9 +169,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     rec["compile_s"] = time.time() - t_start
                     tc = timeit(stepc, reps)
                     rec["timing_compiled"] = tc
-                    rec["flops_per_s_compiled"] = flops / tc.cpu
+                    rec["flops_per_s_compiled"] = flops / tc.cpu_min
                     line += (
-                        f"; compiled {tc.fmt('ms')} (speed-up {ratio(t.cpu, tc.cpu)} over eager, compile "
+                        f"; compiled {tc.fmt('ms')}, fastest {tc.cpu_min * 1e3:.1f} ms (speed-up "
+                        f"{ratio(t.cpu_min, tc.cpu_min)} over eager, compile "
                         f"{rec['compile_s']:.0f} s)"
                     )
                 recs.append(rec)

@@ -23,13 +23,16 @@ the same-shape fraction is printed too. The target is >= 60 % (issue 21).
 ``--bf16`` adds the same step under bf16 autocast; on a CPU without native bf16 (no AMX / AVX-512-BF16) it is
 emulated and much slower, which this prints rather than hides.
 ``--compile`` adds the same step with the denoiser compiled as the trainer does with ``policy.train.compile``
-(``nn.Module.compile``, inductor; needs a C++ compiler), its compile time, and its fraction of the same
-reference (the FLOPs are the eager step's: compiling changes how the work runs, not what it is).
+(``nn.Module.compile``, inductor; needs a C++ compiler): its compile time, its speed-up over eager as the
+median of per-round ratios in 4 alternating rounds (load on a shared host comes in phases of tens of seconds
+that would otherwise land on one side), and its fraction of the same reference (the FLOPs are the eager
+step's: compiling changes how the work runs, not what it is).
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
 
 import common  # noqa: F401  (sys.path)
@@ -37,6 +40,7 @@ import torch
 from common import (
     TARGETS,
     add_timing_args,
+    alternating,
     count_flops,
     machine,
     print_machine,
@@ -162,18 +166,21 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     rec["timing_bf16"] = t16
                     line += f"; bf16 autocast {t16.fmt('ms')} ({ratio(t.cpu, t16.cpu)} of fp32"
                     line += ", native bf16)" if native_bf16 else ", emulated: no AMX / AVX-512-BF16)"
-                if a.compile:
+                if a.compile:  # alternating rounds: a phase of load on the host hits both
                     stepc, _, _ = make_step(a.preset, a.task, m, b, bf16=False, compiled=True)
                     t_start = time.time()
                     stepc()  # compiles
                     rec["compile_s"] = time.time() - t_start
-                    tc = timeit(stepc, reps)
-                    rec["timing_compiled"] = tc
-                    rec["flops_per_s_compiled"] = flops / tc.cpu_min
+                    for _ in range(2):
+                        stepc()
+                    alt = alternating({"eager": step, "compiled": stepc}, rounds=4, reps=max(2, reps // 2))
+                    rec["rounds"] = alt
+                    speedup = statistics.median(e / c for e, c in zip(alt["eager"], alt["compiled"]))
+                    rec["speedup_compiled"] = speedup
+                    rec["flops_per_s_compiled"] = flops / min(alt["compiled"])
                     line += (
-                        f"; compiled {tc.fmt('ms')}, fastest {tc.cpu_min * 1e3:.1f} ms (speed-up "
-                        f"{ratio(t.cpu_min, tc.cpu_min)} over eager, compile "
-                        f"{rec['compile_s']:.0f} s)"
+                        f"; compiled: fastest {min(alt['compiled']) * 1e3:.1f} ms, speed-up over eager "
+                        f"{speedup:.2f}x (median of 4 alternating rounds), compile {rec['compile_s']:.0f} s"
                     )
                 recs.append(rec)
                 print(line, flush=True)

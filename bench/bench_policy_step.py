@@ -178,9 +178,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     speedup = statistics.median(e / c for e, c in zip(alt["eager"], alt["compiled"]))
                     rec["speedup_compiled"] = speedup
                     rec["flops_per_s_compiled"] = flops / min(alt["compiled"])
+                    eager_fastest = min(t.cpu_min, *alt["eager"])  # as many chances as the compiled step
+                    rec["flops_per_s"] = flops / eager_fastest
                     line += (
-                        f"; compiled: fastest {min(alt['compiled']) * 1e3:.1f} ms, speed-up over eager "
-                        f"{speedup:.2f}x (median of 4 alternating rounds), compile {rec['compile_s']:.0f} s"
+                        f"; compiled: fastest {min(alt['compiled']) * 1e3:.1f} ms (eager, all its timings: "
+                        f"{eager_fastest * 1e3:.1f} ms), speed-up over eager {speedup:.2f}x (median of 4 "
+                        f"alternating rounds), compile {rec['compile_s']:.0f} s"
                     )
                 recs.append(rec)
                 print(line, flush=True)

@@ -113,6 +113,24 @@ def matmul_rate(rows: int, d: int, reps: int) -> float:
     return 2.0 * rows * d * 4 * d / t.cpu_min
 
 
+def trace(a: argparse.Namespace) -> list[dict]:
+    """CPU milliseconds of ``a.trace`` consecutive steps (after 5 untimed) of the first configuration."""
+    set_threads(int(a.threads.split(",")[0]))
+    m, b = int(a.particles.split(",")[0]), int(a.batch.split(",")[0])
+    step, _, _ = make_step(a.preset, a.task, m, b, bf16=False)
+    for _ in range(5):
+        step()
+    ms = []
+    for _ in range(a.trace):
+        c0 = time.process_time()
+        step()
+        ms.append((time.process_time() - c0) * 1e3)
+    print(f"step {a.preset} M {m} batch {b}, CPU ms of {a.trace} consecutive steps:")
+    print(" ".join(f"{x:.0f}" for x in ms))
+    print(f"fastest {min(ms):.1f}, median {statistics.median(ms):.1f}, slowest {max(ms):.1f} ms")
+    return [record("policy_step_trace", preset=a.preset, particles=m, batch=b, cpu_ms=ms)]
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="cpu", help="policy preset (model width / depth)")
@@ -123,9 +141,19 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument(
         "--compile", action="store_true", help="also time the step with the denoiser compiled (inductor)"
     )
+    ap.add_argument(
+        "--trace",
+        type=int,
+        default=0,
+        metavar="STEPS",
+        help="only time STEPS consecutive steps of the first configuration and print each one's CPU ms "
+        "(shows whether the host's speed comes in phases)",
+    )
     add_timing_args(ap, "1 thread, 3 repetitions, M = 12, batch 16", threads="1")
     a = ap.parse_args(argv)
     print_machine()
+    if a.trace:
+        return trace(a)
     native_bf16 = machine()["amx_bf16"] or machine()["avx512_bf16"]
     threads, reps = timing_choice(a)
     ms = [12] if a.quick else [int(s) for s in a.particles.split(",")]

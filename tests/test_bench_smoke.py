@@ -74,3 +74,10 @@ def test_flop_count_includes_cpu_attention_forward_and_backward():
     attn = {op: n for op, n in by_op.items() if "attention" in op}
     assert sum(attn.values()) == 2 * one + 5 * one, by_op
     assert any(op.endswith("_backward") for op in attn)
+
+
+def test_policy_step_trace_times_each_step(capsys):
+    recs = _bench_module("bench_policy_step").main(["--trace", "3", "--particles", "2", "--batch", "2"])
+    assert len(recs) == 1 and recs[0]["kind"] == "policy_step_trace"
+    assert len(recs[0]["cpu_ms"]) == 3 and all(ms > 0 for ms in recs[0]["cpu_ms"])
+    assert "3 consecutive steps" in capsys.readouterr().out

@@ -208,6 +208,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     rec["flops_per_s_compiled"] = flops / min(alt["compiled"])
                     eager_fastest = min(t.cpu_min, *alt["eager"])  # as many chances as the compiled step
                     rec["flops_per_s"] = flops / eager_fastest
+                    rec["fraction_same_shape"] = rec["flops_per_s"] / peak
                     line += (
                         f"; compiled: fastest {min(alt['compiled']) * 1e3:.1f} ms (eager, all its timings: "
                         f"{eager_fastest * 1e3:.1f} ms), speed-up over eager {speedup:.2f}x (median of 4 "

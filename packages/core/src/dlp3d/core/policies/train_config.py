@@ -64,9 +64,10 @@ class BasePolicyTrainConfig(Config):
     compile: bool = doc(
         False,
         "torch.compile (inductor) the family's training networks (BasePolicy.compile_modules) for the "
-        "training steps: fused element-wise work, about 10 % less time per step on a CPU for a one-off "
-        "compile of about a minute; needs a C++ compiler on CPU; the numbers differ from eager training at "
-        "rounding level, so it is part of the config",
+        "training steps: fused element-wise work, up to about a tenth less time per step on a CPU (most "
+        "where the step is small) for a compile of up to a minute per shape (cached after); needs a C++ "
+        "compiler on CPU; the numbers differ from eager training at rounding level, so it is part of the "
+        "config",
         compat=False,
     )
     seed: int = doc(0, "training seed (data order, noise, init)")

@@ -168,7 +168,27 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 t = timeit(step, reps)
                 d = policy.cfg.hidden_dim
                 peak = matmul_rate(b * seq, d, reps)
-                rate = flops / t.cpu_min
+                extra, compiled_note, fastest = {}, "", t.cpu_min
+                if a.compile:  # alternating rounds: a phase of load on the host hits both
+                    stepc, _, _ = make_step(a.preset, a.task, m, b, bf16=False, compiled=True)
+                    t_start = time.time()
+                    stepc()  # compiles
+                    extra["compile_s"] = time.time() - t_start
+                    for _ in range(2):
+                        stepc()
+                    alt = alternating({"eager": step, "compiled": stepc}, rounds=4, reps=max(2, reps // 2))
+                    speedup = statistics.median(e / c for e, c in zip(alt["eager"], alt["compiled"]))
+                    fastest = min(fastest, *alt["eager"])  # as many chances as the compiled step had
+                    extra |= {
+                        "rounds": alt,
+                        "speedup_compiled": speedup,
+                        "flops_per_s_compiled": flops / min(alt["compiled"]),
+                    }
+                    compiled_note = (
+                        f"; compiled: fastest {min(alt['compiled']) * 1e3:.1f} ms, speed-up over eager "
+                        f"{speedup:.2f}x (median of 4 alternating rounds), compile {extra['compile_s']:.0f} s"
+                    )
+                rate = flops / fastest
                 rec = {
                     "preset": a.preset,
                     "particles": m,
@@ -181,12 +201,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     "matmul_flops_per_s": peak,
                     "fraction_same_shape": rate / peak,
                     "timing": t,
+                    **extra,
                 }
                 line = (
                     f"step {a.preset} M {m:>2} batch {b:>2} {thr}t (S {seq}): {t.fmt('ms')}; "
-                    f"fastest {t.cpu_min * 1e3:.1f} ms; {flops / 1e9:.2f} GFLOP/step, "
+                    f"fastest {fastest * 1e3:.1f} ms; {flops / 1e9:.2f} GFLOP/step, "
                     f"{rate / 1e9:.1f} GFLOP/s = "
-                    f"{rate / peak:.0%} of the same-shape matmul ({peak / 1e9:.1f} GFLOP/s)"
+                    f"{rate / peak:.0%} of the same-shape matmul ({peak / 1e9:.1f} GFLOP/s){compiled_note}"
                 )
                 if a.bf16:
                     step16, _, _ = make_step(a.preset, a.task, m, b, bf16=True)
@@ -194,26 +215,6 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     rec["timing_bf16"] = t16
                     line += f"; bf16 autocast {t16.fmt('ms')} ({ratio(t.cpu, t16.cpu)} of fp32"
                     line += ", native bf16)" if native_bf16 else ", emulated: no AMX / AVX-512-BF16)"
-                if a.compile:  # alternating rounds: a phase of load on the host hits both
-                    stepc, _, _ = make_step(a.preset, a.task, m, b, bf16=False, compiled=True)
-                    t_start = time.time()
-                    stepc()  # compiles
-                    rec["compile_s"] = time.time() - t_start
-                    for _ in range(2):
-                        stepc()
-                    alt = alternating({"eager": step, "compiled": stepc}, rounds=4, reps=max(2, reps // 2))
-                    rec["rounds"] = alt
-                    speedup = statistics.median(e / c for e, c in zip(alt["eager"], alt["compiled"]))
-                    rec["speedup_compiled"] = speedup
-                    rec["flops_per_s_compiled"] = flops / min(alt["compiled"])
-                    eager_fastest = min(t.cpu_min, *alt["eager"])  # as many chances as the compiled step
-                    rec["flops_per_s"] = flops / eager_fastest
-                    rec["fraction_same_shape"] = rec["flops_per_s"] / peak
-                    line += (
-                        f"; compiled: fastest {min(alt['compiled']) * 1e3:.1f} ms (eager, all its timings: "
-                        f"{eager_fastest * 1e3:.1f} ms), speed-up over eager {speedup:.2f}x (median of 4 "
-                        f"alternating rounds), compile {rec['compile_s']:.0f} s"
-                    )
                 recs.append(rec)
                 print(line, flush=True)
     best = max(r["matmul_flops_per_s"] for r in recs)

@@ -35,3 +35,20 @@ def test_split_pieces_finds_two_separate_clusters(load_script):
     assign = fac.split_pieces(coords, 2, torch.Generator().manual_seed(0))
     assert assign[:3].unique().numel() == 1 and assign[3:].unique().numel() == 1
     assert assign[0] != assign[3]
+
+
+def test_plot_metric_tradeoff_averages_each_group_and_writes_the_figure(load_script, tmp_path):
+    import json
+
+    pmt = load_script("plot_metric_tradeoff")
+    for i, (r, a) in enumerate([(0.9, 0.2), (0.7, 0.4)]):
+        rec = {"metrics": {"object_recall": {"mean": r}, "fg_ari": {"mean": a}}}
+        (tmp_path / f"g{i}.json").write_text(json.dumps(rec))
+    s = pmt.group_stats([str(tmp_path / "g0.json"), str(tmp_path / "g1.json")], "object_recall", "fg_ari")
+    assert s["n"] == 2 and s["x"] == pytest.approx(0.8) and s["y"] == pytest.approx(0.3)
+    assert s["x_std"] == pytest.approx(0.1) and s["y_std"] == pytest.approx(0.1)
+    out = tmp_path / "t.png"
+    assert pmt.main([f"both={tmp_path}/g*.json", "--out", str(out)]) == 0
+    assert out.stat().st_size > 0
+    with pytest.raises(SystemExit):
+        pmt.main([f"none={tmp_path}/missing*.json", "--out", str(out)])

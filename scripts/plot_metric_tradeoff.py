@@ -48,6 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--y", default="fg_ari", help="metric on the y axis (default fg_ari)")
     ap.add_argument("--out", required=True, help="PNG to write")
     ap.add_argument("--title", default=None)
+    ap.add_argument("--xline", type=float, default=None, help="a dashed vertical line (e.g. a target)")
+    ap.add_argument("--yline", type=float, default=None, help="a dashed horizontal line (e.g. a target)")
     a = ap.parse_args(argv)
 
     stats = {}
@@ -65,16 +67,20 @@ def main(argv: list[str] | None = None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.0, 4.5))
+    fig, ax = plt.subplots(figsize=(7.5, 5.0))
     for label, s in stats.items():
         ax.errorbar(s["x"], s["y"], xerr=s["x_std"], yerr=s["y_std"], fmt="o", capsize=3)
         ax.annotate(
             f"{label} (n={s['n']})", (s["x"], s["y"]), textcoords="offset points", xytext=(5, 4), fontsize=8
         )
+    if a.xline is not None:
+        ax.axvline(a.xline, ls="--", color="grey", lw=1)
+    if a.yline is not None:
+        ax.axhline(a.yline, ls="--", color="grey", lw=1)
     ax.set_xlabel(a.x)
     ax.set_ylabel(a.y)
     if a.title:
-        ax.set_title(a.title, fontsize=10)
+        ax.set_title(a.title, fontsize=9)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(a.out, dpi=120)

@@ -20,7 +20,8 @@ import sys
 
 
 def group_stats(files: list[str], x: str, y: str) -> dict[str, float]:
-    """Mean and std (population, as the leaderboard's ± for one file is 0) of ``x`` and ``y`` over files."""
+    """Mean and std of ``x`` and ``y`` over files, as the leaderboard computes them (``ddof=1``; 0 for one
+    file)."""
     import numpy as np
 
     xs, ys = [], []
@@ -35,9 +36,9 @@ def group_stats(files: list[str], x: str, y: str) -> dict[str, float]:
     return {
         "n": len(files),
         "x": float(np.mean(xs)),
-        "x_std": float(np.std(xs)),
+        "x_std": float(np.std(xs, ddof=1)) if len(xs) > 1 else 0.0,
         "y": float(np.mean(ys)),
-        "y_std": float(np.std(ys)),
+        "y_std": float(np.std(ys, ddof=1)) if len(ys) > 1 else 0.0,
     }
 
 

@@ -46,7 +46,9 @@ def test_plot_metric_tradeoff_averages_each_group_and_writes_the_figure(load_scr
         (tmp_path / f"g{i}.json").write_text(json.dumps(rec))
     s = pmt.group_stats([str(tmp_path / "g0.json"), str(tmp_path / "g1.json")], "object_recall", "fg_ari")
     assert s["n"] == 2 and s["x"] == pytest.approx(0.8) and s["y"] == pytest.approx(0.3)
-    assert s["x_std"] == pytest.approx(0.1) and s["y_std"] == pytest.approx(0.1)
+    assert s["x_std"] == pytest.approx(2**0.5 / 10)  # std of (0.9, 0.7) with ddof=1: 0.1414
+    assert s["y_std"] == pytest.approx(2**0.5 / 10)
+    assert pmt.group_stats([str(tmp_path / "g0.json")], "object_recall", "fg_ari")["x_std"] == 0.0
     out = tmp_path / "t.png"
     assert pmt.main([f"both={tmp_path}/g*.json", "--out", str(out)]) == 0
     assert out.stat().st_size > 0

@@ -28,13 +28,6 @@ import argparse
 import json
 
 
-def _value(text: str):
-    try:
-        return int(text)
-    except ValueError:
-        return text
-
-
 def split_pieces(coords, k: int, generator):
     """``coords [N, d]`` float → ``[N]`` int64 piece of each element: K-means with ``k`` centres."""
     import torch
@@ -100,18 +93,14 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from dlp3d.core.data.registry import data_root, load_dataset
+    from dlp3d.eval.commands._protocol_args import _kv
 
     try:  # robot datasets are registered by the policy package
         import dlp3d.policy  # noqa: F401
     except ImportError:
         pass
     torch.set_num_threads(1)
-    opts = {}
-    for item in a.option:
-        if "=" not in item:
-            ap.error(f"--option {item!r}: expected KEY=VALUE")
-        key, value = item.split("=", 1)
-        opts[key] = _value(value)
+    opts = _kv(a.option, "--option")  # the protocol commands' KEY=VALUE parsing (JSON values, else strings)
     ds = load_dataset(a.dataset, a.split, root=data_root(a.data_root), **opts)
     pieces = [int(k) for k in a.pieces.split(",") if k]
     largest = [float(f) for f in a.largest.split(",") if f]

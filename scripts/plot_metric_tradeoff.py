@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import glob
-import json
 import sys
 
 
@@ -24,10 +23,11 @@ def group_stats(files: list[str], x: str, y: str) -> dict[str, float]:
     file)."""
     import numpy as np
 
+    from dlp3d.eval.results import read_result
+
     xs, ys = [], []
     for f in files:
-        with open(f) as fh:
-            m = json.load(fh)["metrics"]
+        m = read_result(f)["metrics"]  # verified: schema, format version, checksum
         for key in (x, y):
             if key not in m:
                 raise SystemExit(f"{f}: no metric {key!r} (has {sorted(m)})")

@@ -38,12 +38,24 @@ def test_split_pieces_finds_two_separate_clusters(load_script):
 
 
 def test_plot_metric_tradeoff_averages_each_group_and_writes_the_figure(load_script, tmp_path):
-    import json
+    from dlp3d.eval.results import make_result, write_result
 
     pmt = load_script("plot_metric_tradeoff")
     for i, (r, a) in enumerate([(0.9, 0.2), (0.7, 0.4)]):
-        rec = {"metrics": {"object_recall": {"mean": r}, "fg_ari": {"mean": a}}}
-        (tmp_path / f"g{i}.json").write_text(json.dumps(rec))
+        rec = make_result(
+            protocol="recon",
+            table="t",
+            dataset="d",
+            paper_dataset="D",
+            method="m",
+            paper_method="M",
+            setting="",
+            seed=i,
+            preset="cpu",
+            per_sample={"object_recall": [r], "fg_ari": [a]},
+            higher_is_better={},
+        )
+        write_result(tmp_path / f"g{i}.json", rec)
     s = pmt.group_stats([str(tmp_path / "g0.json"), str(tmp_path / "g1.json")], "object_recall", "fg_ari")
     assert s["n"] == 2 and s["x"] == pytest.approx(0.8) and s["y"] == pytest.approx(0.3)
     assert s["x_std"] == pytest.approx(2**0.5 / 10)  # std of (0.9, 0.7) with ddof=1: 0.1414
